@@ -1,0 +1,283 @@
+"""Plain-Python / numpy views of the adaspace.v1 messages that the client returns.
+
+Callers get numpy arrays with fixed shapes and dtypes instead of flat protobuf repeated
+fields; each object keeps the message it came from as `.raw` for anything not surfaced.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
+
+import numpy as np
+
+from ._proto import action_space_pb2 as pb
+
+__all__ = [
+    "ERROR_FUNCTIONS",
+    "ADAPTATION_MODES",
+    "SessionInfo",
+    "NearestResult",
+    "ActionSet",
+    "IterationReport",
+    "AdaptReport",
+    "SessionStats",
+    "SwapEvent",
+]
+
+ERROR_FUNCTIONS = {
+    "direct": pb.ErrorFunction.KIND_DIRECT,
+    "square": pb.ErrorFunction.KIND_SQUARE,
+    "sqrt": pb.ErrorFunction.KIND_SQRT,
+    "power": pb.ErrorFunction.KIND_POWER,
+}
+_ERROR_FUNCTION_NAMES = {v: k for k, v in ERROR_FUNCTIONS.items()}
+# The proto's documented defaults for unset enums.
+_ERROR_FUNCTION_NAMES[pb.ErrorFunction.KIND_UNSPECIFIED] = "square"
+
+ADAPTATION_MODES = {
+    "auto": pb.AdaptationPolicy.MODE_AUTO,
+    "manual": pb.AdaptationPolicy.MODE_MANUAL,
+    "off": pb.AdaptationPolicy.MODE_OFF,
+}
+_MODE_NAMES = {v: k for k, v in ADAPTATION_MODES.items()}
+_MODE_NAMES[pb.AdaptationPolicy.MODE_UNSPECIFIED] = "auto"
+
+
+def _timestamp(msg: Any, present: bool = True) -> Optional[_dt.datetime]:
+    if not present:
+        return None
+    return _dt.datetime.fromtimestamp(msg.seconds + msg.nanos * 1e-9, tz=_dt.timezone.utc)
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """A session's identity, spec and current set size/version (the `Session` message)."""
+
+    id: str
+    name: str
+    dims: int
+    low: np.ndarray
+    high: np.ndarray
+    size: int
+    error_fn: str
+    power: float
+    adaptation: str
+    adapt_every: int
+    warmup: int
+    max_iterations: int
+    max_depth: int
+    version: int
+    points: int
+    created_at: Optional[_dt.datetime]
+    raw: Any = field(repr=False, compare=False, default=None)
+
+    @classmethod
+    def from_proto(cls, msg: "pb.Session") -> "SessionInfo":
+        spec = msg.spec
+        return cls(
+            id=msg.id,
+            name=spec.name,
+            dims=msg.dims,
+            low=np.array(spec.low, dtype=np.float64),
+            high=np.array(spec.high, dtype=np.float64),
+            size=spec.size,
+            error_fn=_ERROR_FUNCTION_NAMES.get(spec.error_function.kind, "unknown"),
+            power=spec.error_function.power,
+            adaptation=_MODE_NAMES.get(spec.policy.mode, "unknown"),
+            adapt_every=spec.policy.adapt_every,
+            warmup=spec.policy.warmup,
+            max_iterations=spec.policy.max_iterations,
+            max_depth=spec.max_depth,
+            version=msg.version,
+            points=msg.points,
+            created_at=_timestamp(msg.created_at, msg.HasField("created_at")),
+            raw=msg,
+        )
+
+
+@dataclass(frozen=True)
+class NearestResult:
+    """The K nearest discrete actions for each of B proto-actions.
+
+    `actions` is float32 (B, K, n) in box coordinates, nearest first; `keys` uint64 (B, K)
+    stable node identities; `distances` float32 (B, K), Euclidean in the unit cube.
+    `version` is the action-set version all answers came from. `k_truncated` is set when
+    the set held fewer than the requested k points (then K < k).
+    """
+
+    actions: np.ndarray
+    keys: np.ndarray
+    distances: np.ndarray
+    version: int
+    k: int
+    k_truncated: bool
+    request_id: int = 0
+
+    @property
+    def best(self) -> np.ndarray:
+        """The nearest action per proto-action, (B, n)."""
+        return self.actions[:, 0, :]
+
+    def __len__(self) -> int:
+        return self.actions.shape[0]
+
+
+@dataclass(frozen=True)
+class ActionSet:
+    """All current discrete actions: `points` float64 (P, n) in box coordinates, `keys`
+    uint64 (P,), `levels` uint32 (P,) tree levels (0 = root), and the set's `version`."""
+
+    session_id: str
+    version: int
+    dims: int
+    points: np.ndarray
+    keys: np.ndarray
+    levels: np.ndarray
+
+    @classmethod
+    def from_proto(cls, msg: "pb.ActionSet") -> "ActionSet":
+        dims = int(msg.dims)
+        points = np.array(msg.points, dtype=np.float64)
+        points = points.reshape(-1, dims) if dims else points.reshape(0, 0)
+        return cls(
+            session_id=msg.session_id,
+            version=msg.version,
+            dims=dims,
+            points=points,
+            keys=np.array(msg.keys, dtype=np.uint64),
+            levels=np.array(msg.levels, dtype=np.uint32),
+        )
+
+    def __len__(self) -> int:
+        return self.points.shape[0]
+
+
+@dataclass(frozen=True)
+class IterationReport:
+    iteration: int
+    size: int
+    pruned: int
+    expanded: int
+    changed: bool
+    mean_node_error: float
+    sample_mean_error: float
+
+
+@dataclass(frozen=True)
+class AdaptReport:
+    """What one adaptation did (the `AdaptReport` message). `stop_reason` is one of
+    "unchanged", "oscillation", "max_iterations", "no_samples", "not_better"."""
+
+    session_id: str
+    samples: int
+    mean_error_before: float
+    mean_error_after: float
+    size_before: int
+    size_after: int
+    pruned: int
+    expanded: int
+    swapped: bool
+    stop_reason: str
+    version_before: int
+    version_after: int
+    seconds: float
+    iterations: List[IterationReport]
+    raw: Any = field(repr=False, compare=False, default=None)
+
+    @classmethod
+    def from_proto(cls, msg: "pb.AdaptReport") -> "AdaptReport":
+        return cls(
+            session_id=msg.session_id,
+            samples=msg.samples,
+            mean_error_before=msg.mean_error_before,
+            mean_error_after=msg.mean_error_after,
+            size_before=msg.size_before,
+            size_after=msg.size_after,
+            pruned=msg.pruned,
+            expanded=msg.expanded,
+            swapped=msg.swapped,
+            stop_reason=msg.stop_reason,
+            version_before=msg.version_before,
+            version_after=msg.version_after,
+            seconds=msg.seconds,
+            iterations=[
+                IterationReport(
+                    iteration=it.iteration,
+                    size=it.size,
+                    pruned=it.pruned,
+                    expanded=it.expanded,
+                    changed=it.changed,
+                    mean_node_error=it.mean_node_error,
+                    sample_mean_error=it.sample_mean_error,
+                )
+                for it in msg.iterations
+            ],
+            raw=msg,
+        )
+
+
+@dataclass(frozen=True)
+class SessionStats:
+    """Counters of one session (the `SessionStats` message)."""
+
+    session_id: str
+    queries: int
+    recorded_samples: int
+    buffer_fill: int
+    buffer_capacity: int
+    adaptations: int
+    swaps: int
+    refused_swaps: int
+    last_mean_error: float
+    best_mean_error: float
+    version: int
+    points: int
+    last_swap_at: Optional[_dt.datetime]
+    raw: Any = field(repr=False, compare=False, default=None)
+
+    @classmethod
+    def from_proto(cls, msg: "pb.SessionStats") -> "SessionStats":
+        return cls(
+            session_id=msg.session_id,
+            queries=msg.queries,
+            recorded_samples=msg.recorded_samples,
+            buffer_fill=msg.buffer_fill,
+            buffer_capacity=msg.buffer_capacity,
+            adaptations=msg.adaptations,
+            swaps=msg.swaps,
+            refused_swaps=msg.refused_swaps,
+            last_mean_error=msg.last_mean_error,
+            best_mean_error=msg.best_mean_error,
+            version=msg.version,
+            points=msg.points,
+            last_swap_at=_timestamp(msg.last_swap_at, msg.HasField("last_swap_at")),
+            raw=msg,
+        )
+
+
+@dataclass(frozen=True)
+class SwapEvent:
+    """One swap of a session's action set (the `ActionSetEvent` message). `action_set` is
+    only filled when the watch asked for `include_points=True`."""
+
+    session_id: str
+    version: int
+    points: int
+    mean_error_before: float
+    mean_error_after: float
+    swapped_at: Optional[_dt.datetime]
+    action_set: Optional[ActionSet]
+
+    @classmethod
+    def from_proto(cls, msg: "pb.ActionSetEvent") -> "SwapEvent":
+        return cls(
+            session_id=msg.session_id,
+            version=msg.version,
+            points=msg.points,
+            mean_error_before=msg.mean_error_before,
+            mean_error_after=msg.mean_error_after,
+            swapped_at=_timestamp(msg.swapped_at, msg.HasField("swapped_at")),
+            action_set=ActionSet.from_proto(msg.action_set) if msg.HasField("action_set") else None,
+        )

@@ -1,0 +1,2 @@
+//! adaspace-agent: the bundled reference agent and simulators (being built).
+fn main() {}

@@ -1,0 +1,13 @@
+//! Generated protobuf and gRPC types for `adaspace.v1`, plus the descriptor set that
+//! server reflection serves. Generated at build time by `build.rs`; never edited by hand.
+
+#![allow(missing_docs, clippy::all, clippy::pedantic, missing_debug_implementations)]
+
+/// `adaspace.v1`: messages, the `ActionSpace` client and server.
+pub mod v1 {
+    tonic::include_proto!("adaspace.v1");
+}
+
+/// The encoded `FileDescriptorSet` of every file in `proto/`, for tonic-reflection.
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/adaspace_descriptor.bin"));

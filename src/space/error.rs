@@ -1,0 +1,31 @@
+//! The one error type of the pure core. Every variant names the offending field and,
+//! where there is one, the limit, so the transport layer can pass the message through.
+
+/// Why the core refused a request. Nothing was changed when one of these is returned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpaceError {
+    #[error("dims must be in 1..={max}, got {got}")]
+    Dims { got: usize, max: usize },
+    #[error("low has {low} entries but high has {high}")]
+    BoundsLength { low: usize, high: usize },
+    #[error("{field}[{axis}] must be finite, got {value}")]
+    NonFiniteBound { field: &'static str, axis: usize, value: f64 },
+    #[error("low[{axis}] = {low} must be below high[{axis}] = {high}")]
+    EmptyAxis { axis: usize, low: f64, high: f64 },
+    #[error("size must be in 1..={max}, got {got}")]
+    Size { got: u64, max: u64 },
+    #[error("max_depth must be in 1..={max}, got {got}")]
+    MaxDepth { got: u32, max: u32 },
+    #[error("error function power must be finite and > 0, got {got}")]
+    Power { got: f64 },
+    #[error("unknown error function {got:?}: expected direct, square, sqrt or power:P")]
+    ErrorFnName { got: String },
+    #[error("{field} has {got} values, which is not a multiple of dims = {dims}")]
+    Ragged { field: &'static str, got: usize, dims: usize },
+    #[error("{field}[{index}] must be finite, got {value}")]
+    NonFiniteValue { field: &'static str, index: usize, value: f64 },
+    #[error("k must be >= 1, got 0")]
+    ZeroK,
+    #[error("snapshot is inconsistent: {reason}")]
+    Snapshot { reason: String },
+}

@@ -1,0 +1,49 @@
+//! The pure domain core: the action box and its normalization, error functions, the
+//! adaptive 2^n-ary tree, the adaptation driver, immutable point sets with exact K-NN,
+//! and uniform baselines.
+//!
+//! This module knows nothing of tokio, tonic, prost or the file system; it is
+//! synchronous and deterministic (a test in `tests/architecture.rs` enforces the first
+//! part).
+
+mod adapt;
+pub mod baseline;
+mod bounds;
+mod error;
+mod error_fn;
+mod point_set;
+mod tree;
+
+pub use adapt::{adapt, AdaptOutcome, IterationReport, StopReason};
+pub use bounds::Bounds;
+pub use error::SpaceError;
+pub use error_fn::ErrorFn;
+pub use point_set::{brute_force_nearest, Neighbour, PointSet, Scratch};
+pub use tree::{
+    full_tree_size, initial_height, key_id, FeedReport, NodeRef, Tree, TreeConfig, TreeSnapshot,
+    UpdateReport, ROOT,
+};
+
+/// Sizes the core accepts. Each is configuration (`adaspace serve` flags); these are the
+/// defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Dimensions of an action box. 16 already means 65 536 children per expansion.
+    pub max_dims: usize,
+    /// Points (k) per tree.
+    pub max_size: u64,
+    /// Deepest tree level a session may ask for (and the default it gets).
+    pub max_depth: u32,
+}
+
+impl Limits {
+    /// Lattice coordinates are `u32` and every point must be exact in `f64`.
+    pub const HARD_MAX_DEPTH: u32 = 31;
+    pub const DEFAULT_MAX_DEPTH: u32 = 24;
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_dims: 16, max_size: 1 << 21, max_depth: Self::DEFAULT_MAX_DEPTH }
+    }
+}

@@ -1,0 +1,390 @@
+//! `PointSet`: an immutable snapshot of a discrete action set with an exact
+//! K-nearest-neighbour index. This is what the hot path reads; it is never mutated
+//! after it is built, so readers share it freely.
+//!
+//! Results are exact and deterministic: neighbours come sorted by squared distance,
+//! ties broken by point index, exactly as a brute-force sort of `(d², index)` would
+//! give. Points are stored in lexicographic order of their unit-cube coordinates, so
+//! the same set always gets the same indices.
+//!
+//! The index is chosen by shape, from measurements (see README, `cargo bench --bench
+//! knn`): 1-D sets are a sorted line searched outward from a binary search; small sets
+//! are scanned; larger ones use kiddo's `ImmutableKdTree`, dispatched over dims 2..=16
+//! at compile time.
+
+use std::num::NonZeroUsize;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+
+use super::{key_id, Bounds, ErrorFn, Tree};
+
+/// Below this many points a linear scan beats the k-d tree (measured in `benches/knn`).
+const SCAN_MAX_POINTS: usize = 48;
+
+/// One neighbour: the index of a point in its `PointSet` and its squared distance in
+/// the unit cube.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Neighbour {
+    pub index: u32,
+    pub dist2: f64,
+}
+
+#[inline]
+fn by_distance_then_index(a: &Neighbour, b: &Neighbour) -> std::cmp::Ordering {
+    a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index))
+}
+
+#[inline]
+fn dist2(a: &[f64], b: &[f64]) -> f64 {
+    let mut d2 = 0.0;
+    for (x, y) in a.iter().zip(b) {
+        let d = x - y;
+        d2 += d * d;
+    }
+    d2
+}
+
+trait KdIndex: Send + Sync {
+    /// The `k` nearest by kiddo's metric, unsorted ties not yet resolved.
+    fn nearest_n(&self, q: &[f64], k: usize, out: &mut Vec<u32>);
+    /// Every point with squared distance `<= radius2`.
+    fn within(&self, q: &[f64], radius2: f64, out: &mut Vec<u32>);
+}
+
+struct Kd<const K: usize>(ImmutableKdTree<f64, K>);
+
+impl<const K: usize> KdIndex for Kd<K> {
+    fn nearest_n(&self, q: &[f64], k: usize, out: &mut Vec<u32>) {
+        let q: &[f64; K] = q.try_into().expect("query has the index's dims");
+        let k = NonZeroUsize::new(k).expect("k >= 1");
+        out.clear();
+        out.extend(
+            self.0.query(q).nearest_n::<SquaredEuclidean<f64>>(k).execute().iter().map(|r| r.item),
+        );
+    }
+
+    fn within(&self, q: &[f64], radius2: f64, out: &mut Vec<u32>) {
+        let q: &[f64; K] = q.try_into().expect("query has the index's dims");
+        out.clear();
+        out.extend(
+            self.0
+                .query(q)
+                .within::<SquaredEuclidean<f64>>(radius2)
+                .unsorted()
+                .execute()
+                .into_iter()
+                .map(|r| r.item),
+        );
+    }
+}
+
+fn build_kd(dims: usize, unit: &[f64]) -> Box<dyn KdIndex> {
+    macro_rules! dispatch {
+        ($($k:literal)*) => {
+            match dims {
+                $($k => {
+                    let rows: Vec<[f64; $k]> = unit
+                        .chunks_exact($k)
+                        .map(|c| c.try_into().expect("row of dims values"))
+                        .collect();
+                    Box::new(Kd::<$k>(
+                        ImmutableKdTree::new_from_slice(&rows).expect("non-empty point set"),
+                    ))
+                })*
+                _ => unreachable!("dims {dims} is outside 2..=16"),
+            }
+        };
+    }
+    dispatch!(2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
+}
+
+enum Index {
+    /// 1-D: the points themselves, sorted (the set's order is already sorted).
+    Line,
+    Scan,
+    Kd(Box<dyn KdIndex>),
+}
+
+/// Per-caller scratch space, so a stream of queries does not allocate per query.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    candidates: Vec<u32>,
+    neighbours: Vec<Neighbour>,
+}
+
+/// An immutable discrete action set: points in unit-cube and box coordinates, their
+/// node keys and levels, a version, and an exact K-NN index.
+pub struct PointSet {
+    dims: usize,
+    version: u64,
+    unit: Vec<f64>,
+    boxed: Vec<f64>,
+    keys: Vec<u64>,
+    levels: Vec<u8>,
+    index: Index,
+}
+
+impl std::fmt::Debug for PointSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PointSet")
+            .field("dims", &self.dims)
+            .field("version", &self.version)
+            .field("len", &self.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl PointSet {
+    /// Snapshots the nodes of `tree` as the action set `version` over `bounds`.
+    ///
+    /// # Panics
+    /// If `bounds` and `tree` disagree on dims.
+    pub fn from_tree(tree: &Tree, bounds: &Bounds, version: u64) -> Self {
+        let n = tree.dims();
+        assert_eq!(bounds.dims(), n, "bounds and tree dims differ");
+        let mut rows: Vec<(Vec<f64>, u64, u8)> = Vec::with_capacity(tree.len());
+        tree.for_each_node(|node| {
+            let mut p = vec![0.0; n];
+            node.write_point(&mut p);
+            rows.push((p, key_id(node.level(), node.coords()), node.level()));
+        });
+        Self::from_rows(n, rows, bounds, version)
+    }
+
+    /// A set from arbitrary distinct unit-cube points (for baselines and tests); keys are
+    /// the point indices.
+    ///
+    /// # Panics
+    /// If `unit` is empty or ragged.
+    pub fn from_unit_points(dims: usize, unit: &[f64], bounds: &Bounds, version: u64) -> Self {
+        assert!(!unit.is_empty() && unit.len() % dims == 0, "points must be dims-packed rows");
+        let rows = unit.chunks_exact(dims).map(|c| (c.to_vec(), 0, 0)).collect();
+        let mut set = Self::from_rows(dims, rows, bounds, version);
+        set.keys = (0..set.len() as u64).collect();
+        set
+    }
+
+    fn from_rows(n: usize, mut rows: Vec<(Vec<f64>, u64, u8)>, bounds: &Bounds, version: u64) -> Self {
+        rows.sort_by(|a, b| {
+            a.0.iter()
+                .zip(&b.0)
+                .map(|(x, y)| x.total_cmp(y))
+                .find(|o| o.is_ne())
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        let mut unit = Vec::with_capacity(rows.len() * n);
+        let mut keys = Vec::with_capacity(rows.len());
+        let mut levels = Vec::with_capacity(rows.len());
+        for (p, k, l) in rows {
+            unit.extend_from_slice(&p);
+            keys.push(k);
+            levels.push(l);
+        }
+        let mut boxed = vec![0.0; unit.len()];
+        for (u, b) in unit.chunks_exact(n).zip(boxed.chunks_exact_mut(n)) {
+            bounds.to_box(u, b);
+        }
+        let len = keys.len();
+        let index = if n == 1 {
+            Index::Line
+        } else if len <= SCAN_MAX_POINTS {
+            Index::Scan
+        } else {
+            Index::Kd(build_kd(n, &unit))
+        };
+        Self { dims: n, version, unit, boxed, keys, levels, index }
+    }
+
+    pub fn dims(&self) -> usize {
+        self.dims
+    }
+
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    /// Unit-cube coordinates, packed row-major.
+    pub fn unit_points(&self) -> &[f64] {
+        &self.unit
+    }
+
+    /// Box coordinates, packed row-major.
+    pub fn box_points(&self) -> &[f64] {
+        &self.boxed
+    }
+
+    pub fn unit_point(&self, i: usize) -> &[f64] {
+        &self.unit[i * self.dims..(i + 1) * self.dims]
+    }
+
+    pub fn box_point(&self, i: usize) -> &[f64] {
+        &self.boxed[i * self.dims..(i + 1) * self.dims]
+    }
+
+    pub fn keys(&self) -> &[u64] {
+        &self.keys
+    }
+
+    pub fn levels(&self) -> &[u8] {
+        &self.levels
+    }
+
+    /// The `min(k, len)` nearest points to `q` (unit-cube coordinates), nearest first,
+    /// ties by index. The result lives in `scratch` until the next call.
+    ///
+    /// # Panics
+    /// If `q` does not have `dims` values or `k == 0`.
+    pub fn nearest<'s>(&self, q: &[f64], k: usize, scratch: &'s mut Scratch) -> &'s [Neighbour] {
+        assert_eq!(q.len(), self.dims, "query has the wrong dims");
+        assert!(k > 0, "k must be >= 1");
+        let k = k.min(self.len());
+        let out = &mut scratch.neighbours;
+        out.clear();
+        match &self.index {
+            Index::Line => self.nearest_on_line(q[0], k, out),
+            Index::Scan => {
+                out.extend((0..self.len()).map(|i| Neighbour {
+                    index: i as u32,
+                    dist2: dist2(self.unit_point(i), q),
+                }));
+                if k < out.len() {
+                    out.select_nth_unstable_by(k - 1, by_distance_then_index);
+                    out.truncate(k);
+                }
+                out.sort_unstable_by(by_distance_then_index);
+            }
+            Index::Kd(kd) => {
+                // Ask for one more than k: if the (k+1)-th is strictly farther than the
+                // k-th, the k returned are exactly the k nearest; otherwise a tie sits on
+                // the boundary and every point at that distance must be considered.
+                let want = (k + 1).min(self.len());
+                kd.nearest_n(q, want, &mut scratch.candidates);
+                out.extend(scratch.candidates.iter().map(|&i| Neighbour {
+                    index: i,
+                    dist2: dist2(self.unit_point(i as usize), q),
+                }));
+                out.sort_unstable_by(by_distance_then_index);
+                if out.len() > k && out[k].dist2 <= out[k - 1].dist2 {
+                    let boundary = out[k - 1].dist2;
+                    // kiddo sums in the same axis order, but leave room for rounding.
+                    kd.within(q, boundary * (1.0 + 1e-9) + 1e-300, &mut scratch.candidates);
+                    out.clear();
+                    out.extend(scratch.candidates.iter().filter_map(|&i| {
+                        let d2 = dist2(self.unit_point(i as usize), q);
+                        (d2 <= boundary).then_some(Neighbour { index: i, dist2: d2 })
+                    }));
+                    out.sort_unstable_by(by_distance_then_index);
+                }
+                out.truncate(k);
+            }
+        }
+        out
+    }
+
+    fn nearest_on_line(&self, x: f64, k: usize, out: &mut Vec<Neighbour>) {
+        let pts = &self.unit;
+        // `right` is the first point >= x; walk outward, preferring the left (lower index)
+        // on equal distance, which is the brute-force tie order.
+        let mut right = pts.partition_point(|&p| p < x);
+        let mut left = right;
+        while out.len() < k {
+            let dl = (left > 0).then(|| (x - pts[left - 1]) * (x - pts[left - 1]));
+            let dr = (right < pts.len()).then(|| (pts[right] - x) * (pts[right] - x));
+            match (dl, dr) {
+                (Some(a), Some(b)) if a <= b => {
+                    left -= 1;
+                    out.push(Neighbour { index: left as u32, dist2: a });
+                }
+                (Some(a), None) => {
+                    left -= 1;
+                    out.push(Neighbour { index: left as u32, dist2: a });
+                }
+                (_, Some(b)) => {
+                    out.push(Neighbour { index: right as u32, dist2: b });
+                    right += 1;
+                }
+                (None, None) => break,
+            }
+        }
+    }
+
+    /// Mean `EF(distance)` from each sample (unit-cube, packed rows) to its exact nearest
+    /// point: the error an agent acting through K-NN experiences.
+    pub fn mean_error(&self, samples: &[f64], error_fn: ErrorFn) -> f64 {
+        let count = samples.len() / self.dims;
+        if count == 0 {
+            return 0.0;
+        }
+        let mut scratch = Scratch::default();
+        let total: f64 = samples
+            .chunks_exact(self.dims)
+            .map(|x| error_fn.of_squared(self.nearest(x, 1, &mut scratch)[0].dist2))
+            .sum();
+        total / count as f64
+    }
+}
+
+/// The brute-force oracle the index is tested against: sort every point by
+/// `(d², index)` and keep the first `k`.
+pub fn brute_force_nearest(unit: &[f64], dims: usize, q: &[f64], k: usize) -> Vec<Neighbour> {
+    let mut all: Vec<Neighbour> = unit
+        .chunks_exact(dims)
+        .enumerate()
+        .map(|(i, p)| Neighbour { index: i as u32, dist2: dist2(p, q) })
+        .collect();
+    all.sort_by(by_distance_then_index);
+    all.truncate(k);
+    all
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::space::{Limits, TreeConfig};
+
+    fn tree_set(dims: usize, size: usize) -> PointSet {
+        let l = Limits::default();
+        let cfg = TreeConfig { dims, size, error_fn: ErrorFn::Square, max_depth: 20 };
+        PointSet::from_tree(&Tree::new(cfg, &l).unwrap(), &Bounds::unit(dims, &l).unwrap(), 1)
+    }
+
+    #[test]
+    fn lattice_ties_follow_the_oracle() {
+        // Queries on the lattice's symmetry planes tie heavily; every path must agree.
+        for (dims, size) in [(1, 255), (2, 21), (2, 341), (3, 585)] {
+            let set = tree_set(dims, size);
+            let mut s = Scratch::default();
+            for q in [vec![0.5; dims], vec![0.25; dims], vec![0.0; dims], vec![0.3125; dims]] {
+                for k in [1, 2, 5, 9, 25] {
+                    let got = set.nearest(&q, k, &mut s).to_vec();
+                    let want = brute_force_nearest(set.unit_points(), dims, &q, k.min(set.len()));
+                    assert_eq!(got, want, "dims {dims} size {size} q {q:?} k {k}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn k_above_len_returns_everything() {
+        let set = tree_set(2, 5);
+        assert_eq!(set.nearest(&[0.1, 0.1], 50, &mut Scratch::default()).len(), 5);
+    }
+
+    #[test]
+    fn points_are_exported_to_the_box() {
+        let l = Limits::default();
+        let cfg = TreeConfig { dims: 1, size: 3, error_fn: ErrorFn::Square, max_depth: 20 };
+        let b = Bounds::new(vec![-10.0], vec![10.0], &l).unwrap();
+        let set = PointSet::from_tree(&Tree::new(cfg, &l).unwrap(), &b, 7);
+        assert_eq!(set.box_points(), &[-5.0, 0.0, 5.0]);
+        assert_eq!(set.version(), 7);
+    }
+}
