@@ -1,0 +1,74 @@
+"""adaspace: Python client for the adaspace gRPC server, an adaptive discrete action
+space for reinforcement-learning agents.
+
+    import adaspace
+    with adaspace.Client("127.0.0.1:50051") as client:
+        session = client.create_session(low=[-2.0], high=[2.0], size=16)
+        result = session.nearest([0.3], k=4)       # result.actions: (1, 4, 1) float32
+
+See `Client`, `Session` and `adaspace.gym` for a gymnasium helper.
+"""
+
+from . import errors
+from .client import Client, Pinger, Session, Watch
+from .errors import (
+    AdaspaceError,
+    Aborted,
+    AlreadyExists,
+    Cancelled,
+    ConcurrentUseError,
+    DataLoss,
+    DeadlineExceeded,
+    FailedPrecondition,
+    Internal,
+    InvalidArgument,
+    NotFound,
+    OutOfRange,
+    PermissionDenied,
+    ResourceExhausted,
+    StreamClosed,
+    Unauthenticated,
+    Unavailable,
+    Unimplemented,
+    Unknown,
+)
+from .server import LocalServer, find_binary
+from .types import ActionSet, AdaptReport, IterationReport, NearestResult, SessionInfo, SessionStats, SwapEvent
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Client",
+    "Session",
+    "Watch",
+    "Pinger",
+    "LocalServer",
+    "find_binary",
+    "NearestResult",
+    "ActionSet",
+    "AdaptReport",
+    "IterationReport",
+    "SessionInfo",
+    "SessionStats",
+    "SwapEvent",
+    "errors",
+    "AdaspaceError",
+    "Aborted",
+    "AlreadyExists",
+    "Cancelled",
+    "ConcurrentUseError",
+    "DataLoss",
+    "DeadlineExceeded",
+    "FailedPrecondition",
+    "Internal",
+    "InvalidArgument",
+    "NotFound",
+    "OutOfRange",
+    "PermissionDenied",
+    "ResourceExhausted",
+    "StreamClosed",
+    "Unauthenticated",
+    "Unavailable",
+    "Unimplemented",
+    "Unknown",
+]

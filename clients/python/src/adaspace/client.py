@@ -1,0 +1,636 @@
+"""The adaspace gRPC client: `Client` (channel, auth, session management) and `Session`
+(the per-session hot path over one long-lived NearestActions stream, plus adaptation,
+inspection and watching).
+
+Hot-path design: each `Session` keeps ONE bidirectional NearestActions call open and
+reuses it. Requests go into a queue that gRPC's request-iterator thread drains; the
+caller then reads the matching response synchronously from the response iterator. A
+per-session non-blocking lock admits one caller at a time; a concurrent caller gets
+`ConcurrentUseError` instead of stealing (or waiting forever on) another thread's reply.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import queue
+import threading
+import weakref
+from typing import Any, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+
+import grpc
+import numpy as np
+
+from . import errors
+from ._proto import action_space_pb2 as pb
+from ._proto import action_space_pb2_grpc as pb_grpc
+from .types import (
+    ADAPTATION_MODES,
+    ERROR_FUNCTIONS,
+    ActionSet,
+    AdaptReport,
+    NearestResult,
+    SessionInfo,
+    SessionStats,
+    SwapEvent,
+)
+
+__all__ = ["Client", "Session", "Watch"]
+
+_U32_MAX = 2**32 - 1
+_U64_MAX = 2**64 - 1
+# Action sets and preset samples can be large (P x n doubles); gRPC's 4 MiB default
+# receive limit would turn a big GetActionSet into RESOURCE_EXHAUSTED on the client.
+_MAX_MESSAGE_BYTES = 1 << 30
+
+_CLOSE = object()
+
+TlsArg = Union[None, bool, bytes, str, "os.PathLike[str]", grpc.ChannelCredentials]
+
+
+def _strip_scheme(target: str) -> Tuple[str, Optional[bool]]:
+    """`http://h:p` / `https://h:p` -> (`h:p`, tls?) so a URL printed by a server works."""
+    for scheme, tls in (("https://", True), ("http://", False), ("grpcs://", True), ("grpc://", False)):
+        if target.startswith(scheme):
+            return target[len(scheme) :].rstrip("/"), tls
+    return target, None
+
+
+def _channel_credentials(tls: TlsArg) -> Optional[grpc.ChannelCredentials]:
+    if tls is None or tls is False:
+        return None
+    if tls is True:
+        return grpc.ssl_channel_credentials()
+    if isinstance(tls, grpc.ChannelCredentials):
+        return tls
+    if isinstance(tls, bytes):
+        return grpc.ssl_channel_credentials(root_certificates=tls)
+    if isinstance(tls, (str, os.PathLike)):
+        with open(tls, "rb") as f:
+            return grpc.ssl_channel_credentials(root_certificates=f.read())
+    raise TypeError(
+        "tls must be None/False (plaintext), True (system roots), PEM bytes or a path to a "
+        f"root certificate, or grpc.ChannelCredentials; got {type(tls).__name__}"
+    )
+
+
+def _as_box(low: Any, high: Any) -> Tuple[np.ndarray, np.ndarray]:
+    lo = np.asarray(low, dtype=np.float64)
+    hi = np.asarray(high, dtype=np.float64)
+    # A scalar bound next to a vector one means "the same on every axis" (like gymnasium).
+    lo, hi = np.broadcast_arrays(lo, hi)
+    return np.atleast_1d(lo).ravel(), np.atleast_1d(hi).ravel()
+
+
+def _error_function(error_fn: Union[str, float], power: Optional[float]) -> "pb.ErrorFunction":
+    if isinstance(error_fn, (int, float)) and not isinstance(error_fn, bool):
+        return pb.ErrorFunction(kind=pb.ErrorFunction.KIND_POWER, power=float(error_fn))
+    kind = ERROR_FUNCTIONS.get(str(error_fn).lower())
+    if kind is None:
+        raise errors.InvalidArgument(
+            f"error_fn must be one of {sorted(ERROR_FUNCTIONS)} or a power exponent; got {error_fn!r}"
+        )
+    if kind == pb.ErrorFunction.KIND_POWER:
+        if power is None:
+            raise errors.InvalidArgument('error_fn="power" needs power=<exponent>')
+        return pb.ErrorFunction(kind=kind, power=float(power))
+    return pb.ErrorFunction(kind=kind)
+
+
+def _policy(adaptation: str, adapt_every: int, warmup: int, max_iterations: Optional[int]) -> "pb.AdaptationPolicy":
+    mode = ADAPTATION_MODES.get(str(adaptation).lower())
+    if mode is None:
+        raise errors.InvalidArgument(f"adaptation must be one of {sorted(ADAPTATION_MODES)}; got {adaptation!r}")
+    for name, value, hi in (
+        ("adapt_every", adapt_every, _U64_MAX),
+        ("warmup", warmup, _U64_MAX),
+        ("max_iterations", max_iterations or 0, _U32_MAX),
+    ):
+        if not 0 <= int(value) <= hi:
+            raise errors.InvalidArgument(f"{name} must be in 0..={hi}; got {value}")
+    return pb.AdaptationPolicy(
+        mode=mode, adapt_every=int(adapt_every), warmup=int(warmup), max_iterations=int(max_iterations or 0)
+    )
+
+
+class _RoundTripStream:
+    """One long-lived bidirectional call used strictly request -> response.
+
+    gRPC's sync API drains the request iterator on its own thread; a queue feeds it, and
+    the caller blocks on the response iterator for the answer to the request it just
+    queued. Not thread-safe by itself: `Session` serialises callers.
+    """
+
+    def __init__(self, method: Any, metadata: Sequence[Tuple[str, str]], wait_for_ready: bool):
+        self._queue: "queue.SimpleQueue[Any]" = queue.SimpleQueue()
+        self._call = method(self._requests(), metadata=metadata, wait_for_ready=wait_for_ready)
+        self.closed = False
+
+    def _requests(self) -> Iterator[Any]:
+        q = self._queue
+        while True:
+            item = q.get()
+            if item is _CLOSE:
+                return
+            yield item
+
+    def round_trip(self, request: Any) -> Any:
+        """Send one request, return its response. Raises grpc.RpcError if the call broke,
+        StopIteration if the server ended the stream."""
+        self._queue.put(request)
+        return next(self._call)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        # Ending the request iterator half-closes politely; cancel() makes sure the call
+        # and its threads go away even if the server never finishes its side.
+        self._queue.put(_CLOSE)
+        self._call.cancel()
+
+
+class Watch:
+    """An iterator of `SwapEvent`s for one session, over a WatchActionSet call.
+
+    A background thread reads the server stream into a queue, so `next(timeout=...)` can
+    wait with a time limit. Iteration ends when the session is deleted or the watch is
+    closed; a broken call raises the typed error. Use as a context manager or call
+    `close()` to hang up.
+    """
+
+    def __init__(self, call: Any, start_timeout: Optional[float]):
+        self._call = call
+        self._queue: "queue.SimpleQueue[Any]" = queue.SimpleQueue()
+        self._started = threading.Event()
+        self._closed = False
+        self._finished = False
+        self._thread = threading.Thread(target=self._pump, name="adaspace-watch", daemon=True)
+        self._thread.start()
+        # Headers arrive once the server has subscribed the watcher, so after this wait a
+        # swap that happens is not missed (unless the server sends headers lazily).
+        self._started.wait(start_timeout)
+        if call.done() and call.code() not in (None, grpc.StatusCode.OK):
+            raise errors.from_code(call.code(), call.details() or "")
+
+    def _pump(self) -> None:
+        try:
+            self._call.initial_metadata()
+            self._started.set()
+            for msg in self._call:
+                self._queue.put(SwapEvent.from_proto(msg))
+            self._queue.put(_CLOSE)
+        except grpc.RpcError as exc:
+            self._queue.put(_CLOSE if self._closed else errors.from_rpc_error(exc))
+        except BaseException as exc:  # a decode bug must reach the reader, not die here
+            self._queue.put(exc)
+        finally:
+            self._started.set()
+
+    def __iter__(self) -> "Watch":
+        return self
+
+    def __next__(self) -> SwapEvent:
+        return self.next()
+
+    def next(self, timeout: Optional[float] = None) -> SwapEvent:
+        """The next swap event; `DeadlineExceeded` if none arrives within `timeout` s."""
+        if self._finished:
+            raise StopIteration
+        try:
+            item = self._queue.get(timeout=timeout)
+        except queue.Empty:
+            raise errors.DeadlineExceeded(f"no action-set swap within {timeout} s") from None
+        if item is _CLOSE:
+            self._finished = True
+            raise StopIteration
+        if isinstance(item, BaseException):
+            self._finished = True
+            raise item
+        return item
+
+    def close(self) -> None:
+        self._closed = True
+        self._call.cancel()
+
+    def __enter__(self) -> "Watch":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class Session:
+    """A handle on one server-side session. Get one from `Client.create_session` or
+    `Client.session(id)`; several handles on the same id may coexist (e.g. one per thread)."""
+
+    def __init__(self, client: "Client", info: SessionInfo):
+        self._client = client
+        self.info = info
+        self.id = info.id
+        self._lock = threading.Lock()
+        self._stream: Optional[_RoundTripStream] = None
+        self._request_ids = itertools.count(1)
+        self._closed = False
+
+    # -- metadata -------------------------------------------------------------------
+
+    @property
+    def dims(self) -> int:
+        return self.info.dims
+
+    @property
+    def low(self) -> np.ndarray:
+        return self.info.low
+
+    @property
+    def high(self) -> np.ndarray:
+        return self.info.high
+
+    def refresh(self) -> SessionInfo:
+        """Re-read the session (version, point count, policy) from the server."""
+        self.info = self._client._get_info(self.id)
+        return self.info
+
+    def __repr__(self) -> str:
+        name = f" name={self.info.name!r}" if self.info.name else ""
+        return f"<adaspace.Session {self.id}{name} dims={self.dims}>"
+
+    # -- hot path -------------------------------------------------------------------
+
+    def nearest(self, proto_actions: Any, k: int = 1, record: bool = True) -> NearestResult:
+        """The `k` nearest discrete actions to each proto-action.
+
+        `proto_actions`: array-like of shape (n,) (one proto-action) or (B, n), in box
+        coordinates (values outside the box are clamped by the server). Returns a
+        `NearestResult` with `actions` (B, K, n) float32, `keys` (B, K) uint64,
+        `distances` (B, K) float32, `version` and `k_truncated`; B is 1 for an (n,) input.
+        `record=False` queries without feeding the adaptation buffer.
+
+        One caller at a time per Session: a concurrent call raises `ConcurrentUseError`.
+        A rejected request raises its typed error and leaves the stream usable.
+        """
+        x = np.asarray(proto_actions, dtype=np.float32)
+        if x.ndim == 1:
+            x = x.reshape(1, -1)
+        if x.ndim != 2:
+            raise errors.InvalidArgument(f"proto_actions must have shape (n,) or (B, n); got {x.shape}")
+        # The wire format is flat (B x n): a wrong row length that happens to divide the
+        # total would be silently re-split by the server, so the client checks it.
+        if x.shape[1] != self.dims:
+            raise errors.InvalidArgument(
+                f"proto-actions have {x.shape[1]} coordinates but session {self.id} has {self.dims} dims"
+            )
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise errors.InvalidArgument(f"k must be an integer; got {k!r}")
+        if not 0 <= int(k) <= _U32_MAX:
+            raise errors.InvalidArgument(f"k must be in 1..={_U32_MAX}; got {k}")
+        request_id = next(self._request_ids)
+        request = pb.NearestActionsRequest(
+            session_id=self.id,
+            proto_actions=x.ravel().tolist(),
+            k=int(k),
+            record=bool(record),
+            request_id=request_id,
+        )
+        response = self._round_trip(request)
+        return self._decode(response, x.shape[0], x.shape[1])
+
+    def _round_trip(self, request: "pb.NearestActionsRequest") -> "pb.NearestActionsResponse":
+        if not self._lock.acquire(blocking=False):
+            raise errors.ConcurrentUseError(
+                f"session {self.id}: nearest() called while another call on this Session is in "
+                "flight; use one Session per thread (client.session(id))"
+            )
+        try:
+            if self._closed:
+                raise errors.StreamClosed(f"session {self.id} handle is closed")
+            if self._stream is None:
+                self._stream = _RoundTripStream(
+                    self._client._stub.NearestActions, self._client._metadata, self._client._wait_for_ready
+                )
+            stream = self._stream
+            try:
+                response = stream.round_trip(request)
+            except grpc.RpcError as exc:
+                # The call is dead; drop it so the next nearest() opens a fresh one.
+                self._drop_stream()
+                raise errors.from_rpc_error(exc) from None
+            except StopIteration:
+                self._drop_stream()
+                raise errors.Unavailable("server ended the NearestActions stream") from None
+            if response.request_id != request.request_id:
+                # Out of step: every later answer would belong to another request.
+                self._drop_stream()
+                raise errors.Internal(
+                    f"NearestActions answered request {response.request_id}, expected {request.request_id}"
+                )
+            return response
+        finally:
+            self._lock.release()
+
+    def _drop_stream(self) -> None:
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+
+    @staticmethod
+    def _decode(resp: "pb.NearestActionsResponse", batch: int, dims: int) -> NearestResult:
+        if resp.HasField("error"):
+            raise errors.from_code(resp.error.code, resp.error.message)
+        k = int(resp.k)
+        try:
+            actions = np.array(resp.actions, dtype=np.float32).reshape(batch, k, dims)
+            keys = np.array(resp.keys, dtype=np.uint64).reshape(batch, k)
+            distances = np.array(resp.distances, dtype=np.float32).reshape(batch, k)
+        except ValueError:
+            raise errors.Internal(
+                f"malformed NearestActions response: k={k}, {len(resp.actions)} action coords, "
+                f"{len(resp.keys)} keys, {len(resp.distances)} distances for a batch of {batch}"
+            ) from None
+        return NearestResult(
+            actions=actions,
+            keys=keys,
+            distances=distances,
+            version=int(resp.version),
+            k=k,
+            k_truncated=bool(resp.k_truncated),
+            request_id=int(resp.request_id),
+        )
+
+    # -- adaptation and inspection --------------------------------------------------
+
+    def adapt(self, max_iterations: Optional[int] = None, timeout: Optional[float] = None) -> AdaptReport:
+        """Adapt now on the buffered samples and return the report (blocks until done)."""
+        n = int(max_iterations or 0)
+        if not 0 <= n <= _U32_MAX:
+            raise errors.InvalidArgument(f"max_iterations must be in 0..={_U32_MAX}; got {max_iterations}")
+        msg = self._client._unary("Adapt", pb.AdaptRequest(session_id=self.id, max_iterations=n), timeout)
+        return AdaptReport.from_proto(msg)
+
+    def action_set(self, timeout: Optional[float] = None) -> ActionSet:
+        """All current discrete actions (points (P, n), keys, levels, version)."""
+        return ActionSet.from_proto(
+            self._client._unary("GetActionSet", pb.GetActionSetRequest(session_id=self.id), timeout)
+        )
+
+    def stats(self, timeout: Optional[float] = None) -> SessionStats:
+        return SessionStats.from_proto(
+            self._client._unary("GetStats", pb.GetStatsRequest(session_id=self.id), timeout)
+        )
+
+    def watch(self, include_points: bool = False, start_timeout: Optional[float] = 10.0) -> Watch:
+        """Iterate over swap events of this session's action set (see `Watch`).
+
+        Waits up to `start_timeout` s for the server to accept the watch, so that a swap
+        triggered after this returns is seen.
+        """
+        try:
+            call = self._client._stub.WatchActionSet(
+                pb.WatchActionSetRequest(session_id=self.id, include_points=include_points),
+                metadata=self._client._metadata,
+                wait_for_ready=self._client._wait_for_ready,
+            )
+        except grpc.RpcError as exc:
+            raise errors.from_rpc_error(exc) from None
+        return Watch(call, start_timeout)
+
+    def update_policy(
+        self,
+        adaptation: Optional[str] = None,
+        adapt_every: Optional[int] = None,
+        warmup: Optional[int] = None,
+        max_iterations: Optional[int] = None,
+        timeout: Optional[float] = None,
+    ) -> SessionInfo:
+        """Change the adaptation policy. The server replaces the policy whole; arguments
+        left as None keep the session's current values (read from the server first)."""
+        current = self.refresh()
+        policy = _policy(
+            current.adaptation if adaptation is None else adaptation,
+            current.adapt_every if adapt_every is None else adapt_every,
+            current.warmup if warmup is None else warmup,
+            current.max_iterations if max_iterations is None else max_iterations,
+        )
+        msg = self._client._unary("UpdateSession", pb.UpdateSessionRequest(session_id=self.id, policy=policy), timeout)
+        self.info = SessionInfo.from_proto(msg)
+        return self.info
+
+    def delete(self) -> None:
+        """Delete the session on the server and close this handle."""
+        self.close()
+        self._client._unary("DeleteSession", pb.DeleteSessionRequest(session_id=self.id), None)
+
+    def close(self) -> None:
+        """Close this handle's stream (the session itself stays on the server)."""
+        self._closed = True
+        if self._lock.acquire(blocking=False):
+            try:
+                self._drop_stream()
+            finally:
+                self._lock.release()
+        elif self._stream is not None:
+            # A call is in flight on another thread: cancelling wakes it with Cancelled
+            # (it then drops the stream itself) instead of making close() wait for it.
+            self._stream.close()
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class Client:
+    """A connection to an adaspace server.
+
+    `target`: "host:port" (an `http://` / `https://` prefix is accepted). `token`: sent as
+    `authorization: Bearer <token>` on every call. `tls`: None/False for plaintext, True
+    for TLS with the system roots, PEM bytes or a path for a custom root certificate, or a
+    ready `grpc.ChannelCredentials` (e.g. for mutual TLS). `tls_server_name` overrides the
+    name checked against the server certificate. `timeout` is the default deadline (s)
+    for unary calls (None: no deadline); `wait_for_ready` makes calls wait for the server
+    instead of failing fast with `Unavailable` while it is down.
+    """
+
+    def __init__(
+        self,
+        target: str,
+        token: Optional[str] = None,
+        tls: TlsArg = None,
+        *,
+        tls_server_name: Optional[str] = None,
+        timeout: Optional[float] = None,
+        wait_for_ready: bool = False,
+        options: Optional[Iterable[Tuple[str, Any]]] = None,
+    ):
+        target, scheme_tls = _strip_scheme(target)
+        if tls is None and scheme_tls:
+            tls = True
+        self.target = target
+        self._timeout = timeout
+        self._wait_for_ready = wait_for_ready
+        self._metadata: Tuple[Tuple[str, str], ...] = (("authorization", f"Bearer {token}"),) if token else ()
+        opts = [
+            ("grpc.max_receive_message_length", _MAX_MESSAGE_BYTES),
+            ("grpc.max_send_message_length", _MAX_MESSAGE_BYTES),
+        ]
+        if tls_server_name:
+            opts.append(("grpc.ssl_target_name_override", tls_server_name))
+        opts.extend(options or ())
+        creds = _channel_credentials(tls)
+        self._channel = grpc.secure_channel(target, creds, opts) if creds else grpc.insecure_channel(target, opts)
+        self._stub = pb_grpc.ActionSpaceStub(self._channel)
+        self._sessions: "weakref.WeakSet[Session]" = weakref.WeakSet()
+        self._closed = False
+
+    def __repr__(self) -> str:
+        return f"<adaspace.Client {self.target}>"
+
+    # -- plumbing -------------------------------------------------------------------
+
+    def _unary(self, method: str, request: Any, timeout: Optional[float]) -> Any:
+        if self._closed:
+            raise errors.StreamClosed("client is closed")
+        try:
+            return getattr(self._stub, method)(
+                request,
+                timeout=self._timeout if timeout is None else timeout,
+                metadata=self._metadata,
+                wait_for_ready=self._wait_for_ready,
+            )
+        except grpc.RpcError as exc:
+            raise errors.from_rpc_error(exc) from None
+
+    def _get_info(self, session_id: str) -> SessionInfo:
+        return SessionInfo.from_proto(self._unary("GetSession", pb.GetSessionRequest(session_id=session_id), None))
+
+    def _handle(self, info: SessionInfo) -> Session:
+        session = Session(self, info)
+        self._sessions.add(session)
+        return session
+
+    def wait_ready(self, timeout: float = 10.0) -> None:
+        """Block until the channel is connected; `Unavailable` after `timeout` s."""
+        try:
+            grpc.channel_ready_future(self._channel).result(timeout=timeout)
+        except grpc.FutureTimeoutError:
+            raise errors.Unavailable(f"could not connect to {self.target} within {timeout} s") from None
+
+    # -- sessions -------------------------------------------------------------------
+
+    def create_session(
+        self,
+        low: Any,
+        high: Any,
+        size: int,
+        error_fn: Union[str, float] = "square",
+        adaptation: str = "auto",
+        adapt_every: int = 10000,
+        warmup: int = 0,
+        preset_samples: Any = None,
+        name: Optional[str] = None,
+        max_iterations: Optional[int] = None,
+        *,
+        power: Optional[float] = None,
+        max_depth: Optional[int] = None,
+        timeout: Optional[float] = None,
+    ) -> Session:
+        """Create a session over the box `low..high` holding `size` discrete actions.
+
+        `error_fn`: "direct", "square" (default), "sqrt", or "power" with `power=p` (a
+        bare number is taken as a power exponent). `adaptation`: "auto" (every
+        `adapt_every` recorded samples, after `warmup`), "manual" (only on `adapt()`) or
+        "off". `preset_samples`: (S, n) proto-actions to adapt to before the first query.
+        `max_iterations`/`max_depth`: None for the server's defaults.
+        """
+        lo, hi = _as_box(low, high)
+        if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
+            raise errors.InvalidArgument(f"size must be a non-negative integer; got {size!r}")
+        request = pb.CreateSessionRequest(
+            low=lo.tolist(),
+            high=hi.tolist(),
+            size=int(size),
+            error_function=_error_function(error_fn, power),
+            policy=_policy(adaptation, adapt_every, warmup, max_iterations),
+            name=name or "",
+            max_depth=int(max_depth or 0),
+        )
+        if preset_samples is not None:
+            samples = np.asarray(preset_samples, dtype=np.float32)
+            if samples.ndim == 2 and samples.shape[1] != lo.size:
+                raise errors.InvalidArgument(
+                    f"preset_samples have {samples.shape[1]} coordinates but the box has {lo.size} dims"
+                )
+            request.preset_samples.extend(samples.ravel().tolist())
+        return self._handle(SessionInfo.from_proto(self._unary("CreateSession", request, timeout)))
+
+    def session(self, session_id: str) -> Session:
+        """A handle on an existing session (`NotFound` if there is none)."""
+        return self._handle(self._get_info(session_id))
+
+    def list_sessions(self) -> List[SessionInfo]:
+        """All live sessions (open one with `client.session(info.id)`)."""
+        msg = self._unary("ListSessions", pb.ListSessionsRequest(), None)
+        return [SessionInfo.from_proto(s) for s in msg.sessions]
+
+    def delete(self, session: Union[str, Session, SessionInfo]) -> None:
+        """Delete a session by id (or a `Session`/`SessionInfo`)."""
+        session_id = session if isinstance(session, str) else session.id
+        for handle in list(self._sessions):
+            if handle.id == session_id:
+                handle.close()
+        self._unary("DeleteSession", pb.DeleteSessionRequest(session_id=session_id), None)
+
+    # -- transport floor ------------------------------------------------------------
+
+    def pinger(self) -> "Pinger":
+        """A Ping stream, the transport floor that `nearest` latency compares against."""
+        return Pinger(self)
+
+    # -- lifetime -------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Close every session stream this client opened, then the channel."""
+        if self._closed:
+            return
+        for handle in list(self._sessions):
+            handle.close()
+        self._closed = True
+        self._channel.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class Pinger:
+    """Echo round trips over one long-lived Ping stream, with the same plumbing as
+    `Session.nearest` (so the difference between the two is the server's work)."""
+
+    def __init__(self, client: Client):
+        self._stream = _RoundTripStream(client._stub.Ping, client._metadata, client._wait_for_ready)
+        self._ids = itertools.count(1)
+
+    def ping(self, payload: bytes = b"") -> bytes:
+        request_id = next(self._ids)
+        try:
+            response = self._stream.round_trip(pb.PingRequest(request_id=request_id, payload=payload))
+        except grpc.RpcError as exc:
+            raise errors.from_rpc_error(exc) from None
+        except StopIteration:
+            raise errors.Unavailable("server ended the Ping stream") from None
+        if response.request_id != request_id:
+            raise errors.Internal(f"Ping answered {response.request_id}, expected {request_id}")
+        return response.payload
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def __enter__(self) -> "Pinger":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

@@ -1,0 +1,186 @@
+"""Start and stop a local `adaspace serve` process from Python (tests, benchmarks,
+examples, notebooks).
+
+The server is started on port 0 and prints `adaspace listening on ADDR` as its first
+stdout line; `LocalServer` reads the address from there, keeps draining the server's
+output (so a full pipe never blocks it) and stops it with SIGTERM, which lets the server
+persist its sessions before exiting.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+from typing import Deque, List, Optional, Sequence, Union
+
+__all__ = ["LocalServer", "find_binary", "ServerStartError"]
+
+_BANNER = "adaspace listening on "
+
+
+class ServerStartError(RuntimeError):
+    """`adaspace serve` exited, or printed something unexpected, before listening."""
+
+
+def _candidate_roots() -> List[Path]:
+    roots = []
+    for start in (Path.cwd(), Path(__file__).resolve().parent):
+        for p in (start, *start.parents):
+            if (p / "Cargo.toml").is_file() and p not in roots:
+                roots.append(p)
+    return roots
+
+
+def find_binary() -> Optional[str]:
+    """The `adaspace` binary: $ADASPACE_BIN, else `target/release/adaspace` or
+    `target/debug/adaspace` of the enclosing Cargo workspace, else `adaspace` on PATH."""
+    env = os.environ.get("ADASPACE_BIN")
+    if env:
+        return env
+    for root in _candidate_roots():
+        for profile in ("release", "debug"):
+            exe = root / "target" / profile / "adaspace"
+            if exe.is_file() and os.access(exe, os.X_OK):
+                return str(exe)
+    return shutil.which("adaspace")
+
+
+class LocalServer:
+    """A child `adaspace serve --listen LISTEN --data-dir DIR` process.
+
+    `data_dir=None` uses a fresh temp dir (removed on `cleanup()`); pass the same dir to a
+    second `LocalServer` to restart on the same data. Use as a context manager, or call
+    `start()` and `stop()`.
+    """
+
+    def __init__(
+        self,
+        binary: Optional[str] = None,
+        data_dir: Union[str, os.PathLike, None] = None,
+        listen: str = "127.0.0.1:0",
+        args: Sequence[str] = (),
+        env: Optional[dict] = None,
+        startup_timeout: float = 60.0,
+    ):
+        self.binary = binary or find_binary()
+        if not self.binary:
+            raise ServerStartError(
+                "no adaspace binary: set ADASPACE_BIN or build target/release/adaspace (cargo build --release)"
+            )
+        self._own_dir: Optional[tempfile.TemporaryDirectory] = None
+        if data_dir is None:
+            self._own_dir = tempfile.TemporaryDirectory(prefix="adaspace-data-")
+            data_dir = self._own_dir.name
+        self.data_dir = str(data_dir)
+        self.listen = listen
+        self.args = list(args)
+        self.env = env
+        self.startup_timeout = startup_timeout
+        self.address: Optional[str] = None
+        self.proc: Optional[subprocess.Popen] = None
+        # The tail of stdout+stderr, for failure messages.
+        self._log: Deque[str] = collections.deque(maxlen=200)
+        self._threads: List[threading.Thread] = []
+
+    @property
+    def target(self) -> str:
+        if self.address is None:
+            raise RuntimeError("server not started")
+        return self.address
+
+    def log_tail(self, lines: int = 40) -> str:
+        return "\n".join(list(self._log)[-lines:])
+
+    def _drain(self, stream, first_line: "Optional[queue.Queue[Optional[str]]]") -> None:
+        for line in stream:
+            line = line.rstrip("\n")
+            if first_line is not None:
+                first_line.put(line)
+                first_line = None
+            self._log.append(line)
+        if first_line is not None:
+            first_line.put(None)
+
+    def start(self) -> "LocalServer":
+        cmd = [self.binary, "serve", "--listen", self.listen, "--data-dir", self.data_dir, *self.args]
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+            env=self.env,
+        )
+        first: "queue.Queue[Optional[str]]" = queue.Queue()
+        for stream, q in ((self.proc.stdout, first), (self.proc.stderr, None)):
+            t = threading.Thread(target=self._drain, args=(stream, q), daemon=True, name="adaspace-serve-log")
+            t.start()
+            self._threads.append(t)
+        try:
+            line = first.get(timeout=self.startup_timeout)
+        except queue.Empty:
+            self.kill()
+            raise ServerStartError(
+                f"{' '.join(cmd)}: no banner within {self.startup_timeout} s\n{self.log_tail()}"
+            ) from None
+        if line is None or not line.startswith(_BANNER):
+            code = self.proc.poll()
+            self.kill()
+            raise ServerStartError(
+                f"{' '.join(cmd)}: expected '{_BANNER}ADDR' as the first stdout line, got {line!r} "
+                f"(exit code {code})\n{self.log_tail()}"
+            )
+        addr = line[len(_BANNER) :].strip()
+        for scheme in ("http://", "https://"):
+            if addr.startswith(scheme):
+                addr = addr[len(scheme) :]
+        self.address = addr.rstrip("/")
+        return self
+
+    def stop(self, timeout: float = 30.0) -> Optional[int]:
+        """SIGTERM (graceful: the server persists and exits), SIGKILL after `timeout` s.
+        Returns the exit code."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._join()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """SIGKILL: no chance to persist (for crash tests)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._join()
+
+    def _join(self) -> None:
+        for t in self._threads:
+            t.join(timeout=5)
+        self._threads = []
+
+    def cleanup(self) -> None:
+        """Stop the server and remove its temp data dir (if this object made it)."""
+        self.stop()
+        if self._own_dir is not None:
+            self._own_dir.cleanup()
+            self._own_dir = None
+
+    def __enter__(self) -> "LocalServer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.cleanup()
