@@ -186,8 +186,10 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
     };
     match kind {
         EnvKind::CartPole => {
-            let mut c = CartPoleConfig::default();
-            c.reward = opts.reward;
+            let mut c = CartPoleConfig {
+                reward: opts.reward,
+                ..CartPoleConfig::default()
+            };
             if opts.unbounded_track {
                 c.x_threshold = None;
             }
@@ -198,8 +200,10 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
             Box::new(CartPole::new(c))
         }
         EnvKind::CartPole2d => {
-            let mut c = CartPole2dConfig::default();
-            c.reward = opts.reward;
+            let mut c = CartPole2dConfig {
+                reward: opts.reward,
+                ..CartPole2dConfig::default()
+            };
             if opts.unbounded_track {
                 c.track_limit = None;
             }
@@ -210,8 +214,10 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
             Box::new(CartPole2d::new(c))
         }
         EnvKind::Pendulum => {
-            let mut c = PendulumConfig::default();
-            c.reward = opts.reward;
+            let mut c = PendulumConfig {
+                reward: opts.reward,
+                ..PendulumConfig::default()
+            };
             if let Some(a) = opts.angle_limit {
                 c.theta_threshold = a;
             }
