@@ -8,6 +8,7 @@ recovery, metadata, TLS) in ways the real server cannot be made to behave on dem
 from __future__ import annotations
 
 import threading
+import time
 import uuid
 from concurrent import futures
 from typing import Dict, List, Optional
@@ -121,6 +122,42 @@ class FakeActionSpace(pb_grpc.ActionSpaceServicer):
             distances=np.take_along_axis(d, idx, 1).ravel().tolist(),
         )
 
+    def GetActionSet(self, request, context):
+        self._check_auth(context)
+        s = self.sessions.get(request.session_id)
+        if s is None:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"no session {request.session_id}")
+        pts = self.points[request.session_id]
+        return pb.ActionSet(
+            session_id=s.id, version=s.version, dims=s.dims, points=pts.ravel().tolist(),
+            keys=list(range(len(pts))), levels=[0] * len(pts),
+        )
+
+    def GetStats(self, request, context):
+        self._check_auth(context)
+        s = self.sessions.get(request.session_id)
+        if s is None:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"no session {request.session_id}")
+        return pb.SessionStats(session_id=s.id, version=s.version, points=s.points)
+
+    def Adapt(self, request, context):
+        self._check_auth(context)
+        s = self.sessions.get(request.session_id)
+        if s is None:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"no session {request.session_id}")
+        return pb.AdaptReport(
+            session_id=s.id, stop_reason="no_samples", version_before=s.version, version_after=s.version
+        )
+
+    def WatchActionSet(self, request, context):
+        """Never swaps: holds the stream open until the client hangs up."""
+        self._check_auth(context)
+        if request.session_id not in self.sessions:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"no session {request.session_id}")
+        context.send_initial_metadata(())
+        while context.is_active() and request.session_id in self.sessions:
+            time.sleep(0.05)
+
     def Ping(self, request_iterator, context):
         for req in request_iterator:
             yield pb.PingResponse(request_id=req.request_id, payload=req.payload)
@@ -144,3 +181,11 @@ class FakeServer:
 
     def __exit__(self, *exc) -> None:
         self.server.stop(grace=None)
+
+
+if __name__ == "__main__":
+    # `python tests/fake_server.py` serves until interrupted, for trying the example and
+    # the benchmark without the real binary (numbers from it measure Python, not adaspace).
+    with FakeServer() as fake:
+        print(f"adaspace listening on {fake.target}", flush=True)
+        fake.server.wait_for_termination()

@@ -217,3 +217,27 @@ def test_error_code_mapping_is_total():
     assert isinstance(adaspace.errors.from_code(16, ""), adaspace.Unauthenticated)
     assert isinstance(adaspace.errors.from_code(4, ""), adaspace.DeadlineExceeded)
     assert isinstance(adaspace.errors.from_code(999, "x"), adaspace.Unknown)
+
+
+def test_watch_plumbing(fake, client):
+    s = client.create_session([-1], [1], 4)
+    w = s.watch()
+    with pytest.raises(adaspace.DeadlineExceeded):
+        w.next(timeout=0.2)
+    w.close()
+    with pytest.raises(StopIteration):
+        w.next(timeout=5)
+    ghost = adaspace.Session(client, s.info)
+    client.delete(s.id)
+    with pytest.raises(adaspace.NotFound):
+        ghost.watch().next(timeout=5)
+
+
+def test_unary_results_are_decoded(client):
+    s = client.create_session([-1, 0], [1, 2], 9)
+    aset = s.action_set()
+    assert aset.points.shape == (9, 2) and aset.keys.dtype == np.uint64 and len(aset) == 9
+    rep = s.adapt()
+    assert rep.stop_reason == "no_samples" and not rep.swapped
+    assert s.stats().points == 9
+    assert [i.id for i in client.list_sessions()] == [s.id]

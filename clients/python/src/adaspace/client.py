@@ -21,7 +21,7 @@ from typing import Any, Iterable, Iterator, List, Optional, Sequence, Tuple, Uni
 import grpc
 import numpy as np
 
-from . import errors
+from . import _wire, errors
 from ._proto import action_space_pb2 as pb
 from ._proto import action_space_pb2_grpc as pb_grpc
 from .types import (
@@ -231,6 +231,7 @@ class Session:
         self._lock = threading.Lock()
         self._stream: Optional[_RoundTripStream] = None
         self._request_ids = itertools.count(1)
+        self._session_field = _wire.NearestRequest.session_field_for(info.id)
         self._closed = False
 
     # -- metadata -------------------------------------------------------------------
@@ -285,18 +286,15 @@ class Session:
             raise errors.InvalidArgument(f"k must be an integer; got {k!r}")
         if not 0 <= int(k) <= _U32_MAX:
             raise errors.InvalidArgument(f"k must be in 1..={_U32_MAX}; got {k}")
-        request_id = next(self._request_ids)
-        request = pb.NearestActionsRequest(
-            session_id=self.id,
-            proto_actions=x.ravel().tolist(),
-            k=int(k),
-            record=bool(record),
-            request_id=request_id,
+        request = _wire.NearestRequest(
+            self._session_field, np.ascontiguousarray(x), int(k), bool(record), next(self._request_ids)
         )
         response = self._round_trip(request)
         return self._decode(response, x.shape[0], x.shape[1])
 
-    def _round_trip(self, request: "pb.NearestActionsRequest") -> "pb.NearestActionsResponse":
+    def _round_trip(self, request: Any) -> _wire.RawNearest:
+        """One request/response on this handle's stream (opened on first use). `request`
+        is a `_wire.NearestRequest` or, for tests, any NearestActionsRequest message."""
         if not self._lock.acquire(blocking=False):
             raise errors.ConcurrentUseError(
                 f"session {self.id}: nearest() called while another call on this Session is in "
@@ -307,7 +305,7 @@ class Session:
                 raise errors.StreamClosed(f"session {self.id} handle is closed")
             if self._stream is None:
                 self._stream = _RoundTripStream(
-                    self._client._stub.NearestActions, self._client._metadata, self._client._wait_for_ready
+                    self._client._nearest_method, self._client._metadata, self._client._wait_for_ready
                 )
             stream = self._stream
             try:
@@ -335,18 +333,18 @@ class Session:
             self._stream = None
 
     @staticmethod
-    def _decode(resp: "pb.NearestActionsResponse", batch: int, dims: int) -> NearestResult:
-        if resp.HasField("error"):
-            raise errors.from_code(resp.error.code, resp.error.message)
+    def _decode(resp: _wire.RawNearest, batch: int, dims: int) -> NearestResult:
+        if resp.error is not None:
+            raise errors.from_code(resp.error[0], resp.error[1])
         k = int(resp.k)
         try:
-            actions = np.array(resp.actions, dtype=np.float32).reshape(batch, k, dims)
-            keys = np.array(resp.keys, dtype=np.uint64).reshape(batch, k)
-            distances = np.array(resp.distances, dtype=np.float32).reshape(batch, k)
+            actions = resp.actions.reshape(batch, k, dims)
+            keys = resp.keys.reshape(batch, k)
+            distances = resp.distances.reshape(batch, k)
         except ValueError:
             raise errors.Internal(
-                f"malformed NearestActions response: k={k}, {len(resp.actions)} action coords, "
-                f"{len(resp.keys)} keys, {len(resp.distances)} distances for a batch of {batch}"
+                f"malformed NearestActions response: k={k}, {resp.actions.size} action coords, "
+                f"{resp.keys.size} keys, {resp.distances.size} distances for a batch of {batch}"
             ) from None
         return NearestResult(
             actions=actions,
@@ -481,6 +479,12 @@ class Client:
         creds = _channel_credentials(tls)
         self._channel = grpc.secure_channel(target, creds, opts) if creds else grpc.insecure_channel(target, opts)
         self._stub = pb_grpc.ActionSpaceStub(self._channel)
+        # The hot path bypasses the generated message classes (see _wire.py).
+        self._nearest_method = self._channel.stream_stream(
+            "/adaspace.v1.ActionSpace/NearestActions",
+            request_serializer=_wire.serialize_request,
+            response_deserializer=_wire.parse_response,
+        )
         self._sessions: "weakref.WeakSet[Session]" = weakref.WeakSet()
         self._closed = False
 

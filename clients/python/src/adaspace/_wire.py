@@ -1,0 +1,268 @@
+"""Hand-rolled protobuf wire codec for the NearestActions hot path.
+
+Why: with the generated classes, turning a response's repeated fields into numpy arrays
+goes through one Python object per element; for a batch of 256 x K=25 that is ~0.7 ms,
+several times the round trip itself. Packed floats map straight onto
+`np.frombuffer`, and packed varints decode vectorised, so this module reads responses
+from the raw bytes (and writes requests straight from a float32 buffer).
+
+Small responses still go through the generated parser, which is faster there.
+`parse_raw` is a complete decoder for `adaspace.v1.NearestActionsResponse` per the protobuf
+encoding rules (packed or unpacked repeated fields, repeated chunks concatenated, last
+scalar wins, unknown fields skipped); tests/test_wire.py checks it against the generated
+parser. Any other message goes through the generated classes.
+"""
+
+from __future__ import annotations
+
+from typing import List, NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from ._proto import action_space_pb2 as pb
+
+__all__ = [
+    "NearestRequest",
+    "RawNearest",
+    "encode_varint",
+    "serialize_request",
+    "parse_response",
+    "parse_generated",
+    "parse_raw",
+]
+
+_U64_MASK = (1 << 64) - 1
+_EMPTY_F32 = np.empty(0, dtype=np.float32)
+_EMPTY_U64 = np.empty(0, dtype=np.uint64)
+
+
+class WireError(ValueError):
+    """The bytes are not a well-formed NearestActionsResponse."""
+
+
+def encode_varint(value: int) -> bytes:
+    value &= _U64_MASK
+    out = bytearray()
+    while value >= 0x80:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+class NearestRequest(NamedTuple):
+    """A NearestActionsRequest ready to encode. `session_field` is the pre-encoded
+    field 1 (tag, length, id bytes), built once per session."""
+
+    session_field: bytes
+    proto_actions: np.ndarray  # float32, C-contiguous, B x n
+    k: int
+    record: bool
+    request_id: int
+
+    @staticmethod
+    def session_field_for(session_id: str) -> bytes:
+        raw = session_id.encode("utf-8")
+        return b"\x0a" + encode_varint(len(raw)) + raw
+
+
+def serialize_request(req) -> bytes:
+    """Request serializer for the NearestActions call: a `NearestRequest`, or any
+    generated message (used by tests to send deliberately odd requests)."""
+    if not isinstance(req, NearestRequest):
+        return req.SerializeToString()
+    parts = [req.session_field]
+    coords = req.proto_actions
+    if coords.size:
+        # Field order and packing as protobuf itself writes them, so the bytes are
+        # identical to the generated serializer's (tests/test_wire.py).
+        data = coords.astype("<f4", copy=False).tobytes()
+        parts.append(b"\x12" + encode_varint(len(data)) + data)
+    if req.k:
+        parts.append(b"\x18" + encode_varint(req.k))
+    parts.append(b"\x20\x01" if req.record else b"\x20\x00")  # `optional`: always present
+    if req.request_id:
+        parts.append(b"\x28" + encode_varint(req.request_id))
+    return b"".join(parts)
+
+
+class RawNearest(NamedTuple):
+    """A decoded NearestActionsResponse with flat numpy arrays."""
+
+    request_id: int
+    version: int
+    k: int
+    k_truncated: bool
+    actions: np.ndarray  # float32, flat B*K*n
+    keys: np.ndarray  # uint64, flat B*K
+    distances: np.ndarray  # float32, flat B*K
+    error: Optional[Tuple[int, str]]
+
+
+def _read_varint(buf: bytes, pos: int, end: int) -> Tuple[int, int]:
+    result = 0
+    shift = 0
+    while True:
+        if pos >= end:
+            raise WireError("truncated varint")
+        b = buf[pos]
+        pos += 1
+        result |= (b & 0x7F) << shift
+        if b < 0x80:
+            return result & _U64_MASK, pos
+        shift += 7
+        if shift >= 70:
+            raise WireError("varint longer than 10 bytes")
+
+
+def _packed_varints(buf: bytes, start: int, end: int) -> np.ndarray:
+    b = np.frombuffer(buf, dtype=np.uint8, count=end - start, offset=start)
+    if b.size == 0:
+        return _EMPTY_U64
+    if b[-1] & 0x80:
+        raise WireError("truncated packed varint")
+    high = b >= 0x80
+    if not high.any():
+        return b.astype(np.uint64)
+    ends = np.flatnonzero(~high)
+    starts = np.empty_like(ends)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    lengths = ends - starts + 1
+    longest = int(lengths.max())
+    if longest > 10:
+        raise WireError("varint longer than 10 bytes")
+    # One pass per byte position (at most 10) over the V varints, rather than per-byte
+    # index arithmetic over all bytes: measured ~3x faster for 9-byte keys.
+    out = (b[starts] & 0x7F).astype(np.uint64)
+    last = b.size - 1
+    for j in range(1, longest):
+        idx = np.minimum(starts + j, last)
+        part = (b[idx] & 0x7F).astype(np.uint64)
+        part[lengths <= j] = 0
+        # Bits beyond 64 are dropped (uint64 shifts wrap), as protobuf does for uint64.
+        out |= part << np.uint64(7 * j)
+    return out
+
+
+def _skip(buf: bytes, pos: int, end: int, wire_type: int) -> int:
+    if wire_type == 0:
+        return _read_varint(buf, pos, end)[1]
+    if wire_type == 1:
+        pos += 8
+    elif wire_type == 2:
+        n, pos = _read_varint(buf, pos, end)
+        pos += n
+    elif wire_type == 5:
+        pos += 4
+    else:  # groups (3/4) never appear in proto3 messages
+        raise WireError(f"unsupported wire type {wire_type}")
+    if pos > end:
+        raise WireError("truncated field")
+    return pos
+
+
+def _concat(chunks: List[np.ndarray], empty: np.ndarray) -> np.ndarray:
+    if not chunks:
+        return empty
+    if len(chunks) == 1:
+        return chunks[0]
+    return np.concatenate(chunks)
+
+
+# Below this size the generated (upb, C) parser plus per-element conversion is faster
+# than the fixed numpy overhead of parse_raw (measured crossover ~3.5 KB, i.e. about
+# 8 proto-actions x K=25); above it parse_raw wins by 3-4x at B=256, K=25.
+SMALL_RESPONSE_BYTES = 4096
+
+
+def parse_response(buf: bytes) -> RawNearest:
+    """Response deserializer for the NearestActions call."""
+    if len(buf) < SMALL_RESPONSE_BYTES:
+        return parse_generated(buf)
+    return parse_raw(buf)
+
+
+def parse_generated(buf: bytes) -> RawNearest:
+    """Decode with the generated message class (fast for small responses)."""
+    m = pb.NearestActionsResponse.FromString(buf)
+    return RawNearest(
+        request_id=m.request_id,
+        version=m.version,
+        k=m.k,
+        k_truncated=m.k_truncated,
+        actions=np.array(m.actions, dtype=np.float32),
+        keys=np.array(m.keys, dtype=np.uint64),
+        distances=np.array(m.distances, dtype=np.float32),
+        error=(m.error.code, m.error.message) if m.HasField("error") else None,
+    )
+
+
+def parse_raw(buf: bytes) -> RawNearest:
+    """Decode straight from the wire bytes into numpy (fast for large responses)."""
+    end = len(buf)
+    pos = 0
+    request_id = version = k = 0
+    k_truncated = False
+    actions: List[np.ndarray] = []
+    keys: List[np.ndarray] = []
+    distances: List[np.ndarray] = []
+    error: Optional[Tuple[int, str]] = None
+    while pos < end:
+        tag, pos = _read_varint(buf, pos, end)
+        field, wire_type = tag >> 3, tag & 7
+        if wire_type == 0 and field in (1, 2, 3, 4):
+            value, pos = _read_varint(buf, pos, end)
+            if field == 1:
+                request_id = value
+            elif field == 2:
+                version = value
+            elif field == 3:
+                k = value & 0xFFFFFFFF
+            else:
+                k_truncated = value != 0
+        elif field in (5, 7) and wire_type == 2:
+            n, pos = _read_varint(buf, pos, end)
+            if pos + n > end or n % 4:
+                raise WireError(f"bad packed float field {field}")
+            arr = np.frombuffer(buf, dtype="<f4", count=n // 4, offset=pos).astype(np.float32)
+            (actions if field == 5 else distances).append(arr)
+            pos += n
+        elif field in (5, 7) and wire_type == 5:
+            if pos + 4 > end:
+                raise WireError("truncated float")
+            arr = np.frombuffer(buf, dtype="<f4", count=1, offset=pos).astype(np.float32)
+            (actions if field == 5 else distances).append(arr)
+            pos += 4
+        elif field == 6 and wire_type == 2:
+            n, pos = _read_varint(buf, pos, end)
+            if pos + n > end:
+                raise WireError("bad packed keys")
+            keys.append(_packed_varints(buf, pos, pos + n))
+            pos += n
+        elif field == 6 and wire_type == 0:
+            value, pos = _read_varint(buf, pos, end)
+            keys.append(np.array([value], dtype=np.uint64))
+        elif field == 8 and wire_type == 2:
+            n, pos = _read_varint(buf, pos, end)
+            if pos + n > end:
+                raise WireError("truncated error field")
+            status = pb.RpcStatus()
+            if error is not None:
+                # A repeated singular message field merges into the earlier one.
+                status.code, status.message = error
+            status.MergeFromString(buf[pos : pos + n])
+            error = (status.code, status.message)
+            pos += n
+        else:
+            pos = _skip(buf, pos, end, wire_type)
+    return RawNearest(
+        request_id=request_id,
+        version=version,
+        k=k,
+        k_truncated=k_truncated,
+        actions=_concat(actions, _EMPTY_F32),
+        keys=_concat(keys, _EMPTY_U64),
+        distances=_concat(distances, _EMPTY_F32),
+        error=error,
+    )
