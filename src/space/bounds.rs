@@ -81,7 +81,7 @@ impl Bounds {
         out: &mut Vec<f64>,
     ) -> Result<(), SpaceError> {
         let n = self.dims();
-        if batch.len() % n != 0 {
+        if !batch.len().is_multiple_of(n) {
             return Err(SpaceError::Ragged { field, got: batch.len(), dims: n });
         }
         if let Some(index) = batch.iter().position(|v| !(*v).into().is_finite()) {

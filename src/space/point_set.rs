@@ -157,14 +157,19 @@ impl PointSet {
     /// # Panics
     /// If `unit` is empty or ragged.
     pub fn from_unit_points(dims: usize, unit: &[f64], bounds: &Bounds, version: u64) -> Self {
-        assert!(!unit.is_empty() && unit.len() % dims == 0, "points must be dims-packed rows");
+        assert!(!unit.is_empty() && unit.len().is_multiple_of(dims), "points must be dims-packed rows");
         let rows = unit.chunks_exact(dims).map(|c| (c.to_vec(), 0, 0)).collect();
         let mut set = Self::from_rows(dims, rows, bounds, version);
         set.keys = (0..set.len() as u64).collect();
         set
     }
 
-    fn from_rows(n: usize, mut rows: Vec<(Vec<f64>, u64, u8)>, bounds: &Bounds, version: u64) -> Self {
+    fn from_rows(
+        n: usize,
+        mut rows: Vec<(Vec<f64>, u64, u8)>,
+        bounds: &Bounds,
+        version: u64,
+    ) -> Self {
         rows.sort_by(|a, b| {
             a.0.iter()
                 .zip(&b.0)
@@ -251,10 +256,12 @@ impl PointSet {
         match &self.index {
             Index::Line => self.nearest_on_line(q[0], k, out),
             Index::Scan => {
-                out.extend((0..self.len()).map(|i| Neighbour {
-                    index: i as u32,
-                    dist2: dist2(self.unit_point(i), q),
-                }));
+                out.extend(
+                    (0..self.len()).map(|i| Neighbour {
+                        index: i as u32,
+                        dist2: dist2(self.unit_point(i), q),
+                    }),
+                );
                 if k < out.len() {
                     out.select_nth_unstable_by(k - 1, by_distance_then_index);
                     out.truncate(k);

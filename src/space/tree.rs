@@ -220,6 +220,9 @@ pub struct Tree {
     epoch: u32,
     fed: usize,
     fed_walk_error: f64,
+    /// Demand for missing children: `(walk end, branch) -> error` of the samples whose
+    /// walk stopped because that child was missing, i.e. that fall in its cell.
+    demand: FxHashMap<u64, f64>,
 }
 
 impl std::fmt::Debug for Tree {
@@ -259,6 +262,7 @@ impl Clone for Tree {
         t.epoch = self.epoch;
         t.fed = self.fed;
         t.fed_walk_error = self.fed_walk_error;
+        t.demand.clone_from(&self.demand);
         t
     }
 }
@@ -327,6 +331,7 @@ impl Tree {
             epoch: 0,
             fed: 0,
             fed_walk_error: 0.0,
+            demand: FxHashMap::default(),
         }
     }
 
@@ -367,8 +372,7 @@ impl Tree {
         }
         let mut t = Self::empty(cfg);
         let mut by_key: FxHashMap<(u8, Vec<u32>), u32> = FxHashMap::default();
-        for (i, (&level, c)) in snap.levels.iter().zip(snap.coords.chunks_exact(n)).enumerate()
-        {
+        for (i, (&level, c)) in snap.levels.iter().zip(snap.coords.chunks_exact(n)).enumerate() {
             if level as u32 > cfg.max_depth || c.iter().any(|&x| (x as u64) >> level != 0) {
                 return Err(bad(format!("node {i} (level {level}) is off the lattice")));
             }
@@ -602,18 +606,22 @@ impl Tree {
             let mut node = ROOT;
             let mut node_d2 = self.dist2(ROOT, x);
             let (mut best, mut best_d2, mut best_parent_d2) = (ROOT, node_d2, f64::NAN);
-            loop {
-                let child = self.children.get(self.fanout, node, self.branch_towards(node, x));
+            let missing = loop {
+                let b = self.branch_towards(node, x);
+                let child = self.children.get(self.fanout, node, b);
                 if child == NONE {
-                    break;
+                    break b;
                 }
                 let d2 = self.dist2(child, x);
                 if d2 < best_d2 {
                     (best, best_d2, best_parent_d2) = (child, d2, node_d2);
                 }
                 (node, node_d2) = (child, d2);
-            }
+            };
             let e = ef.of_squared(best_d2);
+            if self.can_grow(node) {
+                *self.demand.entry(Children::sparse_key(node, missing)).or_insert(0.0) += e;
+            }
             self.error[best as usize] += e;
             if best != ROOT {
                 self.prune_error[best as usize] += ef.of_squared(best_parent_d2);
@@ -634,6 +642,7 @@ impl Tree {
         self.prune_error.iter_mut().for_each(|e| *e = 0.0);
         self.fed = 0;
         self.fed_walk_error = 0.0;
+        self.demand.clear();
     }
 
     /// One adaptation update (thesis 4.1.3-4.1.4): prune the leaves whose error after
@@ -667,60 +676,16 @@ impl Tree {
         order.sort_unstable_by(|&a, &b| {
             self.error[b as usize].total_cmp(&self.error[a as usize]).then(a.cmp(&b))
         });
+        // Demand grouped by walk end, largest first, so each node finds its own quickly.
+        let mut wanted: Vec<(u32, u32, f64)> =
+            self.demand.iter().map(|(&k, &v)| ((k >> 32) as u32, k as u32, v)).collect();
+        wanted.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(b.2.total_cmp(&a.2)).then(a.1.cmp(&b.1)));
         let mut budget = self.cfg.size - self.len;
         let mut expanded = 0;
-        let mut kids = Vec::new();
-        let mut target = vec![0.0; self.cfg.dims];
-        for &s in &order {
-            if budget == 0 {
-                break;
-            }
-            if !self.alive[s as usize] || self.born[s as usize] == self.epoch {
-                continue;
-            }
-            // The node itself: all its missing children.
-            if self.can_grow(s) && (self.child_count[s as usize] as usize) < self.fanout {
-                for b in 0..self.fanout {
-                    if budget == 0 {
-                        break;
-                    }
-                    if self.children.get(self.fanout, s, b) == NONE {
-                        self.grow_child(s, b);
-                        budget -= 1;
-                        expanded += 1;
-                    }
-                }
-            }
-            // Through each existing child: the outer-layer node nearest to s's point
-            // grows its one child pointing at that point.
-            self.write_point(s, &mut target);
-            kids.clear();
-            self.for_each_child(s, |c| kids.push(c));
-            for &c in &kids {
-                if budget == 0 {
-                    break;
-                }
-                if self.born[c as usize] == self.epoch {
-                    continue;
-                }
-                let mut d = c;
-                loop {
-                    if !self.can_grow(d) {
-                        break;
-                    }
-                    let b = self.branch_towards_corner(d, &target);
-                    match self.children.get(self.fanout, d, b) {
-                        NONE => {
-                            self.grow_child(d, b);
-                            budget -= 1;
-                            expanded += 1;
-                            break;
-                        }
-                        next if self.born[next as usize] == self.epoch => break,
-                        next => d = next,
-                    }
-                }
-            }
+        // Pass 1 grows only cells that samples fell in; pass 2, the thesis's rule, spends
+        // what is left on every suggestion so the tree returns to k points.
+        for demand_driven in [true, false] {
+            expanded += self.expand_pass(&order, &wanted, demand_driven, &mut budget);
         }
 
         self.reset();
@@ -733,6 +698,89 @@ impl Tree {
             samples,
             walk_mean_error,
         }
+    }
+
+    /// One pass over the nodes in descending error order (thesis 4.1.4, step 3). Each
+    /// node suggests itself (all its missing children) and, through each existing
+    /// child, the outer-layer node nearest to its own point (its one child pointing at
+    /// that point). With `demand_driven`, only children whose cell received samples
+    /// are grown, the hungriest first. Returns the number of nodes grown.
+    fn expand_pass(
+        &mut self,
+        order: &[u32],
+        wanted: &[(u32, u32, f64)],
+        demand_driven: bool,
+        budget: &mut usize,
+    ) -> usize {
+        let demand_of = |d: u32, b: usize| {
+            let lo = wanted.partition_point(|w| w.0 < d);
+            wanted[lo..].iter().take_while(|w| w.0 == d).any(|w| w.1 as usize == b)
+        };
+        let mut expanded = 0;
+        let mut kids = Vec::new();
+        let mut target = vec![0.0; self.cfg.dims];
+        for &s in order {
+            if *budget == 0 {
+                break;
+            }
+            if !self.alive[s as usize] || self.born[s as usize] == self.epoch {
+                continue;
+            }
+            if self.can_grow(s) && (self.child_count[s as usize] as usize) < self.fanout {
+                if demand_driven {
+                    let lo = wanted.partition_point(|w| w.0 < s);
+                    for w in wanted[lo..].iter().take_while(|w| w.0 == s) {
+                        if *budget == 0 {
+                            break;
+                        }
+                        if self.children.get(self.fanout, s, w.1 as usize) == NONE {
+                            self.grow_child(s, w.1 as usize);
+                            *budget -= 1;
+                            expanded += 1;
+                        }
+                    }
+                } else {
+                    for b in 0..self.fanout {
+                        if *budget == 0 {
+                            break;
+                        }
+                        if self.children.get(self.fanout, s, b) == NONE {
+                            self.grow_child(s, b);
+                            *budget -= 1;
+                            expanded += 1;
+                        }
+                    }
+                }
+            }
+            self.write_point(s, &mut target);
+            kids.clear();
+            self.for_each_child(s, |c| kids.push(c));
+            for &c in &kids {
+                if *budget == 0 {
+                    break;
+                }
+                if self.born[c as usize] == self.epoch {
+                    continue;
+                }
+                let mut d = c;
+                while self.can_grow(d) {
+                    let b = self.branch_towards_corner(d, &target);
+                    match self.children.get(self.fanout, d, b) {
+                        NONE => {
+                            if !demand_driven || demand_of(d, b) {
+                                self.grow_child(d, b);
+                                *budget -= 1;
+                                expanded += 1;
+                            }
+                            break;
+                        }
+                        next if self.born[next as usize] == self.epoch => break,
+                        next => d = next,
+                    }
+                }
+            }
+        }
+        expanded
     }
 
     #[inline]

@@ -1,0 +1,176 @@
+//! Figures for `adaspace adapt --plot`: what a person wants to see of an adaptation.
+//! Left: the shape (1-D: the tree by level over the sample histogram and the point
+//! density; 2-D and up: the points over the samples, first two axes). Right: the sample
+//! mean error per iteration against the uniform grid. SVG or PNG by file extension.
+
+use std::path::Path;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::space::{AdaptOutcome, PointSet};
+
+/// Everything a figure shows; coordinates in the unit cube.
+#[derive(Debug)]
+pub struct AdaptFigure<'a> {
+    pub dims: usize,
+    pub samples: &'a [f64],
+    pub set: &'a PointSet,
+    pub outcome: &'a AdaptOutcome,
+    pub uniform_grid_mean_error: f64,
+}
+
+/// Draws `fig` to `path` (`.svg`, otherwise PNG).
+pub fn adapt_figure(path: &Path, fig: &AdaptFigure<'_>) -> Result<(), String> {
+    let size = (1400, 600);
+    let svg = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    if svg {
+        draw(SVGBackend::new(path, size).into_drawing_area(), fig)
+    } else {
+        draw(BitMapBackend::new(path, size).into_drawing_area(), fig)
+    }
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    fig: &AdaptFigure<'_>,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let (left, right) = root.split_horizontally(760);
+    if fig.dims == 1 {
+        shape_1d(&left, fig).map_err(e)?;
+    } else {
+        shape_2d(&left, fig).map_err(e)?;
+    }
+    error_curve(&right, fig).map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+fn shape_1d<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    fig: &AdaptFigure<'_>,
+) -> DrawResult<DB> {
+    let (top, bottom) = area.split_vertically(300);
+    let bins = 100usize;
+    let mut hist = vec![0usize; bins];
+    for &x in fig.samples {
+        hist[((x * bins as f64) as usize).min(bins - 1)] += 1;
+    }
+    let mut density = vec![0usize; bins];
+    for &x in fig.set.unit_points() {
+        density[((x * bins as f64) as usize).min(bins - 1)] += 1;
+    }
+    let total_s = fig.samples.len().max(1) as f64;
+    let total_p = fig.set.len().max(1) as f64;
+    let peak = hist
+        .iter()
+        .map(|&h| h as f64 / total_s)
+        .chain(density.iter().map(|&d| d as f64 / total_p))
+        .fold(0.0, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&top)
+        .caption("sample histogram (grey) vs point density (blue)", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(25)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..1f64, 0f64..peak.max(1e-9))?;
+    chart.configure_mesh().y_desc("fraction per bin").draw()?;
+    let w = 1.0 / bins as f64;
+    chart.draw_series(hist.iter().enumerate().map(|(i, &h)| {
+        Rectangle::new(
+            [(i as f64 * w, 0.0), ((i + 1) as f64 * w, h as f64 / total_s)],
+            RGBColor(190, 190, 190).filled(),
+        )
+    }))?;
+    chart.draw_series(LineSeries::new(
+        density.iter().enumerate().map(|(i, &d)| ((i as f64 + 0.5) * w, d as f64 / total_p)),
+        BLUE.stroke_width(2),
+    ))?;
+
+    let max_level = fig.set.levels().iter().copied().max().unwrap_or(0) as f64;
+    let mut tree = ChartBuilder::on(&bottom)
+        .caption(format!("the tree by level ({} points)", fig.set.len()), ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(25)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..1f64, (max_level + 0.5)..-0.5f64)?;
+    tree.configure_mesh().y_desc("level").x_desc("unit-cube coordinate").draw()?;
+    tree.draw_series(
+        fig.set
+            .unit_points()
+            .iter()
+            .zip(fig.set.levels())
+            .map(|(&x, &l)| Circle::new((x, l as f64), 2, BLUE.filled())),
+    )?;
+    Ok(())
+}
+
+fn shape_2d<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    fig: &AdaptFigure<'_>,
+) -> DrawResult<DB> {
+    let caption = if fig.dims == 2 {
+        format!("{} points over the samples", fig.set.len())
+    } else {
+        format!("{} points over the samples (axes 0 and 1 of {})", fig.set.len(), fig.dims)
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(25)
+        .y_label_area_size(40)
+        .build_cartesian_2d(0f64..1f64, 0f64..1f64)?;
+    chart.configure_mesh().x_desc("axis 0").y_desc("axis 1").draw()?;
+    // At most ~20 000 samples are drawn: enough to show the density, small enough for SVG.
+    let n = fig.dims;
+    let stride = (fig.samples.len() / n / 20_000).max(1);
+    chart.draw_series(
+        fig.samples
+            .chunks_exact(n)
+            .step_by(stride)
+            .map(|p| Circle::new((p[0], p[1]), 1, RGBAColor(150, 150, 150, 0.3).filled())),
+    )?;
+    chart.draw_series(
+        fig.set.unit_points().chunks_exact(n).map(|p| Circle::new((p[0], p[1]), 2, BLUE.filled())),
+    )?;
+    Ok(())
+}
+
+fn error_curve<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    fig: &AdaptFigure<'_>,
+) -> DrawResult<DB> {
+    let o = fig.outcome;
+    let mut curve = vec![(0u32, o.initial_mean_error)];
+    curve.extend(o.iterations.iter().map(|r| (r.iteration, r.sample_mean_error)));
+    let top = curve.iter().map(|c| c.1).fold(fig.uniform_grid_mean_error, f64::max) * 1.1;
+    let last = curve.last().map_or(1, |c| c.0).max(1);
+    let mut chart = ChartBuilder::on(area)
+        .caption("sample mean error per iteration", ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0u32..last, 0f64..top.max(1e-12))?;
+    chart.configure_mesh().x_desc("iteration (0 = initial uniform tree)").draw()?;
+    chart
+        .draw_series(LineSeries::new(curve.iter().copied(), BLUE.stroke_width(2)))?
+        .label("adaptive tree")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
+    chart.draw_series(curve.iter().map(|&(i, e)| Circle::new((i, e), 3, BLUE.filled())))?;
+    chart
+        .draw_series(LineSeries::new(
+            [(0, fig.uniform_grid_mean_error), (last, fig.uniform_grid_mean_error)],
+            RED.stroke_width(1),
+        ))?
+        .label("uniform grid, same size")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    Ok(())
+}
