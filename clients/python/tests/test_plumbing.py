@@ -241,3 +241,14 @@ def test_unary_results_are_decoded(client):
     assert rep.stop_reason == "no_samples" and not rep.swapped
     assert s.stats().points == 9
     assert [i.id for i in client.list_sessions()] == [s.id]
+
+
+def test_dropped_handle_closes_its_stream(fake, client):
+    import gc
+
+    s = client.create_session([-1], [1], 4)
+    s.nearest([0.0])
+    call = s._stream._call
+    del s
+    gc.collect()
+    assert call.cancelled() or call.done()

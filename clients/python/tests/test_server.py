@@ -208,6 +208,17 @@ def test_adapt_without_samples_does_not_swap(real_client):
     s.delete()
 
 
+def test_adapt_on_an_off_session_is_failed_precondition(real_client):
+    s = real_client.create_session([0.0], [1.0], 15, adaptation="off")
+    s.nearest(np.full((50, 1), 0.2))
+    with pytest.raises(adaspace.FailedPrecondition) as ei:
+        s.adapt()
+    assert ei.value.code == grpc.StatusCode.FAILED_PRECONDITION and ei.value.message
+    s.update_policy(adaptation="manual")
+    assert s.adapt().session_id == s.id
+    s.delete()
+
+
 def test_auto_adaptation_is_watched(real_client):
     s = real_client.create_session([-1.0], [1.0], 31, adaptation="auto", adapt_every=2000)
     with s.watch() as w, s.watch(include_points=True) as wp:
@@ -327,6 +338,8 @@ def test_bad_queries_are_typed_and_the_stream_survives(real_client):
         "k=0": lambda: s.nearest([0.5, 0.5], k=0),
         "k>size": lambda: s.nearest([0.5, 0.5], k=1000),
         "dims (client)": lambda: s.nearest([0.5, 0.5, 0.5]),
+        "empty batch": lambda: s.nearest(np.zeros((0, 2))),
+        "batch above the limit": lambda: s.nearest(np.full((5000, 2), 0.5)),  # default max 4096
     }
     for name, call in cases.items():
         with pytest.raises(adaspace.InvalidArgument, match=".") as ei:
@@ -348,6 +361,11 @@ def test_bad_queries_are_typed_and_the_stream_survives(real_client):
     assert s.nearest([0.5, 0.5]).k == 1
     assert s._stream is stream
     s.delete()
+
+
+def test_malformed_session_id_is_invalid_argument(real_client):
+    with pytest.raises(adaspace.InvalidArgument):
+        real_client.session("not-a-uuid")
 
 
 def test_unknown_session_is_not_found_everywhere(real_client):

@@ -230,6 +230,7 @@ class Session:
         self.id = info.id
         self._lock = threading.Lock()
         self._stream: Optional[_RoundTripStream] = None
+        self._finalizer: Optional[weakref.finalize] = None
         self._request_ids = itertools.count(1)
         self._session_field = _wire.NearestRequest.session_field_for(info.id)
         self._closed = False
@@ -307,6 +308,9 @@ class Session:
                 self._stream = _RoundTripStream(
                     self._client._nearest_method, self._client._metadata, self._client._wait_for_ready
                 )
+                # A handle dropped without close() would otherwise leave its call (and
+                # gRPC's request thread) open until the channel closes.
+                self._finalizer = weakref.finalize(self, self._stream.close)
             stream = self._stream
             try:
                 response = stream.round_trip(request)
@@ -329,6 +333,7 @@ class Session:
 
     def _drop_stream(self) -> None:
         if self._stream is not None:
+            self._finalizer.detach()
             self._stream.close()
             self._stream = None
 
@@ -427,10 +432,12 @@ class Session:
                 self._drop_stream()
             finally:
                 self._lock.release()
-        elif self._stream is not None:
+        else:
             # A call is in flight on another thread: cancelling wakes it with Cancelled
             # (it then drops the stream itself) instead of making close() wait for it.
-            self._stream.close()
+            stream = self._stream
+            if stream is not None:
+                stream.close()
 
     def __enter__(self) -> "Session":
         return self

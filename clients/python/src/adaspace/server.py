@@ -56,7 +56,9 @@ class LocalServer:
     """A child `adaspace serve --listen LISTEN --data-dir DIR` process.
 
     `data_dir=None` uses a fresh temp dir (removed on `cleanup()`); pass the same dir to a
-    second `LocalServer` to restart on the same data. Use as a context manager, or call
+    second `LocalServer` to restart on the same data. `metrics_listen` defaults to "off"
+    because the server's default metrics port is fixed, so two local servers would
+    collide on it; None leaves the flag out. Use as a context manager, or call
     `start()` and `stop()`.
     """
 
@@ -65,6 +67,7 @@ class LocalServer:
         binary: Optional[str] = None,
         data_dir: Union[str, os.PathLike, None] = None,
         listen: str = "127.0.0.1:0",
+        metrics_listen: Optional[str] = "off",
         args: Sequence[str] = (),
         env: Optional[dict] = None,
         startup_timeout: float = 60.0,
@@ -80,6 +83,7 @@ class LocalServer:
             data_dir = self._own_dir.name
         self.data_dir = str(data_dir)
         self.listen = listen
+        self.metrics_listen = metrics_listen
         self.args = list(args)
         self.env = env
         self.startup_timeout = startup_timeout
@@ -109,7 +113,10 @@ class LocalServer:
             first_line.put(None)
 
     def start(self) -> "LocalServer":
-        cmd = [self.binary, "serve", "--listen", self.listen, "--data-dir", self.data_dir, *self.args]
+        cmd = [self.binary, "serve", "--listen", self.listen, "--data-dir", self.data_dir]
+        if self.metrics_listen is not None:
+            cmd += ["--metrics-listen", self.metrics_listen]
+        cmd += self.args
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.DEVNULL,
