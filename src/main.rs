@@ -13,10 +13,21 @@ struct Cli {
 enum Command {
     /// Adapt a discrete set to a CSV file of samples and report each iteration.
     Adapt(adaspace::adapt_cmd::AdaptArgs),
+    /// Serve adaptive action spaces over gRPC.
+    Serve(adaspace::config::ServeArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Adapt(args) => Ok(adaspace::adapt_cmd::run(&args)?),
+        Command::Serve(args) => serve(&args),
     }
+}
+
+fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
+    let cfg = adaspace::config::Config::from_args(args)?;
+    adaspace::telemetry::init_tracing(cfg.log_format);
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(adaspace::server::serve(cfg, adaspace::server::shutdown_signal()))?;
+    Ok(())
 }

@@ -1,0 +1,270 @@
+//! Typed server configuration: `adaspace serve` flags (each also an `ADASPACE_*`
+//! environment variable), validated once into a [`Config`] the rest of the server trusts.
+
+use std::{fmt, net::SocketAddr, path::PathBuf, str::FromStr, time::Duration};
+
+use clap::{Args, ValueEnum};
+
+use crate::space::Limits;
+
+/// How log lines on stderr are formatted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+/// Where the Prometheus endpoint listens: an address, or `off`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MetricsListen(pub Option<SocketAddr>);
+
+impl FromStr for MetricsListen {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.eq_ignore_ascii_case("off") {
+            return Ok(Self(None));
+        }
+        s.parse().map(|a| Self(Some(a))).map_err(|e| format!("{s:?}: {e} (or `off`)"))
+    }
+}
+
+impl fmt::Display for MetricsListen {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(a) => write!(f, "{a}"),
+            None => f.write_str("off"),
+        }
+    }
+}
+
+/// `adaspace serve`: the gRPC action-space server.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// gRPC listen address (port 0: an ephemeral port, printed on stdout).
+    #[arg(long, env = "ADASPACE_LISTEN", default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Prometheus `/metrics` listen address, or `off` (port 0 allowed).
+    #[arg(long, env = "ADASPACE_METRICS_LISTEN", default_value = "127.0.0.1:9464")]
+    pub metrics_listen: MetricsListen,
+    /// Where session snapshots are kept.
+    #[arg(long, env = "ADASPACE_DATA_DIR", default_value = "./adaspace-data")]
+    pub data_dir: PathBuf,
+    #[arg(long, env = "ADASPACE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+    /// PEM certificate chain; enables TLS together with --tls-key.
+    #[arg(long, env = "ADASPACE_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key for --tls-cert.
+    #[arg(long, env = "ADASPACE_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// File holding the bearer token every ActionSpace call must carry
+    /// (`authorization: Bearer TOKEN`); health checks stay open.
+    #[arg(long, env = "ADASPACE_AUTH_TOKEN_FILE")]
+    pub auth_token_file: Option<PathBuf>,
+    /// Seconds open streams get to finish after SIGTERM/SIGINT.
+    #[arg(long, env = "ADASPACE_SHUTDOWN_GRACE_SECS", default_value_t = 10.0)]
+    pub shutdown_grace_secs: f64,
+
+    /// Live sessions at most.
+    #[arg(long, env = "ADASPACE_MAX_SESSIONS", default_value_t = 256)]
+    pub max_sessions: usize,
+    /// Dimensions of an action box at most.
+    #[arg(long, env = "ADASPACE_MAX_DIMS", default_value_t = Limits::default().max_dims)]
+    pub max_dims: usize,
+    /// Discrete actions (size k) per session at most.
+    #[arg(long, env = "ADASPACE_MAX_SIZE", default_value_t = 1 << 20)]
+    pub max_size: u64,
+    /// Deepest tree level a session may ask for, and the default it gets.
+    #[arg(long, env = "ADASPACE_MAX_DEPTH", default_value_t = Limits::DEFAULT_MAX_DEPTH)]
+    pub max_depth: u32,
+    /// Proto-actions per NearestActions request at most.
+    #[arg(long, env = "ADASPACE_MAX_BATCH", default_value_t = 4096)]
+    pub max_batch: usize,
+    /// K per NearestActions request at most.
+    #[arg(long, env = "ADASPACE_MAX_K", default_value_t = 1024)]
+    pub max_k: u32,
+    /// Largest gRPC message accepted or sent, in bytes.
+    #[arg(long, env = "ADASPACE_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
+    pub max_message_bytes: usize,
+    /// Proto-actions buffered per session for the next adaptation (a reservoir sample
+    /// when more arrive).
+    #[arg(long, env = "ADASPACE_BUFFER_SAMPLES", default_value_t = 100_000)]
+    pub buffer_samples: usize,
+    /// Preset samples accepted at CreateSession at most.
+    #[arg(long, env = "ADASPACE_MAX_PRESET_SAMPLES", default_value_t = 1_000_000)]
+    pub max_preset_samples: usize,
+}
+
+/// Every size limit the server enforces on a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServerLimits {
+    pub space: Limits,
+    pub max_sessions: usize,
+    pub max_batch: usize,
+    pub max_k: u32,
+    pub max_message_bytes: usize,
+    pub buffer_samples: usize,
+    pub max_preset_samples: usize,
+}
+
+impl Default for ServerLimits {
+    fn default() -> Self {
+        Self {
+            space: Limits { max_size: 1 << 20, ..Limits::default() },
+            max_sessions: 256,
+            max_batch: 4096,
+            max_k: 1024,
+            max_message_bytes: 64 << 20,
+            buffer_samples: 100_000,
+            max_preset_samples: 1_000_000,
+        }
+    }
+}
+
+/// The validated server configuration.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub listen: SocketAddr,
+    pub metrics_listen: Option<SocketAddr>,
+    pub data_dir: PathBuf,
+    pub log_format: LogFormat,
+    pub tls: Option<TlsFiles>,
+    /// The bearer token, read from --auth-token-file (trimmed).
+    pub auth_token: Option<String>,
+    pub shutdown_grace: Duration,
+    pub limits: ServerLimits,
+}
+
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    pub cert_pem: Vec<u8>,
+    pub key_pem: Vec<u8>,
+}
+
+/// Why a configuration was refused; each names the flag.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("--{flag} must be {range}, got {got}")]
+    OutOfRange { flag: &'static str, range: String, got: String },
+    #[error("cannot read --{flag} file {path}: {source}")]
+    Read { flag: &'static str, path: PathBuf, source: std::io::Error },
+    #[error("--auth-token-file {path} holds no token")]
+    EmptyToken { path: PathBuf },
+}
+
+fn read(flag: &'static str, path: &PathBuf) -> Result<Vec<u8>, ConfigError> {
+    std::fs::read(path).map_err(|source| ConfigError::Read { flag, path: path.clone(), source })
+}
+
+fn at_least<T: PartialOrd + fmt::Display>(
+    flag: &'static str,
+    got: T,
+    min: T,
+    max: Option<T>,
+) -> Result<T, ConfigError> {
+    let ok = got >= min && max.as_ref().is_none_or(|m| got <= *m);
+    if ok {
+        return Ok(got);
+    }
+    let range = match max {
+        Some(m) => format!("in {min}..={m}"),
+        None => format!(">= {min}"),
+    };
+    Err(ConfigError::OutOfRange { flag, range, got: got.to_string() })
+}
+
+impl Config {
+    /// Validates the flags once and reads the files they name.
+    pub fn from_args(args: &ServeArgs) -> Result<Self, ConfigError> {
+        let space = Limits {
+            max_dims: at_least("max-dims", args.max_dims, 1, Some(Limits::default().max_dims))?,
+            max_size: at_least("max-size", args.max_size, 1, Some(u32::MAX as u64))?,
+            max_depth: at_least("max-depth", args.max_depth, 1, Some(Limits::HARD_MAX_DEPTH))?,
+        };
+        let limits = ServerLimits {
+            space,
+            max_sessions: at_least("max-sessions", args.max_sessions, 1, None)?,
+            max_batch: at_least("max-batch", args.max_batch, 1, None)?,
+            max_k: at_least("max-k", args.max_k, 1, None)?,
+            max_message_bytes: at_least("max-message-bytes", args.max_message_bytes, 1024, None)?,
+            buffer_samples: at_least("buffer-samples", args.buffer_samples, 1, None)?,
+            max_preset_samples: at_least("max-preset-samples", args.max_preset_samples, 0, None)?,
+        };
+        let grace = args.shutdown_grace_secs;
+        if !(grace.is_finite() && (0.0..=3600.0).contains(&grace)) {
+            return Err(ConfigError::OutOfRange {
+                flag: "shutdown-grace-secs",
+                range: "in 0..=3600".into(),
+                got: grace.to_string(),
+            });
+        }
+        let tls = match (&args.tls_cert, &args.tls_key) {
+            (Some(c), Some(k)) => {
+                Some(TlsFiles { cert_pem: read("tls-cert", c)?, key_pem: read("tls-key", k)? })
+            }
+            // clap's `requires` makes a lone cert or key a usage error before this point.
+            _ => None,
+        };
+        let auth_token = match &args.auth_token_file {
+            Some(path) => {
+                let raw = read("auth-token-file", path)?;
+                let token = String::from_utf8_lossy(&raw).trim().to_owned();
+                if token.is_empty() {
+                    return Err(ConfigError::EmptyToken { path: path.clone() });
+                }
+                Some(token)
+            }
+            None => None,
+        };
+        Ok(Self {
+            listen: args.listen,
+            metrics_listen: args.metrics_listen.0,
+            data_dir: args.data_dir.clone(),
+            log_format: args.log_format,
+            tls,
+            auth_token,
+            shutdown_grace: Duration::from_secs_f64(grace),
+            limits,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<Config, ConfigError> {
+        let cli = Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied())).unwrap();
+        Config::from_args(&cli.serve)
+    }
+
+    #[test]
+    fn defaults_are_the_documented_ones() {
+        let c = parse(&[]).unwrap();
+        assert_eq!(c.listen, "127.0.0.1:50051".parse().unwrap());
+        assert_eq!(c.metrics_listen, Some("127.0.0.1:9464".parse().unwrap()));
+        assert_eq!(c.data_dir, PathBuf::from("./adaspace-data"));
+        assert_eq!(c.limits, ServerLimits::default());
+        assert!(c.tls.is_none() && c.auth_token.is_none());
+    }
+
+    #[test]
+    fn bad_values_name_the_flag() {
+        let e = parse(&["--max-depth", "40"]).unwrap_err().to_string();
+        assert_eq!(e, "--max-depth must be in 1..=31, got 40");
+        let e = parse(&["--max-batch", "0"]).unwrap_err().to_string();
+        assert_eq!(e, "--max-batch must be >= 1, got 0");
+        let e = parse(&["--auth-token-file", "/nonexistent/token"]).unwrap_err().to_string();
+        assert!(e.starts_with("cannot read --auth-token-file file /nonexistent/token"), "{e}");
+        assert_eq!(parse(&["--metrics-listen", "off"]).unwrap().metrics_listen, None);
+    }
+}

@@ -1,0 +1,341 @@
+//! Proto ⇄ domain. Every check of a request happens here, as `TryFrom` (with the limits
+//! beside the message where a check needs them), before anything is changed; the other
+//! direction is plain `From`.
+
+use prost_types::Timestamp;
+
+use crate::{
+    config::ServerLimits,
+    proto::v1 as pb,
+    session::{AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError, SessionSpec},
+    space::{Bounds, ErrorFn, PointSet, SpaceError},
+};
+
+use pb::{adaptation_policy::Mode, error_function::Kind};
+
+/// Longest client-chosen session name.
+pub const MAX_NAME_LEN: usize = 128;
+
+pub fn timestamp(ms: u64) -> Timestamp {
+    Timestamp { seconds: (ms / 1000) as i64, nanos: ((ms % 1000) * 1_000_000) as i32 }
+}
+
+impl TryFrom<Option<&pb::ErrorFunction>> for ErrorFn {
+    type Error = SessionError;
+
+    fn try_from(ef: Option<&pb::ErrorFunction>) -> Result<Self, SessionError> {
+        let Some(ef) = ef else { return Ok(ErrorFn::default()) };
+        match Kind::try_from(ef.kind) {
+            Ok(Kind::Unspecified | Kind::Square) => Ok(ErrorFn::Square),
+            Ok(Kind::Direct) => Ok(ErrorFn::Direct),
+            Ok(Kind::Sqrt) => Ok(ErrorFn::Sqrt),
+            Ok(Kind::Power) => Ok(ErrorFn::power(ef.power)?),
+            Err(_) => {
+                Err(SessionError::UnknownEnum { field: "error_function.kind", value: ef.kind })
+            }
+        }
+    }
+}
+
+impl From<ErrorFn> for pb::ErrorFunction {
+    fn from(ef: ErrorFn) -> Self {
+        let (kind, power) = match ef {
+            ErrorFn::Direct => (Kind::Direct, 0.0),
+            ErrorFn::Square => (Kind::Square, 0.0),
+            ErrorFn::Sqrt => (Kind::Sqrt, 0.0),
+            ErrorFn::Power(p) => (Kind::Power, p),
+        };
+        Self { kind: kind as i32, power }
+    }
+}
+
+fn max_iterations(field: &'static str, got: u32) -> Result<Option<u32>, SessionError> {
+    match got {
+        0 => Ok(None),
+        n if n <= Policy::MAX_ITERATIONS => Ok(Some(n)),
+        n => Err(SessionError::OutOfRange {
+            field,
+            got: n as u64,
+            min: 0,
+            max: Policy::MAX_ITERATIONS as u64,
+        }),
+    }
+}
+
+impl TryFrom<Option<&pb::AdaptationPolicy>> for Policy {
+    type Error = SessionError;
+
+    /// Zeros mean the defaults, as the proto documents.
+    fn try_from(p: Option<&pb::AdaptationPolicy>) -> Result<Self, SessionError> {
+        let Some(p) = p else { return Ok(Policy::default()) };
+        let mode = match Mode::try_from(p.mode) {
+            Ok(Mode::Unspecified | Mode::Auto) => PolicyMode::Auto,
+            Ok(Mode::Manual) => PolicyMode::Manual,
+            Ok(Mode::Off) => PolicyMode::Off,
+            Err(_) => {
+                return Err(SessionError::UnknownEnum { field: "policy.mode", value: p.mode })
+            }
+        };
+        Ok(Policy {
+            mode,
+            adapt_every: if p.adapt_every == 0 {
+                Policy::DEFAULT_ADAPT_EVERY
+            } else {
+                p.adapt_every
+            },
+            warmup: p.warmup,
+            max_iterations: max_iterations("policy.max_iterations", p.max_iterations)?
+                .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
+        })
+    }
+}
+
+impl From<Policy> for pb::AdaptationPolicy {
+    fn from(p: Policy) -> Self {
+        let mode = match p.mode {
+            PolicyMode::Auto => Mode::Auto,
+            PolicyMode::Manual => Mode::Manual,
+            PolicyMode::Off => Mode::Off,
+        };
+        Self {
+            mode: mode as i32,
+            adapt_every: p.adapt_every,
+            warmup: p.warmup,
+            max_iterations: p.max_iterations,
+        }
+    }
+}
+
+fn check_name(name: &str) -> Result<(), SessionError> {
+    let ok = name.len() <= MAX_NAME_LEN
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(SessionError::BadName {
+            got: name.chars().take(MAX_NAME_LEN + 8).collect(),
+            max: MAX_NAME_LEN,
+        })
+    }
+}
+
+impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
+    type Error = SessionError;
+
+    fn try_from(
+        (req, limits): (&pb::CreateSessionRequest, &ServerLimits),
+    ) -> Result<Self, SessionError> {
+        let bounds = Bounds::new(req.low.clone(), req.high.clone(), &limits.space)?;
+        let size = usize::try_from(req.size).unwrap_or(usize::MAX);
+        let error_fn = ErrorFn::try_from(req.error_function.as_ref())?;
+        let max_depth = if req.max_depth == 0 { limits.space.max_depth } else { req.max_depth };
+        check_name(&req.name)?;
+        let spec = SessionSpec { bounds, size, error_fn, max_depth, name: req.name.clone() };
+        spec.tree_config().validate(&limits.space).map_err(|e| match e {
+            // `validate` names usize sizes; keep the request's own value in the message.
+            SpaceError::Size { max, .. } => SpaceError::Size { got: req.size, max },
+            other => other,
+        })?;
+        let policy = Policy::try_from(req.policy.as_ref())?;
+        let rows = req.preset_samples.len() / spec.dims();
+        if rows > limits.max_preset_samples {
+            return Err(SessionError::OutOfRange {
+                field: "preset_samples (proto-actions)",
+                got: rows as u64,
+                min: 0,
+                max: limits.max_preset_samples as u64,
+            });
+        }
+        let mut preset_unit = Vec::new();
+        spec.bounds.import_batch("preset_samples", &req.preset_samples, &mut preset_unit)?;
+        Ok(NewSession { spec, policy, preset_unit })
+    }
+}
+
+/// The validated shape of one NearestActions request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Query {
+    /// K actually returned: `min(k, points)`.
+    pub k: usize,
+    pub k_truncated: bool,
+    pub record: bool,
+    pub rows: usize,
+}
+
+/// Validates one NearestActions request against its session and the set that will
+/// answer it, importing the proto-actions into `unit` (reused across the stream).
+pub fn query(
+    req: &pb::NearestActionsRequest,
+    session: &Session,
+    set: &PointSet,
+    limits: &ServerLimits,
+    unit: &mut Vec<f64>,
+) -> Result<Query, SessionError> {
+    let spec = session.spec();
+    if req.k == 0 {
+        return Err(SpaceError::ZeroK.into());
+    }
+    if req.k > limits.max_k {
+        return Err(SessionError::OutOfRange {
+            field: "k",
+            got: req.k as u64,
+            min: 1,
+            max: limits.max_k as u64,
+        });
+    }
+    if req.k as usize > spec.size {
+        return Err(SessionError::KAboveSize { k: req.k, size: spec.size });
+    }
+    let n = spec.dims();
+    if req.proto_actions.is_empty() {
+        return Err(SessionError::EmptyBatch { dims: n });
+    }
+    let rows = req.proto_actions.len().div_ceil(n);
+    if rows > limits.max_batch {
+        return Err(SessionError::OutOfRange {
+            field: "batch size (proto_actions / dims)",
+            got: rows as u64,
+            min: 1,
+            max: limits.max_batch as u64,
+        });
+    }
+    spec.bounds.import_batch("proto_actions", &req.proto_actions, unit)?;
+    let k = (req.k as usize).min(set.len());
+    Ok(Query { k, k_truncated: k < req.k as usize, record: req.record != Some(false), rows })
+}
+
+pub fn max_iterations_of(req: &pb::AdaptRequest) -> Result<Option<u32>, SessionError> {
+    max_iterations("max_iterations", req.max_iterations)
+}
+
+impl From<&Session> for pb::Session {
+    fn from(s: &Session) -> Self {
+        let spec = s.spec();
+        let set = s.current();
+        Self {
+            id: s.id().to_owned(),
+            spec: Some(pb::SessionSpec {
+                low: spec.bounds.low().to_vec(),
+                high: spec.bounds.high().to_vec(),
+                size: spec.size as u64,
+                error_function: Some(spec.error_fn.into()),
+                policy: Some(s.policy().into()),
+                name: spec.name.clone(),
+                max_depth: spec.max_depth,
+            }),
+            dims: spec.dims() as u32,
+            version: set.version(),
+            points: set.len() as u64,
+            created_at: Some(timestamp(s.created_at_ms())),
+        }
+    }
+}
+
+pub fn action_set(session_id: &str, set: &PointSet) -> pb::ActionSet {
+    pb::ActionSet {
+        session_id: session_id.to_owned(),
+        version: set.version(),
+        dims: set.dims() as u32,
+        points: set.box_points().to_vec(),
+        keys: set.keys().to_vec(),
+        levels: set.levels().iter().map(|&l| l as u32).collect(),
+    }
+}
+
+pub fn adapt_report(session_id: &str, r: AdaptReport) -> pb::AdaptReport {
+    pb::AdaptReport {
+        session_id: session_id.to_owned(),
+        samples: r.samples,
+        mean_error_before: r.mean_error_before,
+        mean_error_after: r.mean_error_after,
+        size_before: r.size_before,
+        size_after: r.size_after,
+        pruned: r.pruned,
+        expanded: r.expanded,
+        swapped: r.swapped,
+        stop_reason: r.stop_reason.to_owned(),
+        version_before: r.version_before,
+        version_after: r.version_after,
+        seconds: r.seconds,
+        iterations: r
+            .iterations
+            .iter()
+            .map(|i| pb::IterationReport {
+                iteration: i.iteration,
+                size: i.size as u64,
+                pruned: i.pruned as u64,
+                expanded: i.expanded as u64,
+                changed: i.changed,
+                mean_node_error: i.mean_node_error,
+                sample_mean_error: i.sample_mean_error,
+            })
+            .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn create(f: impl FnOnce(&mut pb::CreateSessionRequest)) -> Result<NewSession, SessionError> {
+        let mut req = pb::CreateSessionRequest {
+            low: vec![-1.0],
+            high: vec![1.0],
+            size: 15,
+            ..Default::default()
+        };
+        f(&mut req);
+        NewSession::try_from((&req, &ServerLimits::default()))
+    }
+
+    #[test]
+    fn defaults_resolve_and_values_pass_through() {
+        let s = create(|_| {}).unwrap();
+        assert_eq!(s.spec.error_fn, ErrorFn::Square);
+        assert_eq!(s.policy, Policy::default());
+        assert_eq!(s.spec.max_depth, ServerLimits::default().space.max_depth);
+        let s = create(|r| {
+            r.error_function = Some(pb::ErrorFunction { kind: Kind::Power as i32, power: 1.5 });
+            r.policy = Some(pb::AdaptationPolicy {
+                mode: 2,
+                adapt_every: 5,
+                warmup: 7,
+                max_iterations: 3,
+            });
+            r.preset_samples = vec![0.0, 1.0, 3.0];
+            r.name = "a-b.c_1".into();
+        })
+        .unwrap();
+        assert_eq!(s.spec.error_fn, ErrorFn::Power(1.5));
+        assert_eq!(
+            s.policy,
+            Policy { mode: PolicyMode::Manual, adapt_every: 5, warmup: 7, max_iterations: 3 }
+        );
+        assert_eq!(s.preset_unit, vec![0.5, 1.0, 1.0]);
+        assert_eq!(pb::AdaptationPolicy::from(s.policy).mode, Mode::Manual as i32);
+    }
+
+    #[test]
+    fn bad_specs_name_field_and_limit() {
+        let msg = |f: fn(&mut pb::CreateSessionRequest)| create(f).unwrap_err().to_string();
+        assert_eq!(msg(|r| r.size = 0), "size must be in 1..=1048576, got 0");
+        assert_eq!(
+            msg(|r| r.size = u64::MAX),
+            format!("size must be in 1..=1048576, got {}", u64::MAX)
+        );
+        assert_eq!(msg(|r| r.high = vec![-1.0]), "low[0] = -1 must be below high[0] = -1");
+        assert_eq!(msg(|r| r.max_depth = 99), "max_depth must be in 1..=24, got 99");
+        assert_eq!(
+            msg(|r| r.name = "a b".into()),
+            "name must be 1..=128 characters of [A-Za-z0-9._-], got \"a b\""
+        );
+        assert_eq!(
+            msg(|r| r.policy = Some(pb::AdaptationPolicy { mode: 9, ..Default::default() })),
+            "policy.mode: unknown enum value 9"
+        );
+        assert_eq!(
+            msg(|r| r.preset_samples = vec![f32::NAN]),
+            "preset_samples[0] must be finite, got NaN"
+        );
+    }
+}

@@ -1,0 +1,1 @@
+//! `adaspace loadtest`: drives a running server and reports throughput and latency.

@@ -1,0 +1,343 @@
+//! Sessions: one adaptive action space each. A [`Session`] is its immutable spec, the
+//! current [`PointSet`] behind an `ArcSwap` (readers never block; a swap is one pointer
+//! store), a bounded sample buffer the hot path records into without waiting, the
+//! adaptation policy, and counters. One background worker per session (`worker`) owns
+//! the tree, adapts it, persists, and swaps the next set in; the [`Registry`] holds the
+//! live sessions.
+
+mod buffer;
+mod error;
+mod registry;
+mod worker;
+
+use std::{
+    sync::{
+        atomic::{AtomicBool, AtomicU64, Ordering},
+        Arc, Mutex,
+    },
+    time::{SystemTime, UNIX_EPOCH},
+};
+
+use arc_swap::ArcSwap;
+use serde::{Deserialize, Serialize};
+use tokio::sync::{broadcast, mpsc, oneshot, Notify};
+
+pub use buffer::SampleBuffer;
+pub use error::SessionError;
+pub use registry::{NewSession, Registry};
+pub use worker::{decide_swap, AdaptReport, SwapDecision};
+
+use crate::{
+    space::{Bounds, ErrorFn, PointSet, TreeConfig},
+    store::Store,
+};
+
+/// When a session adapts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PolicyMode {
+    /// Every `adapt_every` recorded samples.
+    Auto,
+    /// Only on an explicit Adapt call.
+    Manual,
+    /// Never: the initial uniform tree (or the preset-adapted one) for ever.
+    Off,
+}
+
+/// A session's adaptation policy, defaults already resolved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Policy {
+    pub mode: PolicyMode,
+    pub adapt_every: u64,
+    /// Recorded samples ignored before the first adaptation (counted over the
+    /// session's whole life, which survives restarts).
+    pub warmup: u64,
+    pub max_iterations: u32,
+}
+
+impl Policy {
+    /// The thesis's N: samples between adaptations.
+    pub const DEFAULT_ADAPT_EVERY: u64 = 10_000;
+    pub const DEFAULT_MAX_ITERATIONS: u32 = 10;
+    /// Each iteration is a full feed + update + exact error pass; this caps one call.
+    pub const MAX_ITERATIONS: u32 = 1000;
+}
+
+impl Default for Policy {
+    fn default() -> Self {
+        Self {
+            mode: PolicyMode::Auto,
+            adapt_every: Self::DEFAULT_ADAPT_EVERY,
+            warmup: 0,
+            max_iterations: Self::DEFAULT_MAX_ITERATIONS,
+        }
+    }
+}
+
+/// What a session is; fixed at creation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionSpec {
+    pub bounds: Bounds,
+    pub size: usize,
+    pub error_fn: ErrorFn,
+    pub max_depth: u32,
+    /// Empty when the client chose none.
+    pub name: String,
+}
+
+impl SessionSpec {
+    pub fn dims(&self) -> usize {
+        self.bounds.dims()
+    }
+
+    pub fn tree_config(&self) -> TreeConfig {
+        TreeConfig {
+            dims: self.dims(),
+            size: self.size,
+            error_fn: self.error_fn,
+            max_depth: self.max_depth,
+        }
+    }
+}
+
+/// The counters of a session, as persisted and reported. Mean errors are 0 until the
+/// first adaptation with samples.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    pub queries: u64,
+    pub recorded_samples: u64,
+    pub adaptations: u64,
+    pub swaps: u64,
+    pub refused_swaps: u64,
+    pub last_mean_error: f64,
+    pub best_mean_error: f64,
+    /// Unix milliseconds, 0 = never swapped.
+    pub last_swap_at_ms: u64,
+}
+
+#[derive(Debug, Default)]
+struct Stats {
+    queries: AtomicU64,
+    recorded: AtomicU64,
+    adaptations: AtomicU64,
+    swaps: AtomicU64,
+    refused: AtomicU64,
+    last_me: AtomicU64,
+    best_me: AtomicU64,
+    last_swap_ms: AtomicU64,
+}
+
+impl Stats {
+    fn from_counters(c: &Counters) -> Self {
+        Self {
+            queries: c.queries.into(),
+            recorded: c.recorded_samples.into(),
+            adaptations: c.adaptations.into(),
+            swaps: c.swaps.into(),
+            refused: c.refused_swaps.into(),
+            last_me: c.last_mean_error.to_bits().into(),
+            best_me: c.best_mean_error.to_bits().into(),
+            last_swap_ms: c.last_swap_at_ms.into(),
+        }
+    }
+
+    fn counters(&self) -> Counters {
+        let r = Ordering::Relaxed;
+        Counters {
+            queries: self.queries.load(r),
+            recorded_samples: self.recorded.load(r),
+            adaptations: self.adaptations.load(r),
+            swaps: self.swaps.load(r),
+            refused_swaps: self.refused.load(r),
+            last_mean_error: f64::from_bits(self.last_me.load(r)),
+            best_mean_error: f64::from_bits(self.best_me.load(r)),
+            last_swap_at_ms: self.last_swap_ms.load(r),
+        }
+    }
+}
+
+/// One swap of a session's action set, as WatchActionSet reports it.
+#[derive(Debug, Clone)]
+pub struct SwapEvent {
+    pub set: Arc<PointSet>,
+    pub mean_error_before: f64,
+    pub mean_error_after: f64,
+    pub swapped_at_ms: u64,
+}
+
+/// What a session's watchers hear.
+#[derive(Debug, Clone)]
+pub enum SessionEvent {
+    Swapped(Arc<SwapEvent>),
+    Deleted,
+}
+
+/// What GetStats reports.
+#[derive(Debug, Clone, Copy)]
+pub struct StatsView {
+    pub counters: Counters,
+    pub buffer_fill: u64,
+    pub buffer_capacity: u64,
+    pub version: u64,
+    pub points: u64,
+}
+
+pub(crate) fn now_ms() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+/// One live session. Shared by the registry, the streams using it and its worker.
+#[derive(Debug)]
+pub struct Session {
+    id: String,
+    created_at_ms: u64,
+    spec: SessionSpec,
+    policy: ArcSwap<Policy>,
+    set: ArcSwap<PointSet>,
+    buffer: SampleBuffer,
+    stats: Stats,
+    /// Samples buffered since the last adaptation started (the auto trigger's count).
+    since_adapt: AtomicU64,
+    /// Wakes the worker: auto threshold crossed or policy changed.
+    trigger: Notify,
+    policy_dirty: AtomicBool,
+    events: broadcast::Sender<SessionEvent>,
+    commands: mpsc::Sender<worker::Command>,
+    /// Held for every write of this session's file and for its deletion, so a write
+    /// never resurrects a deleted session. The flag is the deletion.
+    file_lock: Mutex<bool>,
+    deleted: AtomicBool,
+    store: Store,
+}
+
+impl Session {
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    pub fn created_at_ms(&self) -> u64 {
+        self.created_at_ms
+    }
+
+    pub fn spec(&self) -> &SessionSpec {
+        &self.spec
+    }
+
+    pub fn policy(&self) -> Policy {
+        **self.policy.load()
+    }
+
+    /// The current action set. The guard is a lock-free, clone-free borrow: hold it for
+    /// one request, never across an `.await`.
+    #[inline]
+    pub fn current(&self) -> arc_swap::Guard<Arc<PointSet>> {
+        self.set.load()
+    }
+
+    /// The current set as an owned `Arc`, for callers off the hot path.
+    pub fn current_arc(&self) -> Arc<PointSet> {
+        self.set.load_full()
+    }
+
+    pub fn is_deleted(&self) -> bool {
+        self.deleted.load(Ordering::Acquire)
+    }
+
+    pub fn subscribe(&self) -> broadcast::Receiver<SessionEvent> {
+        self.events.subscribe()
+    }
+
+    /// Counts answered proto-actions.
+    #[inline]
+    pub fn count_queries(&self, n: u64) {
+        self.stats.queries.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// Records proto-actions (unit-cube rows) for the next adaptation, on the hot path:
+    /// never waits. Warm-up rows are counted but not kept; in `off` mode nothing is kept.
+    /// Returns the rows kept.
+    #[inline]
+    pub fn record(&self, unit_rows: &[f64], hint: usize) -> u64 {
+        let policy = self.policy.load();
+        if policy.mode == PolicyMode::Off {
+            return 0;
+        }
+        let n = self.spec.dims();
+        let rows = (unit_rows.len() / n) as u64;
+        let before = self.stats.recorded.fetch_add(rows, Ordering::Relaxed);
+        let skip = policy.warmup.saturating_sub(before).min(rows);
+        let kept = &unit_rows[skip as usize * n..];
+        if kept.is_empty() {
+            return 0;
+        }
+        let Some(grown) = self.buffer.record(kept, hint) else { return 0 };
+        metrics::gauge!(crate::telemetry::metric::BUFFER_FILL).increment(grown as f64);
+        let kept = rows - skip;
+        let since = self.since_adapt.fetch_add(kept, Ordering::Relaxed) + kept;
+        if policy.mode == PolicyMode::Auto && since >= policy.adapt_every {
+            // A stored permit, not a wake-up per request: the worker coalesces.
+            self.trigger.notify_one();
+        }
+        kept
+    }
+
+    /// Replaces the policy; the worker re-checks the auto trigger and persists it.
+    pub fn set_policy(&self, policy: Policy) {
+        self.policy.store(Arc::new(policy));
+        self.policy_dirty.store(true, Ordering::Release);
+        self.trigger.notify_one();
+    }
+
+    pub fn stats(&self) -> StatsView {
+        let set = self.set.load();
+        StatsView {
+            counters: self.stats.counters(),
+            buffer_fill: self.buffer.fill(),
+            buffer_capacity: self.buffer.capacity() as u64,
+            version: set.version(),
+            points: set.len() as u64,
+        }
+    }
+
+    /// Runs an adaptation now (the worker does it between its other jobs) and waits for
+    /// the report.
+    pub async fn adapt_now(
+        &self,
+        max_iterations: Option<u32>,
+    ) -> Result<AdaptReport, SessionError> {
+        if self.policy().mode == PolicyMode::Off {
+            return Err(SessionError::AdaptationOff { id: self.id.clone() });
+        }
+        let (reply, rx) = oneshot::channel();
+        self.commands
+            .send(worker::Command::Adapt { max_iterations, reply })
+            .await
+            .map_err(|_| SessionError::ShuttingDown)?;
+        rx.await.map_err(|_| SessionError::ShuttingDown)?
+    }
+
+    /// Stops the worker after the job it is on; with `persist`, it writes the session a
+    /// last time first.
+    pub(crate) async fn stop(&self, persist: bool) {
+        let (reply, rx) = oneshot::channel();
+        if self.commands.send(worker::Command::Stop { persist, reply }).await.is_ok() {
+            let _ = rx.await;
+        }
+    }
+
+    /// Marks the session deleted and removes its file; later writes are skipped.
+    pub(crate) fn delete_file(&self) -> Result<(), crate::store::StoreError> {
+        let mut deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
+        *deleted = true;
+        self.deleted.store(true, Ordering::Release);
+        self.store.remove(&self.id)
+    }
+
+    /// Writes `rec` unless the session was deleted. Blocking: call off the runtime.
+    fn save(&self, rec: &crate::store::SessionRecord) -> Result<(), crate::store::StoreError> {
+        let deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
+        if *deleted {
+            return Ok(());
+        }
+        self.store.save(rec)
+    }
+}

@@ -1,0 +1,308 @@
+//! The registry of live sessions: creation (with the sessions limit and unique names),
+//! lookup, deletion, restore from the store on start, and shutdown of every worker.
+
+use std::{
+    collections::HashMap,
+    sync::{
+        atomic::{AtomicBool, AtomicU64, Ordering},
+        Arc, Mutex, RwLock,
+    },
+};
+
+use arc_swap::ArcSwap;
+use tokio::sync::{broadcast, mpsc, Notify};
+
+use super::{
+    now_ms, worker::Worker, Counters, Policy, SampleBuffer, Session, SessionError, SessionSpec,
+    Stats,
+};
+use crate::{
+    config::ServerLimits,
+    space::{adapt, PointSet, Tree},
+    store::{SessionRecord, Store, StoreError},
+    telemetry::metric,
+};
+
+/// A validated CreateSession request.
+#[derive(Debug, Clone)]
+pub struct NewSession {
+    pub spec: SessionSpec,
+    pub policy: Policy,
+    /// Preset samples in unit-cube coordinates (packed rows); may be empty.
+    pub preset_unit: Vec<f64>,
+}
+
+#[derive(Debug, Default)]
+struct Inner {
+    sessions: HashMap<String, Arc<Session>>,
+    /// name -> id; `None` while a creation holding the name is in flight.
+    names: HashMap<String, Option<String>>,
+    /// Creations in flight, counted against the sessions limit.
+    reserved: usize,
+}
+
+#[derive(Debug)]
+pub struct Registry {
+    inner: RwLock<Inner>,
+    store: Store,
+    limits: ServerLimits,
+    shutting_down: AtomicBool,
+    /// Spreads hot-path writers over buffer shards.
+    next_hint: AtomicU64,
+}
+
+/// Undoes a reservation unless the creation completed.
+struct Reservation<'a> {
+    registry: &'a Registry,
+    name: String,
+    done: bool,
+}
+
+impl Drop for Reservation<'_> {
+    fn drop(&mut self) {
+        if !self.done {
+            let mut inner = self.registry.write();
+            inner.reserved -= 1;
+            if !self.name.is_empty() {
+                inner.names.remove(&self.name);
+            }
+        }
+    }
+}
+
+impl Registry {
+    fn write(&self) -> std::sync::RwLockWriteGuard<'_, Inner> {
+        self.inner.write().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, Inner> {
+        self.inner.read().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Restores every session in `store`; files that cannot be restored are moved aside.
+    /// Must run inside a tokio runtime (it spawns the workers).
+    pub fn restore(store: Store, limits: ServerLimits) -> Result<Arc<Self>, StoreError> {
+        let registry = Arc::new(Self {
+            inner: RwLock::default(),
+            store: store.clone(),
+            limits,
+            shutting_down: AtomicBool::new(false),
+            next_hint: AtomicU64::new(0),
+        });
+        for (path, rec) in store.load_all()? {
+            match registry.restore_one(rec) {
+                Ok(()) => {}
+                Err(reason) => store.quarantine(&path, &reason),
+            }
+        }
+        let n = registry.read().sessions.len();
+        metrics::gauge!(metric::SESSIONS).set(n as f64);
+        tracing::info!(sessions = n, dir = %store.dir().display(), "restored sessions");
+        Ok(registry)
+    }
+
+    fn restore_one(&self, rec: SessionRecord) -> Result<(), String> {
+        if uuid::Uuid::parse_str(&rec.id).is_err() {
+            return Err(format!("id {:?} is not a UUID", rec.id));
+        }
+        let l = &self.limits.space;
+        // Serde skipped the constructors' checks: run them again.
+        let bounds = crate::space::Bounds::new(
+            rec.spec.bounds.low().to_vec(),
+            rec.spec.bounds.high().to_vec(),
+            l,
+        )
+        .map_err(|e| e.to_string())?;
+        let tree = Tree::from_snapshot(&rec.tree, l).map_err(|e| e.to_string())?;
+        if *tree.config() != rec.spec.tree_config() || bounds != rec.spec.bounds {
+            return Err("the tree does not match the session spec".into());
+        }
+        if rec.version == 0 {
+            return Err("version 0".into());
+        }
+        let mut inner = self.write();
+        if inner.sessions.len() >= self.limits.max_sessions {
+            return Err(format!("over the sessions limit ({})", self.limits.max_sessions));
+        }
+        if !rec.spec.name.is_empty() && inner.names.contains_key(&rec.spec.name) {
+            return Err(format!("name {:?} is used by another restored session", rec.spec.name));
+        }
+        let set = PointSet::from_tree(&tree, &bounds, rec.version);
+        let session =
+            self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
+        if !session.spec.name.is_empty() {
+            inner.names.insert(session.spec.name.clone(), Some(session.id.clone()));
+        }
+        inner.sessions.insert(session.id.clone(), session);
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn spawn(
+        &self,
+        id: String,
+        created_at_ms: u64,
+        spec: SessionSpec,
+        policy: Policy,
+        tree: Tree,
+        set: PointSet,
+        counters: &Counters,
+    ) -> Arc<Session> {
+        let (tx, rx) = mpsc::channel(16);
+        let (events, _) = broadcast::channel(64);
+        let session = Arc::new(Session {
+            id,
+            created_at_ms,
+            buffer: SampleBuffer::new(spec.dims(), self.limits.buffer_samples),
+            spec,
+            policy: ArcSwap::from_pointee(policy),
+            set: ArcSwap::from_pointee(set),
+            stats: Stats::from_counters(counters),
+            since_adapt: AtomicU64::new(0),
+            trigger: Notify::new(),
+            policy_dirty: AtomicBool::new(false),
+            events,
+            commands: tx,
+            file_lock: Mutex::new(false),
+            deleted: AtomicBool::new(false),
+            store: self.store.clone(),
+        });
+        tokio::spawn(Worker::new(session.clone(), tree, rx).run());
+        session
+    }
+
+    pub fn limits(&self) -> &ServerLimits {
+        &self.limits
+    }
+
+    /// A per-caller starting point for buffer shards.
+    pub fn hint(&self) -> usize {
+        self.next_hint.fetch_add(1, Ordering::Relaxed) as usize
+    }
+
+    fn check_id(id: &str) -> Result<(), SessionError> {
+        uuid::Uuid::parse_str(id).map(|_| ()).map_err(|_| SessionError::BadId { id: id.to_owned() })
+    }
+
+    pub fn get(&self, id: &str) -> Result<Arc<Session>, SessionError> {
+        if let Some(s) = self.read().sessions.get(id) {
+            return Ok(s.clone());
+        }
+        Self::check_id(id)?;
+        Err(SessionError::NotFound { id: id.to_owned() })
+    }
+
+    /// Live sessions, oldest first.
+    pub fn list(&self) -> Vec<Arc<Session>> {
+        let mut all: Vec<_> = self.read().sessions.values().cloned().collect();
+        all.sort_by(|a, b| a.created_at_ms.cmp(&b.created_at_ms).then_with(|| a.id.cmp(&b.id)));
+        all
+    }
+
+    fn reserve(&self, name: &str) -> Result<Reservation<'_>, SessionError> {
+        if self.shutting_down.load(Ordering::Acquire) {
+            return Err(SessionError::ShuttingDown);
+        }
+        let mut inner = self.write();
+        if inner.sessions.len() + inner.reserved >= self.limits.max_sessions {
+            return Err(SessionError::TooManySessions { max: self.limits.max_sessions });
+        }
+        if !name.is_empty() {
+            if let Some(holder) = inner.names.get(name) {
+                return Err(SessionError::NameTaken {
+                    name: name.to_owned(),
+                    id: holder.clone().unwrap_or_else(|| "(being created)".into()),
+                });
+            }
+            inner.names.insert(name.to_owned(), None);
+        }
+        inner.reserved += 1;
+        Ok(Reservation { registry: self, name: name.to_owned(), done: false })
+    }
+
+    /// Creates a session: the initial uniform tree, adapted to the preset samples if
+    /// there are any, persisted before it is visible.
+    pub async fn create(&self, new: NewSession) -> Result<Arc<Session>, SessionError> {
+        let mut reservation = self.reserve(&new.spec.name)?;
+        let cfg = new.spec.tree_config();
+        let limits = self.limits.space;
+        let max_iterations = new.policy.max_iterations;
+        let preset = new.preset_unit;
+        let tree = tokio::task::spawn_blocking(move || {
+            let mut tree = Tree::new(cfg, &limits)?;
+            if !preset.is_empty() {
+                adapt(&mut tree, &preset, max_iterations);
+            }
+            Ok::<_, SessionError>(tree)
+        })
+        .await
+        .map_err(|e| SessionError::Worker { reason: e.to_string() })??;
+        let id = uuid::Uuid::new_v4().to_string();
+        let rec = SessionRecord {
+            id: id.clone(),
+            created_at_ms: now_ms(),
+            spec: new.spec,
+            policy: new.policy,
+            version: 1,
+            tree: tree.snapshot(),
+            counters: Counters::default(),
+        };
+        let store = self.store.clone();
+        let rec = tokio::task::spawn_blocking(move || store.save(&rec).map(|()| rec))
+            .await
+            .map_err(|e| SessionError::Worker { reason: e.to_string() })?
+            .map_err(|source| SessionError::Persist { id: id.clone(), source })?;
+        let set = PointSet::from_tree(&tree, &rec.spec.bounds, 1);
+        let mut inner = self.write();
+        let session =
+            self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
+        inner.reserved -= 1;
+        reservation.done = true;
+        if !session.spec.name.is_empty() {
+            inner.names.insert(session.spec.name.clone(), Some(session.id.clone()));
+        }
+        inner.sessions.insert(session.id.clone(), session.clone());
+        metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
+        drop(inner);
+        tracing::info!(id = %session.id, name = %session.spec.name, dims = session.spec.dims(),
+            size = session.spec.size, "session created");
+        Ok(session)
+    }
+
+    /// Deletes a session: gone from the registry and the disk at once; its streams get
+    /// NOT_FOUND from their next request, its watchers end.
+    pub async fn delete(&self, id: &str) -> Result<(), SessionError> {
+        let session = {
+            let mut inner = self.write();
+            let Some(session) = inner.sessions.remove(id) else {
+                drop(inner);
+                Self::check_id(id)?;
+                return Err(SessionError::NotFound { id: id.to_owned() });
+            };
+            if !session.spec.name.is_empty() {
+                inner.names.remove(&session.spec.name);
+            }
+            metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
+            session
+        };
+        let s = session.clone();
+        let removed = tokio::task::spawn_blocking(move || s.delete_file())
+            .await
+            .map_err(|e| SessionError::Worker { reason: e.to_string() })?;
+        let _ = session.events.send(super::SessionEvent::Deleted);
+        session.stop(false).await;
+        tracing::info!(id, "session deleted");
+        removed.map_err(|source| SessionError::Persist { id: id.to_owned(), source })
+    }
+
+    /// Refuses new sessions, stops every worker after its current job, and persists
+    /// every session a last time.
+    pub async fn shutdown(&self) {
+        self.shutting_down.store(true, Ordering::Release);
+        let all = self.list();
+        for s in &all {
+            s.stop(true).await;
+        }
+        tracing::info!(sessions = all.len(), "sessions persisted");
+    }
+}

@@ -1,0 +1,328 @@
+//! The per-session adaptation worker. It alone owns the session's tree and writes its
+//! file, so adaptation needs no lock: it wakes on the auto trigger, a manual Adapt or a
+//! policy change; takes the buffered samples; runs the adapt driver and builds the next
+//! `PointSet` on a blocking thread; refuses a set whose sample mean error is worse than
+//! the current one's on the same samples; persists; swaps; notifies watchers.
+
+use std::{
+    collections::HashSet,
+    sync::{atomic::Ordering, Arc},
+    time::Instant,
+};
+
+use tokio::sync::{mpsc, oneshot};
+use tracing::Instrument;
+
+use super::{now_ms, PolicyMode, Session, SessionError, SessionEvent, SwapEvent};
+use crate::{
+    space::{adapt, AdaptOutcome, IterationReport, PointSet, Tree},
+    store::SessionRecord,
+    telemetry::metric,
+};
+
+pub(crate) enum Command {
+    Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
+    Stop { persist: bool, reply: oneshot::Sender<()> },
+}
+
+/// What one adaptation did.
+#[derive(Debug, Clone)]
+pub struct AdaptReport {
+    pub samples: u64,
+    pub mean_error_before: f64,
+    /// The error of the set serving after the call (the old one when not swapped).
+    pub mean_error_after: f64,
+    pub size_before: u64,
+    pub size_after: u64,
+    /// Points of the old set missing from the new one, and the other way round.
+    pub pruned: u64,
+    pub expanded: u64,
+    pub swapped: bool,
+    pub stop_reason: &'static str,
+    pub version_before: u64,
+    pub version_after: u64,
+    pub seconds: f64,
+    pub iterations: Vec<IterationReport>,
+}
+
+/// Whether a driver run's result replaces the current set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SwapDecision {
+    Swap,
+    NoSamples,
+    Unchanged,
+    /// The new set's sample mean error is above the current set's on the same samples.
+    Refused,
+}
+
+/// The swap rule. The driver keeps the best shape it saw, so a refusal means the driver
+/// broke its promise; the server checks anyway, because serving a worse set is the one
+/// thing it must never do.
+pub fn decide_swap(outcome: &AdaptOutcome) -> SwapDecision {
+    if outcome.samples == 0 {
+        SwapDecision::NoSamples
+    } else if !outcome.changed {
+        SwapDecision::Unchanged
+    } else if outcome.final_mean_error > outcome.initial_mean_error {
+        SwapDecision::Refused
+    } else {
+        SwapDecision::Swap
+    }
+}
+
+pub(crate) struct Worker {
+    session: Arc<Session>,
+    tree: Tree,
+    commands: mpsc::Receiver<Command>,
+}
+
+impl Worker {
+    pub(crate) fn new(
+        session: Arc<Session>,
+        tree: Tree,
+        commands: mpsc::Receiver<Command>,
+    ) -> Self {
+        Self { session, tree, commands }
+    }
+
+    pub(crate) async fn run(mut self) {
+        let span = tracing::info_span!("session", id = %self.session.id);
+        async move {
+            loop {
+                tokio::select! {
+                    cmd = self.commands.recv() => match cmd {
+                        Some(Command::Adapt { max_iterations, reply }) => {
+                            let r = self.adapt(max_iterations, "manual").await;
+                            let _ = reply.send(r);
+                        }
+                        Some(Command::Stop { persist, reply }) => {
+                            if persist {
+                                if let Err(e) = self.persist(self.session.current_arc().version()).await {
+                                    tracing::error!(error = %e, "final persist failed");
+                                }
+                            }
+                            let _ = reply.send(());
+                            return;
+                        }
+                        None => return,
+                    },
+                    () = self.session.trigger.notified() => self.on_trigger().await,
+                }
+            }
+        }
+        .instrument(span)
+        .await
+    }
+
+    async fn on_trigger(&mut self) {
+        let s = &self.session;
+        if s.policy_dirty.swap(false, Ordering::AcqRel) {
+            if let Err(e) = self.persist(s.current_arc().version()).await {
+                tracing::error!(error = %e, "persisting the policy change failed");
+            }
+        }
+        let p = self.session.policy();
+        if p.mode == PolicyMode::Auto
+            && self.session.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
+        {
+            if let Err(e) = self.adapt(None, "auto").await {
+                tracing::error!(error = %e, "automatic adaptation failed");
+            }
+        }
+    }
+
+    fn record(&self, version: u64, counters: super::Counters) -> SessionRecord {
+        let s = &self.session;
+        SessionRecord {
+            id: s.id.clone(),
+            created_at_ms: s.created_at_ms,
+            spec: s.spec.clone(),
+            policy: s.policy(),
+            version,
+            tree: self.tree.snapshot(),
+            counters,
+        }
+    }
+
+    async fn save(&self, rec: SessionRecord) -> Result<(), SessionError> {
+        let session = self.session.clone();
+        let id = rec.id.clone();
+        tokio::task::spawn_blocking(move || session.save(&rec))
+            .await
+            .map_err(|e| SessionError::Worker { reason: e.to_string() })?
+            .map_err(|source| SessionError::Persist { id, source })
+    }
+
+    async fn persist(&self, version: u64) -> Result<(), SessionError> {
+        self.save(self.record(version, self.session.stats.counters())).await
+    }
+
+    async fn adapt(
+        &mut self,
+        max_iterations: Option<u32>,
+        trigger: &'static str,
+    ) -> Result<AdaptReport, SessionError> {
+        let started = Instant::now();
+        let s = self.session.clone();
+        let max_iterations = max_iterations.unwrap_or_else(|| s.policy().max_iterations);
+        s.since_adapt.store(0, Ordering::Relaxed);
+        let samples = s.buffer.take();
+        metrics::gauge!(metric::BUFFER_FILL).decrement((samples.len() / s.spec.dims()) as f64);
+        let current = s.current_arc();
+        let version_before = current.version();
+        let bounds = s.spec.bounds.clone();
+        let mut tree = self.tree.clone();
+        let (tree, outcome, next) = tokio::task::spawn_blocking(move || {
+            let outcome = adapt(&mut tree, &samples, max_iterations);
+            let next = (decide_swap(&outcome) == SwapDecision::Swap)
+                .then(|| PointSet::from_tree(&tree, &bounds, version_before + 1));
+            (tree, outcome, next)
+        })
+        .await
+        .map_err(|e| SessionError::Worker { reason: e.to_string() })?;
+
+        let decision = decide_swap(&outcome);
+        let stats = &s.stats;
+        if outcome.samples > 0 {
+            stats.adaptations.fetch_add(1, Ordering::Relaxed);
+            metrics::counter!(metric::ADAPTATIONS, "trigger" => trigger).increment(1);
+        }
+        let mut report = AdaptReport {
+            samples: outcome.samples as u64,
+            mean_error_before: outcome.initial_mean_error,
+            mean_error_after: outcome.initial_mean_error,
+            size_before: current.len() as u64,
+            size_after: current.len() as u64,
+            pruned: 0,
+            expanded: 0,
+            swapped: false,
+            stop_reason: outcome.stop.as_str(),
+            version_before,
+            version_after: version_before,
+            seconds: 0.0,
+            iterations: outcome.iterations.clone(),
+        };
+        match (decision, next) {
+            (SwapDecision::Swap, Some(next)) => {
+                let swapped_at_ms = now_ms();
+                let me = outcome.final_mean_error;
+                let mut counters = stats.counters();
+                counters.swaps += 1;
+                counters.last_mean_error = me;
+                counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
+                counters.last_swap_at_ms = swapped_at_ms;
+                // Durable before visible: a version a client has seen always survives.
+                let old_tree = std::mem::replace(&mut self.tree, tree);
+                if let Err(e) = self.save(self.record(next.version(), counters)).await {
+                    self.tree = old_tree;
+                    metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+                    return Err(e);
+                }
+                let (pruned, expanded) = key_diff(&current, &next);
+                let next = Arc::new(next);
+                s.set.store(next.clone());
+                stats.swaps.fetch_add(1, Ordering::Relaxed);
+                stats.last_me.store(me.to_bits(), Ordering::Relaxed);
+                stats.best_me.store(counters.best_mean_error.to_bits(), Ordering::Relaxed);
+                stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
+                metrics::counter!(metric::SWAPS).increment(1);
+                metrics::gauge!(metric::SAMPLE_MEAN_ERROR).set(me);
+                report.mean_error_after = me;
+                report.size_after = next.len() as u64;
+                report.pruned = pruned;
+                report.expanded = expanded;
+                report.swapped = true;
+                report.version_after = next.version();
+                // No receivers is fine: nobody is watching.
+                let _ = s.events.send(SessionEvent::Swapped(Arc::new(SwapEvent {
+                    set: next,
+                    mean_error_before: outcome.initial_mean_error,
+                    mean_error_after: me,
+                    swapped_at_ms,
+                })));
+            }
+            (SwapDecision::Refused, _) => {
+                stats.refused.fetch_add(1, Ordering::Relaxed);
+                metrics::counter!(metric::REFUSED_SWAPS).increment(1);
+                report.stop_reason = "not_better";
+                self.note_unswapped_error(outcome.initial_mean_error);
+            }
+            _ if outcome.samples > 0 => self.note_unswapped_error(outcome.initial_mean_error),
+            _ => {}
+        }
+        report.seconds = started.elapsed().as_secs_f64();
+        metrics::histogram!(metric::ADAPTATION_SECONDS).record(report.seconds);
+        tracing::info!(
+            trigger,
+            samples = report.samples,
+            before = report.mean_error_before,
+            after = report.mean_error_after,
+            swapped = report.swapped,
+            stop = report.stop_reason,
+            version = report.version_after,
+            seconds = report.seconds,
+            "adaptation"
+        );
+        Ok(report)
+    }
+
+    fn note_unswapped_error(&self, me: f64) {
+        let stats = &self.session.stats;
+        stats.last_me.store(me.to_bits(), Ordering::Relaxed);
+        let c = stats.counters();
+        stats
+            .best_me
+            .store(best(c.best_mean_error, c.adaptations, me).to_bits(), Ordering::Relaxed);
+    }
+}
+
+/// The running minimum, where the first measurement replaces the 0 placeholder.
+fn best(previous: f64, measurements: u64, me: f64) -> f64 {
+    if measurements <= 1 || me < previous {
+        me
+    } else {
+        previous
+    }
+}
+
+fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
+    let old_keys: HashSet<u64> = old.keys().iter().copied().collect();
+    let new_keys: HashSet<u64> = new.keys().iter().copied().collect();
+    (old_keys.difference(&new_keys).count() as u64, new_keys.difference(&old_keys).count() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::space::StopReason;
+
+    fn outcome(samples: usize, changed: bool, before: f64, after: f64) -> AdaptOutcome {
+        AdaptOutcome {
+            samples,
+            initial_size: 3,
+            initial_mean_error: before,
+            final_mean_error: after,
+            final_size: 3,
+            best_iteration: 1,
+            iterations: Vec::new(),
+            stop: StopReason::Unchanged,
+            changed,
+        }
+    }
+
+    #[test]
+    fn swaps_only_a_changed_set_that_is_not_worse() {
+        assert_eq!(decide_swap(&outcome(0, false, 0.0, 0.0)), SwapDecision::NoSamples);
+        assert_eq!(decide_swap(&outcome(10, false, 0.2, 0.2)), SwapDecision::Unchanged);
+        assert_eq!(decide_swap(&outcome(10, true, 0.2, 0.1)), SwapDecision::Swap);
+        assert_eq!(decide_swap(&outcome(10, true, 0.2, 0.2)), SwapDecision::Swap);
+        assert_eq!(decide_swap(&outcome(10, true, 0.2, 0.3)), SwapDecision::Refused);
+    }
+
+    #[test]
+    fn best_error_starts_at_the_first_measurement() {
+        assert_eq!(best(0.0, 1, 0.4), 0.4);
+        assert_eq!(best(0.4, 2, 0.5), 0.4);
+        assert_eq!(best(0.4, 3, 0.1), 0.1);
+    }
+}

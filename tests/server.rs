@@ -1,0 +1,500 @@
+//! Integration tests of `adaspace serve`: the built binary, spawned on loopback TCP with
+//! ephemeral ports and a temporary data directory, driven through the generated client.
+//! Waits are on events (a watch event, a response, process exit); the only timeouts are
+//! hang guards that fail a test instead of letting it hang.
+
+use std::{
+    io::{BufRead, BufReader},
+    net::SocketAddr,
+    path::Path,
+    process::{Child, ChildStdout, Command, ExitStatus, Stdio},
+    sync::{Arc, Mutex},
+    time::Duration,
+};
+
+use adaspace::proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use tokio::sync::mpsc;
+use tokio_stream::{wrappers::ReceiverStream, StreamExt};
+use tonic::{transport::Channel, Code, Streaming};
+
+const GUARD: Duration = Duration::from_secs(120);
+
+async fn guard<T>(what: &str, f: impl std::future::Future<Output = T>) -> T {
+    tokio::time::timeout(GUARD, f).await.unwrap_or_else(|_| panic!("hang guard: {what}"))
+}
+
+struct Server {
+    child: Child,
+    addr: SocketAddr,
+    stderr: Arc<Mutex<Vec<String>>>,
+    _stdout: BufReader<ChildStdout>,
+}
+
+impl Server {
+    fn start(data_dir: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_adaspace"))
+            .args(["serve", "--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
+            .arg("--data-dir")
+            .arg(data_dir)
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn adaspace");
+        let stderr = Arc::new(Mutex::new(Vec::new()));
+        let lines = stderr.clone();
+        let pipe = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                eprintln!("[server] {line}");
+                lines.lock().unwrap().push(line);
+            }
+        });
+        let mut stdout = BufReader::new(child.stdout.take().unwrap());
+        let mut first = String::new();
+        stdout.read_line(&mut first).unwrap();
+        let addr = first
+            .strip_prefix("adaspace listening on ")
+            .unwrap_or_else(|| panic!("first stdout line was {first:?}"))
+            .trim()
+            .parse()
+            .unwrap();
+        Self { child, addr, stderr, _stdout: stdout }
+    }
+
+    async fn client(&self) -> ActionSpaceClient<Channel> {
+        ActionSpaceClient::connect(format!("http://{}", self.addr)).await.unwrap()
+    }
+
+    /// The metrics address, from the server's log line.
+    fn metrics_addr(&self) -> SocketAddr {
+        let lines = self.stderr.lock().unwrap();
+        let line = lines.iter().find(|l| l.contains("metrics listening on http://")).unwrap();
+        let rest = line.split("metrics listening on http://").nth(1).unwrap();
+        rest.split('/').next().unwrap().parse().unwrap()
+    }
+
+    /// SIGTERM, then the exit status.
+    fn terminate(mut self) -> ExitStatus {
+        let ok = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -TERM failed");
+        self.child.wait().unwrap()
+    }
+
+    /// SIGKILL: no chance to persist anything.
+    fn kill_9(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One NearestActions stream, used request by request.
+struct Stream {
+    tx: mpsc::Sender<pb::NearestActionsRequest>,
+    rx: Streaming<pb::NearestActionsResponse>,
+}
+
+impl Stream {
+    async fn open(client: &mut ActionSpaceClient<Channel>) -> Self {
+        let (tx, rx) = mpsc::channel(4);
+        let rx = client.nearest_actions(ReceiverStream::new(rx)).await.unwrap().into_inner();
+        Self { tx, rx }
+    }
+
+    async fn ask(&mut self, req: pb::NearestActionsRequest) -> pb::NearestActionsResponse {
+        self.tx.send(req).await.unwrap();
+        guard("stream response", self.rx.next()).await.expect("stream ended").expect("stream error")
+    }
+}
+
+fn query(session: &str, proto_actions: Vec<f32>, k: u32) -> pb::NearestActionsRequest {
+    pb::NearestActionsRequest {
+        session_id: session.into(),
+        proto_actions,
+        k,
+        record: None,
+        request_id: 0,
+    }
+}
+
+fn spec(
+    low: Vec<f64>,
+    high: Vec<f64>,
+    size: u64,
+    mode: i32,
+    adapt_every: u64,
+) -> pb::CreateSessionRequest {
+    pb::CreateSessionRequest {
+        low,
+        high,
+        size,
+        policy: Some(pb::AdaptationPolicy { mode, adapt_every, warmup: 0, max_iterations: 0 }),
+        ..Default::default()
+    }
+}
+
+const AUTO: i32 = pb::adaptation_policy::Mode::Auto as i32;
+const MANUAL: i32 = pb::adaptation_policy::Mode::Manual as i32;
+const OFF: i32 = pb::adaptation_policy::Mode::Off as i32;
+
+/// The K nearest of `q` (box coordinates) by brute force over an action set: keys and
+/// unit-cube distances, ties by index.
+fn brute_force(
+    set: &pb::ActionSet,
+    low: &[f64],
+    high: &[f64],
+    q: &[f32],
+    k: usize,
+) -> Vec<(u64, f64)> {
+    let n = set.dims as usize;
+    let unit = |v: f64, j: usize| ((v - low[j]) / (high[j] - low[j])).clamp(0.0, 1.0);
+    let mut all: Vec<(f64, usize)> = set
+        .points
+        .chunks_exact(n)
+        .enumerate()
+        .map(|(i, p)| {
+            let d2: f64 = (0..n).map(|j| (unit(q[j] as f64, j) - unit(p[j], j)).powi(2)).sum();
+            (d2, i)
+        })
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    all.iter().take(k).map(|&(d2, i)| (set.keys[i], d2.sqrt())).collect()
+}
+
+/// Checks every row of a response against brute force over `set`.
+fn matches_brute_force(
+    resp: &pb::NearestActionsResponse,
+    req: &pb::NearestActionsRequest,
+    set: &pb::ActionSet,
+    low: &[f64],
+    high: &[f64],
+) -> bool {
+    let n = set.dims as usize;
+    let k = resp.k as usize;
+    for (r, q) in req.proto_actions.chunks_exact(n).enumerate() {
+        let want = brute_force(set, low, high, q, k);
+        for (j, (key, d)) in want.iter().enumerate() {
+            let at = r * k + j;
+            if resp.keys[at] != *key || (resp.distances[at] as f64 - d).abs() > 1e-5 {
+                return false;
+            }
+            let i = set.keys.iter().position(|x| x == key).unwrap();
+            let point = &set.points[i * n..(i + 1) * n];
+            let got = &resp.actions[at * n..(at + 1) * n];
+            if point.iter().zip(got).any(|(p, g)| (*p as f32) != *g) {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+fn cluster(rng: &mut StdRng, centre: &[f32], spread: f32, rows: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows * centre.len());
+    for _ in 0..rows {
+        for &c in centre {
+            out.push(c + rng.random_range(-spread..spread));
+        }
+    }
+    out
+}
+
+fn count_in(set: &pb::ActionSet, f: impl Fn(&[f64]) -> bool) -> usize {
+    set.points.chunks_exact(set.dims as usize).filter(|p| f(p)).count()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lifecycle_brute_force_auto_and_manual_adaptation() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let (low, high) = (vec![-2.0, 0.0], vec![2.0, 10.0]);
+    let s = c
+        .create_session(spec(low.clone(), high.clone(), 21, AUTO, 3000))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!((s.version, s.points, s.dims), (1, 21, 2));
+    uuid::Uuid::parse_str(&s.id).unwrap();
+    let got = c
+        .get_session(pb::GetSessionRequest { session_id: s.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(got, s);
+    let v1 = c
+        .get_action_set(pb::GetActionSetRequest { session_id: s.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(v1.points.len(), 42);
+
+    // Results equal brute force over GetActionSet, without recording.
+    let mut rng = StdRng::seed_from_u64(7);
+    let mut stream = Stream::open(&mut c).await;
+    for i in 0..50 {
+        let b = 1 + i % 9;
+        let pa: Vec<f32> = (0..b)
+            .flat_map(|_| [rng.random_range(-2.5..2.5f32), rng.random_range(-1.0..11.0f32)])
+            .collect();
+        let mut req = query(&s.id, pa, 1 + (i % 7) as u32);
+        req.record = Some(false);
+        req.request_id = i as u64;
+        let resp = stream.ask(req.clone()).await;
+        assert_eq!((resp.request_id, resp.version, resp.error.clone()), (i as u64, 1, None));
+        assert_eq!(resp.keys.len(), b * req.k as usize);
+        assert!(matches_brute_force(&resp, &req, &v1, &low, &high), "request {i}");
+    }
+    let stats =
+        c.get_stats(pb::GetStatsRequest { session_id: s.id.clone() }).await.unwrap().into_inner();
+    assert_eq!((stats.recorded_samples, stats.buffer_fill, stats.version), (0, 0, 1));
+
+    // Auto adaptation: 3000 recorded samples near (1.5, 8.5) trigger a swap.
+    let mut watch = c
+        .watch_action_set(pb::WatchActionSetRequest {
+            session_id: s.id.clone(),
+            include_points: true,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let near = |p: &[f64]| p[0] > 0.0 && p[1] > 5.0;
+    for _ in 0..30 {
+        let resp = stream.ask(query(&s.id, cluster(&mut rng, &[1.5, 8.5], 0.4, 100), 3)).await;
+        assert!(resp.error.is_none());
+    }
+    let ev = guard("first swap", watch.next()).await.unwrap().unwrap();
+    assert_eq!(ev.version, 2);
+    assert!(ev.mean_error_after < ev.mean_error_before, "{ev:?}");
+    let v2 = ev.action_set.unwrap();
+    assert_eq!(v2.version, 2);
+    assert!(count_in(&v2, near) > count_in(&v1, near), "density did not move towards the queries");
+    let now = c
+        .get_action_set(pb::GetActionSetRequest { session_id: s.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(now, v2);
+    let req = query(&s.id, vec![1.4, 8.0, -1.0, 1.0], 4);
+    let resp = stream.ask(pb::NearestActionsRequest { record: Some(false), ..req.clone() }).await;
+    assert_eq!(resp.version, 2);
+    assert!(matches_brute_force(&resp, &req, &v2, &low, &high));
+
+    // Manual adaptation towards the opposite corner.
+    let manual =
+        pb::AdaptationPolicy { mode: MANUAL, adapt_every: 0, warmup: 0, max_iterations: 6 };
+    let updated = c
+        .update_session(pb::UpdateSessionRequest { session_id: s.id.clone(), policy: Some(manual) })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        updated.spec.unwrap().policy.unwrap(),
+        pb::AdaptationPolicy { adapt_every: 10_000, ..manual }
+    );
+    for _ in 0..40 {
+        stream.ask(query(&s.id, cluster(&mut rng, &[-1.5, 1.5], 0.4, 100), 1)).await;
+    }
+    let stats =
+        c.get_stats(pb::GetStatsRequest { session_id: s.id.clone() }).await.unwrap().into_inner();
+    assert_eq!(stats.buffer_fill, 4000, "manual mode buffers and does not adapt");
+    assert_eq!(stats.version, 2);
+    let report = c
+        .adapt(pb::AdaptRequest { session_id: s.id.clone(), max_iterations: 0 })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(report.samples, 4000);
+    assert!(report.swapped, "{report:?}");
+    assert_eq!((report.version_before, report.version_after), (2, 3));
+    assert!(report.mean_error_after < report.mean_error_before);
+    assert!(report.pruned > 0 && report.expanded > 0, "{report:?}");
+    assert!(!report.iterations.is_empty() && report.iterations.len() <= 6);
+    let v3 = c
+        .get_action_set(pb::GetActionSetRequest { session_id: s.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    let ev = guard("second swap", watch.next()).await.unwrap().unwrap();
+    assert_eq!((ev.version, ev.action_set.as_ref()), (3, Some(&v3)));
+    let far = |p: &[f64]| p[0] < 0.0 && p[1] < 5.0;
+    assert!(count_in(&v3, far) > count_in(&v2, far));
+    let stats =
+        c.get_stats(pb::GetStatsRequest { session_id: s.id.clone() }).await.unwrap().into_inner();
+    assert_eq!((stats.version, stats.swaps, stats.buffer_fill), (3, 2, 0));
+    assert_eq!(stats.recorded_samples, 7000);
+    let first: u64 = (0..50).map(|i| 1 + i % 9).sum();
+    assert_eq!(stats.queries, first + 3000 + 2 + 4000);
+    assert_eq!(stats.last_mean_error, report.mean_error_after);
+    assert!(stats.last_swap_at.is_some());
+
+    // The Prometheus endpoint counts what happened.
+    let metrics = scrape(server.metrics_addr()).await;
+    let value = |name: &str| -> f64 {
+        let line = metrics
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("{name} missing"));
+        line.rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    assert_eq!(value("adaspace_queries_total"), stats.queries as f64);
+    assert_eq!(value("adaspace_swaps_total"), 2.0);
+    assert_eq!(value("adaspace_sessions"), 1.0);
+    assert!(metrics.contains("adaspace_request_seconds_bucket"));
+
+    // An empty buffer: a report that says so, no swap.
+    let report = c
+        .adapt(pb::AdaptRequest { session_id: s.id.clone(), max_iterations: 3 })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        (report.samples, report.swapped, report.stop_reason.as_str()),
+        (0, false, "no_samples")
+    );
+
+    // Delete: gone for lookups, the watch ends, the stream answers NOT_FOUND in band.
+    c.delete_session(pb::DeleteSessionRequest { session_id: s.id.clone() }).await.unwrap();
+    assert!(guard("watch end", watch.next()).await.is_none());
+    let resp = stream.ask(query(&s.id, vec![0.0, 0.0], 1)).await;
+    assert_eq!(resp.error.unwrap().code, Code::NotFound as i32);
+    let err = c.get_session(pb::GetSessionRequest { session_id: s.id.clone() }).await.unwrap_err();
+    assert_eq!(err.code(), Code::NotFound);
+    assert!(c
+        .list_sessions(pb::ListSessionsRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+        .sessions
+        .is_empty());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the file is gone");
+}
+
+async fn scrape(addr: SocketAddr) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut conn = tokio::net::TcpStream::connect(addr).await.unwrap();
+    conn.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\n\r\n").await.unwrap();
+    let mut body = String::new();
+    conn.read_to_string(&mut body).await.unwrap();
+    assert!(body.starts_with("HTTP/1.1 200 OK"), "{body}");
+    body
+}
+
+async fn action_set(c: &mut ActionSpaceClient<Channel>, id: &str) -> pb::ActionSet {
+    c.get_action_set(pb::GetActionSetRequest { session_id: id.into() }).await.unwrap().into_inner()
+}
+
+async fn stats(c: &mut ActionSpaceClient<Channel>, id: &str) -> pb::SessionStats {
+    c.get_stats(pb::GetStatsRequest { session_id: id.into() }).await.unwrap().into_inner()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restart_keeps_ids_versions_points_and_shutdown_persists() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = StdRng::seed_from_u64(11);
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    // A: preset samples ("custom PDF" mode), then one manual swap.
+    let mut a = spec(vec![0.0], vec![1.0], 31, MANUAL, 0);
+    a.preset_samples = cluster(&mut rng, &[0.2], 0.05, 2000);
+    a.name = "preset".into();
+    a.error_function = Some(pb::ErrorFunction { kind: 4, power: 1.5 });
+    let a = c.create_session(a).await.unwrap().into_inner();
+    assert_eq!(a.version, 1);
+    let uniform = {
+        let u =
+            c.create_session(spec(vec![0.0], vec![1.0], 31, OFF, 0)).await.unwrap().into_inner();
+        action_set(&mut c, &u.id).await
+    };
+    let preset_set = action_set(&mut c, &a.id).await;
+    let low = |s: &pb::ActionSet| s.points.iter().filter(|&&p| p < 0.4).count();
+    assert!(low(&preset_set) > low(&uniform), "preset samples shaped the first set");
+    let mut stream = Stream::open(&mut c).await;
+    stream.ask(query(&a.id, cluster(&mut rng, &[0.8], 0.05, 2000), 2)).await;
+    let r =
+        c.adapt(pb::AdaptRequest { session_id: a.id.clone(), max_iterations: 0 }).await.unwrap();
+    assert!(r.get_ref().swapped);
+    // B: auto, 2-D, untouched except for its policy and counters.
+    let b = c.create_session(spec(vec![-1.0, -1.0], vec![1.0, 1.0], 50, AUTO, 5000)).await.unwrap();
+    let b = b.into_inner();
+    stream.ask(query(&b.id, vec![0.1, 0.1, 0.2, 0.2, 0.3, 0.3], 3)).await;
+
+    let before_sessions = c.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner();
+    let a_v2 = action_set(&mut c, &a.id).await;
+    assert_eq!(a_v2.version, 2);
+
+    // kill -9 right after the swap: the swapped set was durable before it was visible.
+    drop(stream);
+    server.kill_9();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let after = c.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner();
+    let ids = |l: &pb::ListSessionsResponse| {
+        l.sessions.iter().map(|s| (s.id.clone(), s.version, s.points)).collect::<Vec<_>>()
+    };
+    assert_eq!(ids(&after), ids(&before_sessions));
+    assert_eq!(action_set(&mut c, &a.id).await, a_v2);
+    let got_a = c.get_session(pb::GetSessionRequest { session_id: a.id.clone() }).await.unwrap();
+    assert_eq!(got_a.get_ref().spec, before_sessions.sessions[0].spec);
+    assert_eq!(got_a.get_ref().created_at, a.created_at);
+
+    // Graceful shutdown persists what no swap wrote: a policy change and counters.
+    let manual =
+        pb::AdaptationPolicy { mode: MANUAL, adapt_every: 123, warmup: 4, max_iterations: 5 };
+    c.update_session(pb::UpdateSessionRequest { session_id: b.id.clone(), policy: Some(manual) })
+        .await
+        .unwrap();
+    let mut stream = Stream::open(&mut c).await;
+    stream.ask(query(&b.id, vec![0.5; 20], 1)).await;
+    let b_stats = stats(&mut c, &b.id).await;
+    assert_eq!(b_stats.queries, 10, "counters since the last write are lost on kill -9");
+    drop(stream);
+    let status = server.terminate();
+    assert!(status.success(), "exit status {status:?}");
+
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let got_b = c.get_session(pb::GetSessionRequest { session_id: b.id.clone() }).await.unwrap();
+    assert_eq!(got_b.get_ref().spec.as_ref().unwrap().policy, Some(manual));
+    let restored = stats(&mut c, &b.id).await;
+    assert_eq!(
+        (restored.queries, restored.recorded_samples),
+        (b_stats.queries, b_stats.recorded_samples)
+    );
+    assert_eq!(action_set(&mut c, &a.id).await, a_v2);
+    // The name is still taken after the restart.
+    let mut dup = spec(vec![0.0], vec![1.0], 3, AUTO, 0);
+    dup.name = "preset".into();
+    assert_eq!(c.create_session(dup).await.unwrap_err().code(), Code::AlreadyExists);
+
+    // A corrupt file is moved aside; the others still load.
+    drop(c);
+    assert!(server.terminate().success());
+    std::fs::write(dir.path().join(format!("{}.session", uuid::Uuid::new_v4())), b"not a session")
+        .unwrap();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    assert_eq!(
+        c.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions.len(),
+        3
+    );
+    let moved = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().contains(".corrupt-"))
+        .count();
+    assert_eq!(moved, 1);
+    assert!(server.stderr.lock().unwrap().iter().any(|l| l.contains("moved aside")));
+}
