@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import threading
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -73,6 +74,19 @@ def run(client: adaspace.Client, args: argparse.Namespace) -> None:
             done = terminated or truncated
         print(f"episode {episode}: return {total:8.1f}  (action set version {info['adaspace_version']})")
 
+    # Adaptation runs in the background on the server (and counts itself before its
+    # swap is persisted and visible): let the last one and its swap event land, then
+    # report.
+    expected = session.stats().recorded_samples // args.adapt_every
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        stats = session.stats()
+        if stats.adaptations >= expected and max(sets) >= stats.version:
+            time.sleep(0.3)
+            settled = session.stats()
+            if settled.version == stats.version and max(sets) >= settled.version:
+                break
+        time.sleep(0.05)
     stats = session.stats()
     print(
         f"{stats.queries} proto-actions, {stats.adaptations} adaptations, {stats.swaps} swaps, "
@@ -115,10 +129,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--target", help="host:port of a running server (default: start one locally)")
     p.add_argument("--token", help="bearer token, if the server wants one")
-    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=12)
     p.add_argument("--size", type=int, default=15, help="discrete actions in the set")
     p.add_argument("--adapt-every", type=int, default=1000)
-    p.add_argument("--noise", type=float, default=0.3, help="controller noise (torque std)")
+    p.add_argument("--noise", type=float, default=0.1, help="controller noise (torque std)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--plot", default="pendulum_adaptation.png", help="PNG path ('' for none)")
     p.add_argument("--keep", action="store_true", help="keep the session on the server")

@@ -456,3 +456,37 @@ def test_gym_wrapper_snaps_actions_onto_the_set(real_client):
     assert cands.shape == (4, 2, 2) and keys.shape == (4,)
     assert m.map_batch(np.zeros((5, 2, 2))).shape == (5, 2, 2)
     s.delete()
+
+
+# -- the example and the benchmark keep working ----------------------------------------
+
+HERE = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def test_pendulum_example_shows_a_swap(real_server, tmp_path):
+    pytest.importorskip("gymnasium")
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, str(HERE / "examples" / "gym_pendulum.py"), "--target", real_server.target,
+         "--episodes", "6", "--adapt-every", "1000", "--plot", str(tmp_path / "p.png")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "swap -> version 2" in out.stdout, out.stdout + "\n--- server log ---\n" + real_server.log_tail()
+
+
+def test_latency_bench_runs(real_server):
+    import json
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, str(HERE / "bench_latency.py"), "--target", real_server.target,
+         "--iters", "50", "--warmup", "5", "--json"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    names = [r["name"] for r in rows]
+    assert names[:3] == ["nearest B=1", "nearest B=256", "Ping (transport floor)"]
+    assert all(r["p50_us"] > 0 for r in rows)
