@@ -51,7 +51,7 @@ def _timestamp(msg: Any, present: bool = True) -> Optional[_dt.datetime]:
     return _dt.datetime.fromtimestamp(msg.seconds + msg.nanos * 1e-9, tz=_dt.timezone.utc)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # numpy fields: == would be ambiguous
 class SessionInfo:
     """A session's identity, spec and current set size/version (the `Session` message)."""
 
@@ -97,7 +97,7 @@ class SessionInfo:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # numpy fields: == would be ambiguous
 class NearestResult:
     """The K nearest discrete actions for each of B proto-actions.
 
@@ -124,7 +124,7 @@ class NearestResult:
         return self.actions.shape[0]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # numpy fields: == would be ambiguous
 class ActionSet:
     """All current discrete actions: `points` float64 (P, n) in box coordinates, `keys`
     uint64 (P,), `levels` uint32 (P,) tree levels (0 = root), and the set's `version`."""
@@ -257,7 +257,7 @@ class SessionStats:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # numpy fields: == would be ambiguous
 class SwapEvent:
     """One swap of a session's action set (the `ActionSetEvent` message). `action_set` is
     only filled when the watch asked for `include_points=True`."""
