@@ -286,7 +286,7 @@ class Session:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
             raise errors.InvalidArgument(f"k must be an integer; got {k!r}")
         if not 0 <= int(k) <= _U32_MAX:
-            raise errors.InvalidArgument(f"k must be in 1..={_U32_MAX}; got {k}")
+            raise errors.InvalidArgument(f"k must be a 32-bit unsigned integer (>= 1); got {k}")
         request = _wire.NearestRequest(
             self._session_field, np.ascontiguousarray(x), int(k), bool(record), next(self._request_ids)
         )
