@@ -15,13 +15,27 @@ enum Command {
     Adapt(adaspace::adapt_cmd::AdaptArgs),
     /// Serve adaptive action spaces over gRPC.
     Serve(adaspace::config::ServeArgs),
+    /// Measure a running server: throughput and latency, Ping, and while adapting.
+    Loadtest(adaspace::loadtest::LoadtestArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Adapt(args) => Ok(adaspace::adapt_cmd::run(&args)?),
         Command::Serve(args) => serve(&args),
+        Command::Loadtest(args) => loadtest(&args),
     }
+}
+
+fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let report = runtime.block_on(adaspace::loadtest::run(args))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", adaspace::loadtest::render(&report));
+    }
+    Ok(())
 }
 
 fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
