@@ -77,14 +77,18 @@ impl Server {
         rest.split('/').next().unwrap().parse().unwrap()
     }
 
-    /// SIGTERM, then the exit status.
-    fn terminate(mut self) -> ExitStatus {
+    fn send_sigterm(&self) {
         let ok = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
             .status()
             .unwrap()
             .success();
         assert!(ok, "kill -TERM failed");
+    }
+
+    /// SIGTERM, then the exit status.
+    fn terminate(mut self) -> ExitStatus {
+        self.send_sigterm();
         self.child.wait().unwrap()
     }
 
@@ -660,7 +664,17 @@ async fn bad_inputs_get_exact_statuses_and_change_nothing() {
 
     let unknown = uuid::Uuid::new_v4().to_string();
     let bad_policy = Some(pb::AdaptationPolicy { mode: 5, ..Default::default() });
+    // A deadline shorter than any adaptation: the server answers DEADLINE_EXCEEDED itself.
+    let mut short =
+        tonic::Request::new(pb::AdaptRequest { session_id: s.id.clone(), max_iterations: 0 });
+    short.set_timeout(Duration::from_millis(1));
     let unary: Vec<(&str, Result<(), tonic::Status>, Code, String)> = vec![
+        (
+            "adapt deadline",
+            c.adapt(short).await.map(drop),
+            Code::DeadlineExceeded,
+            "the call deadline leaves no time to adapt session".into(),
+        ),
         (
             "get empty id",
             c.get_session(pb::GetSessionRequest { session_id: "".into() }).await.map(drop),
@@ -1065,4 +1079,41 @@ async fn bearer_auth_guards_the_api_but_not_health() {
     let names: Vec<_> = services.service.into_iter().map(|s| s.name).collect();
     assert!(names.contains(&"adaspace.v1.ActionSpace".to_owned()), "{names:?}");
     assert!(names.contains(&"grpc.health.v1.Health".to_owned()), "{names:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_turns_health_not_serving_ends_streams_persists_and_exits_zero() {
+    use tonic_health::pb::{
+        health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let s = c.create_session(spec(vec![0.0], vec![1.0], 15, MANUAL, 0)).await.unwrap().into_inner();
+    let mut stream = Stream::open(&mut c).await;
+    stream.ask(query(&s.id, vec![0.2, 0.4, 0.6], 2)).await;
+    let mut health = HealthClient::new(
+        Channel::from_shared(format!("http://{}", server.addr)).unwrap().connect().await.unwrap(),
+    );
+    let mut watch =
+        health.watch(HealthCheckRequest { service: String::new() }).await.unwrap().into_inner();
+    let first = guard("health", watch.next()).await.unwrap().unwrap();
+    assert_eq!(first.status, ServingStatus::Serving as i32);
+
+    server.send_sigterm();
+    let next = guard("health update", watch.next()).await.unwrap().unwrap();
+    assert_eq!(next.status, ServingStatus::NotServing as i32);
+    // The open NearestActions stream ends with UNAVAILABLE, so agents reconnect.
+    let end = guard("stream end", stream.rx.next()).await.unwrap().unwrap_err();
+    assert_eq!(end.code(), Code::Unavailable);
+    drop((watch, health, stream, c));
+    let mut server = server;
+    let status = tokio::task::spawn_blocking(move || server.child.wait().unwrap()).await.unwrap();
+    assert!(status.success(), "{status:?}");
+
+    // The counters written at shutdown are back after a restart.
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let st = stats(&mut c, &s.id).await;
+    assert_eq!((st.queries, st.recorded_samples), (3, 3));
 }

@@ -273,6 +273,9 @@ impl ActionSpace for Service {
         let req = req.into_inner();
         let session = self.registry.get(&req.session_id)?;
         let max_iterations = convert::max_iterations_of(&req)?;
+        if deadline.is_some_and(|d| d.is_zero()) {
+            return Err(SessionError::DeadlineTooShort { id: req.session_id }.into());
+        }
         let work = session.adapt_now(max_iterations);
         let report = match deadline {
             Some(d) => tokio::time::timeout(d, work)

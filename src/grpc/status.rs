@@ -37,7 +37,9 @@ pub fn code_of(e: &SessionError) -> Code {
         SessionError::NameTaken { .. } => Code::AlreadyExists,
         SessionError::TooManySessions { .. } => Code::ResourceExhausted,
         SessionError::AdaptationOff { .. } => Code::FailedPrecondition,
-        SessionError::Deadline { .. } => Code::DeadlineExceeded,
+        SessionError::Deadline { .. } | SessionError::DeadlineTooShort { .. } => {
+            Code::DeadlineExceeded
+        }
         SessionError::ShuttingDown => Code::Unavailable,
         SessionError::Persist { .. } | SessionError::Worker { .. } => Code::Internal,
     }

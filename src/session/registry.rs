@@ -290,6 +290,7 @@ impl Registry {
             .await
             .map_err(|e| SessionError::Worker { reason: e.to_string() })?;
         let _ = session.events.send(super::SessionEvent::Deleted);
+        metrics::gauge!(metric::BUFFER_FILL).decrement(session.buffer.fill() as f64);
         session.stop(false).await;
         tracing::info!(id, "session deleted");
         removed.map_err(|source| SessionError::Persist { id: id.to_owned(), source })
