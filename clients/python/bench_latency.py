@@ -20,16 +20,23 @@ import numpy as np
 import adaspace
 
 
-def measure(fn: Callable[[], object], iters: int, warmup: int) -> np.ndarray:
-    for _ in range(warmup):
-        fn()
-    out = np.empty(iters, dtype=np.float64)
+def measure(fns: Dict[str, Callable[[], object]], iters: int, warmup: int, block: int = 50) -> Dict[str, np.ndarray]:
+    """Time each function `iters` times, interleaved in blocks of `block` calls, so load
+    from other processes on this shared machine falls on all rows alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    out = {name: np.empty(iters, dtype=np.float64) for name in fns}
     clock = time.perf_counter_ns
-    for i in range(iters):
-        t0 = clock()
-        fn()
-        out[i] = clock() - t0
-    return out / 1000.0  # µs
+    for start in range(0, iters, block):
+        stop = min(start + block, iters)
+        for name, fn in fns.items():
+            samples = out[name]
+            for i in range(start, stop):
+                t0 = clock()
+                fn()
+                samples[i] = clock() - t0
+    return {name: us / 1000.0 for name, us in out.items()}  # µs
 
 
 def summary(name: str, us: np.ndarray, per_call: int) -> Dict[str, float]:
@@ -54,16 +61,10 @@ def run(client: adaspace.Client, args: argparse.Namespace) -> List[Dict[str, flo
     rows = []
     try:
         k = min(args.k, session.info.points)
-        rows.append(summary("nearest B=1", measure(lambda: session.nearest(one, k, record=False), args.iters, args.warmup), 1))
-        rows.append(
-            summary(
-                f"nearest B={args.batch}",
-                measure(lambda: session.nearest(batch, k, record=False), max(args.iters // 4, 50), args.warmup // 4 + 1),
-                args.batch,
-            )
-        )
-        with client.pinger() as pinger:
-            rows.append(summary("Ping (transport floor)", measure(lambda: pinger.ping(b""), args.iters, args.warmup), 1))
+        single = {"nearest B=1": lambda: session.nearest(one, k, record=False)}
+        batched = {f"nearest B={args.batch}": lambda: session.nearest(batch, k, record=False)}
+        pinger = client.pinger()
+        single["Ping (transport floor)"] = lambda: pinger.ping(b"")
         try:
             from sklearn.neighbors import KDTree
         except ImportError:
@@ -72,14 +73,15 @@ def run(client: adaspace.Client, args: argparse.Namespace) -> List[Dict[str, flo
             points = session.action_set().points  # box = unit cube here, as in `nearest`
             tree = KDTree(points)
             q1, qb = one.astype(np.float64), batch.astype(np.float64)
-            rows.append(summary("sklearn KDTree.query B=1 (in-process)", measure(lambda: tree.query(q1, k=k), args.iters, args.warmup), 1))
-            rows.append(
-                summary(
-                    f"sklearn KDTree.query B={args.batch} (in-process)",
-                    measure(lambda: tree.query(qb, k=k), max(args.iters // 4, 50), args.warmup // 4 + 1),
-                    args.batch,
-                )
-            )
+            single["sklearn KDTree.query B=1 (in-process)"] = lambda: tree.query(q1, k=k)
+            batched[f"sklearn KDTree.query B={args.batch} (in-process)"] = lambda: tree.query(qb, k=k)
+        timings = measure(single, args.iters, args.warmup)
+        timings.update(measure(batched, max(args.iters // 4, 50), args.warmup // 4 + 1, block=10))
+        pinger.close()
+        order = ["nearest B=1", f"nearest B={args.batch}", "Ping (transport floor)"]
+        order += [name for name in timings if name not in order]
+        for name in order:
+            rows.append(summary(name, timings[name], args.batch if f"B={args.batch}" in name else 1))
     finally:
         session.delete()
     return rows
