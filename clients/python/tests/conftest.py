@@ -32,12 +32,12 @@ def server_binary() -> str:
     return str(REPO / "target" / "release" / "adaspace")
 
 
-def _start(data_dir, args=()) -> LocalServer:
+def _start(data_dir, args=(), listen="127.0.0.1:0") -> LocalServer:
     binary = server_binary()
     try:
         if not os.access(binary, os.X_OK):
             raise ServerStartError(f"{binary} does not exist or is not executable (cargo build --release)")
-        return LocalServer(binary=binary, data_dir=data_dir, args=args).start()
+        return LocalServer(binary=binary, data_dir=data_dir, args=args, listen=listen).start()
     except ServerStartError as exc:
         if os.environ.get("ADASPACE_SKIP_WITHOUT_SERVER") == "1":
             pytest.skip(f"adaspace server unavailable: {exc}")
@@ -46,12 +46,12 @@ def _start(data_dir, args=()) -> LocalServer:
 
 @pytest.fixture
 def start_server(tmp_path):
-    """A factory: start_server(data_dir=None, args=()) -> a running LocalServer (extra
-    `serve` flags in args); all are stopped (SIGTERM, then SIGKILL) at the end of the test."""
+    """A factory: start_server(data_dir=None, args=(), listen=...) -> a running
+    LocalServer (extra `serve` flags in args); all are stopped (SIGTERM, then SIGKILL) at the end of the test."""
     started = []
 
-    def factory(data_dir=None, args=()):
-        server = _start(data_dir or (tmp_path / "data"), args)
+    def factory(data_dir=None, args=(), listen="127.0.0.1:0"):
+        server = _start(data_dir or (tmp_path / "data"), args, listen)
         started.append(server)
         return server
 

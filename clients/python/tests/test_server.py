@@ -297,6 +297,24 @@ def test_sessions_are_restored_after_a_sigterm_restart(start_server, tmp_path):
         np.testing.assert_array_equal(r.keys, keys)
 
 
+def test_a_handle_survives_a_restart_on_the_same_port(start_server, tmp_path):
+    data = tmp_path / "same-port"
+    server = start_server(data)
+    port = server.address.rsplit(":", 1)[1]
+    with adaspace.Client(server.target, timeout=60) as c:
+        s = c.create_session([0.0], [1.0], 15, adaptation="manual")
+        assert s.nearest([0.5]).version == 1
+        stream = s._stream
+        assert server.stop() == 0
+        with pytest.raises(adaspace.Unavailable):
+            s.nearest([0.5])  # nothing listens
+        start_server(data, listen=f"127.0.0.1:{port}")
+        c.wait_ready(timeout=30)  # the channel is in reconnect backoff after the failure
+        # The dead stream is replaced on the next call without losing a request.
+        assert s.nearest([0.5]).version == 1
+        assert s._stream is not stream
+
+
 # -- errors ----------------------------------------------------------------------------
 
 

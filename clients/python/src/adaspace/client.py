@@ -140,6 +140,10 @@ class _RoundTripStream:
         self._queue.put(request)
         return next(self._call)
 
+    def ended(self) -> bool:
+        """Whether the call has already terminated (its status is in)."""
+        return self._call.done()
+
     def close(self) -> None:
         if self.closed:
             return
@@ -304,6 +308,10 @@ class Session:
         try:
             if self._closed:
                 raise errors.StreamClosed(f"session {self.id} handle is closed")
+            if self._stream is not None and self._stream.ended():
+                # The call ended while idle (server restart or drain, connection lost):
+                # nothing of this request was sent yet, so a fresh stream loses nothing.
+                self._drop_stream()
             if self._stream is None:
                 self._stream = _RoundTripStream(
                     self._client._nearest_method, self._client._metadata, self._client._wait_for_ready
@@ -479,6 +487,10 @@ class Client:
         opts = [
             ("grpc.max_receive_message_length", _MAX_MESSAGE_BYTES),
             ("grpc.max_send_message_length", _MAX_MESSAGE_BYTES),
+            # gRPC's default reconnect backoff grows to 120 s; a training loop whose
+            # server restarts should be back within seconds.
+            ("grpc.initial_reconnect_backoff_ms", 250),
+            ("grpc.max_reconnect_backoff_ms", 5000),
         ]
         if tls_server_name:
             opts.append(("grpc.ssl_target_name_override", tls_server_name))
