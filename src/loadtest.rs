@@ -106,7 +106,8 @@ pub struct Phase {
     pub p90_us: f64,
     pub p99_us: f64,
     pub max_us: f64,
-    /// Action-set swaps that happened during the phase.
+    /// Adaptations run and action-set swaps made during the phase.
+    pub adaptations: u64,
     pub swaps: u64,
 }
 
@@ -181,7 +182,7 @@ fn summarize(
     mut lat_ns: Vec<u64>,
     rows: u64,
     secs: f64,
-    swaps: u64,
+    (swaps, adaptations): (u64, u64),
 ) -> Phase {
     lat_ns.sort_unstable();
     let requests = lat_ns.len() as u64;
@@ -197,11 +198,13 @@ fn summarize(
         p90_us: percentile(&lat_ns, 0.90),
         p99_us: percentile(&lat_ns, 0.99),
         max_us: lat_ns.last().map_or(0.0, |&v| v as f64 / 1000.0),
+        adaptations,
         swaps,
     }
 }
 
-/// Pre-generated requests for one stream: a peaked distribution whose centre drifts.
+/// Pre-generated requests for one stream: a peaked distribution around 0, which
+/// [`nearest_stream`] shifts as it goes.
 fn requests(
     seed: u64,
     dims: usize,
@@ -213,13 +216,8 @@ fn requests(
     let mut rng = StdRng::seed_from_u64(seed);
     (0..count)
         .map(|i| {
-            let centre = (i as f32 / count as f32 * std::f32::consts::TAU).sin() * 0.5;
             let proto_actions = (0..batch * dims)
-                .map(|_| {
-                    let peaked =
-                        rng.random_range(-0.25f32..0.25) + rng.random_range(-0.25f32..0.25);
-                    (centre + peaked).clamp(-1.0, 1.0)
-                })
+                .map(|_| rng.random_range(-0.25f32..0.25) + rng.random_range(-0.25f32..0.25))
                 .collect();
             pb::NearestActionsRequest {
                 session_id: session.to_owned(),
@@ -245,10 +243,15 @@ impl Budget {
     }
 }
 
+/// One closed-loop NearestActions stream. The centre of the queries drifts by
+/// `0.5 sin(2π t / period)` with `t` the coordinates sent by all streams (estimated as
+/// this stream's times `streams`), so every adaptation window sees a new distribution.
 async fn nearest_stream(
     mut client: Client,
     reqs: Vec<pb::NearestActionsRequest>,
     budget: std::sync::Arc<Budget>,
+    streams: usize,
+    period: f64,
 ) -> Result<Vec<u64>, LoadtestError> {
     let (tx, rx) = mpsc::channel(1);
     let mut responses = client
@@ -258,9 +261,15 @@ async fn nearest_stream(
         .into_inner();
     let mut lat = Vec::new();
     let mut i = 0;
+    let mut sent = 0.0;
     while budget.take() {
-        let req = reqs[i % reqs.len()].clone();
+        let mut req = reqs[i % reqs.len()].clone();
         i += 1;
+        let offset = (0.5 * (std::f64::consts::TAU * sent * streams as f64 / period).sin()) as f32;
+        for v in &mut req.proto_actions {
+            *v = (*v + offset).clamp(-1.0, 1.0);
+        }
+        sent += req.proto_actions.len() as f64;
         let start = Instant::now();
         if tx.send(req).await.is_err() {
             break;
@@ -329,12 +338,14 @@ where
     Ok((all, started.elapsed().as_secs_f64()))
 }
 
-async fn swaps(client: &mut Client, id: &str) -> Result<u64, LoadtestError> {
+/// (swaps, adaptations) so far.
+async fn swaps(client: &mut Client, id: &str) -> Result<(u64, u64), LoadtestError> {
     let s = client
         .get_stats(pb::GetStatsRequest { session_id: id.into() })
         .await
-        .map_err(rpc("GetStats"))?;
-    Ok(s.into_inner().swaps)
+        .map_err(rpc("GetStats"))?
+        .into_inner();
+    Ok((s.swaps, s.adaptations))
 }
 
 /// Runs the load test and returns its report.
@@ -409,18 +420,29 @@ async fn phases(
 ) -> Result<Vec<Phase>, LoadtestError> {
     let s = args.streams;
     let pool = 512;
+    // Eight adaptation windows per drift cycle (or 100 000 proto-actions without one).
+    let window = if args.adapt_every > 0 { args.adapt_every } else { 12_500 };
+    let period = (8 * window * args.dims as u64) as f64;
     let pools: Vec<_> =
         (0..s).map(|i| requests(i as u64, args.dims, args.batch, args.k, id, pool)).collect();
     let mut out = Vec::new();
 
     let (lat, secs) = run_phase(clients, s, args, |_, c, b| ping_stream(c, b)).await?;
-    out.push(summarize("ping", s, lat, 0, secs, 0));
+    out.push(summarize("ping", s, lat, 0, secs, (0, 0)));
 
     let before = swaps(control, id).await?;
     let (lat, secs) =
-        run_phase(clients, s, args, |i, c, b| nearest_stream(c, pools[i].clone(), b)).await?;
+        run_phase(clients, s, args, |i, c, b| nearest_stream(c, pools[i].clone(), b, s, period))
+            .await?;
     let after = swaps(control, id).await?;
-    out.push(summarize("nearest", s, lat, args.batch as u64, secs, after - before));
+    out.push(summarize(
+        "nearest",
+        s,
+        lat,
+        args.batch as u64,
+        secs,
+        (after.0 - before.0, after.1 - before.1),
+    ));
 
     if args.adapt_every > 0 {
         let auto = pb::AdaptationPolicy {
@@ -434,10 +456,19 @@ async fn phases(
             .await
             .map_err(rpc("UpdateSession"))?;
         let before = swaps(control, id).await?;
-        let (lat, secs) =
-            run_phase(clients, s, args, |i, c, b| nearest_stream(c, pools[i].clone(), b)).await?;
+        let (lat, secs) = run_phase(clients, s, args, |i, c, b| {
+            nearest_stream(c, pools[i].clone(), b, s, period)
+        })
+        .await?;
         let after = swaps(control, id).await?;
-        out.push(summarize("nearest_adapting", s, lat, args.batch as u64, secs, after - before));
+        out.push(summarize(
+            "nearest_adapting",
+            s,
+            lat,
+            args.batch as u64,
+            secs,
+            (after.0 - before.0, after.1 - before.1),
+        ));
     }
     Ok(out)
 }
@@ -445,13 +476,13 @@ async fn phases(
 /// The human-readable table.
 pub fn render(r: &Report) -> String {
     let mut s = format!(
-        "adaspace loadtest {}: dims {} size {} K {} batch {} adapt_every {}\n{:<17} {:>7} {:>9} {:>13} {:>9} {:>9} {:>9} {:>9} {:>6}\n",
+        "adaspace loadtest {}: dims {} size {} K {} batch {} adapt_every {}\n{:<17} {:>7} {:>9} {:>13} {:>9} {:>9} {:>9} {:>9} {:>11}\n",
         r.target, r.dims, r.size, r.k, r.batch, r.adapt_every,
-        "phase", "streams", "requests", "actions/s", "p50 µs", "p90 µs", "p99 µs", "max µs", "swaps"
+        "phase", "streams", "requests", "actions/s", "p50 µs", "p90 µs", "p99 µs", "max µs", "adapt/swap"
     );
     for p in &r.phases {
         s += &format!(
-            "{:<17} {:>7} {:>9} {:>13.0} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>6}\n",
+            "{:<17} {:>7} {:>9} {:>13.0} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>11}\n",
             p.name,
             p.streams,
             p.requests,
@@ -460,7 +491,7 @@ pub fn render(r: &Report) -> String {
             p.p90_us,
             p.p99_us,
             p.max_us,
-            p.swaps
+            format!("{}/{}", p.adaptations, p.swaps)
         );
     }
     s
