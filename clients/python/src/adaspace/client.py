@@ -341,7 +341,8 @@ class Session:
 
     def _drop_stream(self) -> None:
         if self._stream is not None:
-            self._finalizer.detach()
+            if self._finalizer is not None:
+                self._finalizer.detach()
             self._stream.close()
             self._stream = None
 
@@ -484,7 +485,7 @@ class Client:
         self._timeout = timeout
         self._wait_for_ready = wait_for_ready
         self._metadata: Tuple[Tuple[str, str], ...] = (("authorization", f"Bearer {token}"),) if token else ()
-        opts = [
+        opts: List[Tuple[str, Any]] = [
             ("grpc.max_receive_message_length", _MAX_MESSAGE_BYTES),
             ("grpc.max_send_message_length", _MAX_MESSAGE_BYTES),
             # gRPC's default reconnect backoff grows to 120 s; a training loop whose

@@ -73,7 +73,7 @@ class ActionMapper:
         else:
             self._shape = (session.dims,)
             self._dtype = np.dtype(np.float32)
-            self._low = self._high = None
+            self._low = self._high = None  # type: ignore[assignment]
 
     def _query(self, proto_actions: Any, k: int, record: Optional[bool]) -> NearestResult:
         x = np.asarray(proto_actions, dtype=np.float32).reshape(-1, self.session.dims)
@@ -109,7 +109,7 @@ class ActionMapper:
 try:
     import gymnasium as _gymnasium
 except ImportError:  # the wrapper is the only part that needs gymnasium
-    _gymnasium = None
+    _gymnasium = None  # type: ignore[assignment]
 
 
 if _gymnasium is not None:

@@ -72,11 +72,12 @@ class LocalServer:
         env: Optional[dict] = None,
         startup_timeout: float = 60.0,
     ):
-        self.binary = binary or find_binary()
-        if not self.binary:
+        found = binary or find_binary()
+        if not found:
             raise ServerStartError(
                 "no adaspace binary: set ADASPACE_BIN or build target/release/adaspace (cargo build --release)"
             )
+        self.binary: str = found
         self._own_dir: Optional[tempfile.TemporaryDirectory] = None
         if data_dir is None:
             self._own_dir = tempfile.TemporaryDirectory(prefix="adaspace-data-")
