@@ -133,3 +133,17 @@ def test_large_responses_take_the_raw_path():
         msg.actions.extend(rng.normal(size=500).astype(np.float32).tolist())
         msg.keys.extend(rng.integers(0, 2**64 - 1, size=500, dtype=np.uint64).tolist())
     check_same(_wire.parse_response(msg.SerializeToString()), msg)
+
+
+def test_fast_path_matches_the_generated_schema():
+    # If this fails, the proto changed under parse_raw: parse_response has fallen back
+    # to the generated parser; update parse_raw (and this test) to the new schema.
+    assert _wire.RAW_PATH_ENABLED and _wire.REQUEST_PATH_ENABLED
+
+
+def test_request_fallback_encodes_the_same(monkeypatch):
+    x = np.array([[0.25, -1.5]], dtype=np.float32)
+    req = _wire.NearestRequest(_wire.NearestRequest.session_field_for(SID), x, 3, False, 42)
+    fast = _wire.serialize_request(req)
+    monkeypatch.setattr(_wire, "REQUEST_PATH_ENABLED", False)
+    assert _wire.serialize_request(req) == fast

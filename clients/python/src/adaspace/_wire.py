@@ -10,7 +10,9 @@ Small responses still go through the generated parser, which is faster there.
 `parse_raw` is a complete decoder for `adaspace.v1.NearestActionsResponse` per the protobuf
 encoding rules (packed or unpacked repeated fields, repeated chunks concatenated, last
 scalar wins, unknown fields skipped); tests/test_wire.py checks it against the generated
-parser. Any other message goes through the generated classes.
+parser. Any other message goes through the generated classes, and so do these two if
+the generated descriptors no longer match the field numbers and types hard-coded here
+(checked at import: a proto change then costs speed, never correctness).
 """
 
 from __future__ import annotations
@@ -71,6 +73,14 @@ def serialize_request(req) -> bytes:
     generated message (used by tests to send deliberately odd requests)."""
     if not isinstance(req, NearestRequest):
         return req.SerializeToString()
+    if not REQUEST_PATH_ENABLED:
+        return pb.NearestActionsRequest(
+            session_id=_session_id_of(req.session_field),
+            proto_actions=req.proto_actions.ravel().tolist(),
+            k=req.k,
+            record=req.record,
+            request_id=req.request_id,
+        ).SerializeToString()
     parts = [req.session_field]
     coords = req.proto_actions
     if coords.size:
@@ -84,6 +94,38 @@ def serialize_request(req) -> bytes:
     if req.request_id:
         parts.append(b"\x28" + encode_varint(req.request_id))
     return b"".join(parts)
+
+
+def _session_id_of(session_field: bytes) -> str:
+    _, pos = _read_varint(session_field, 1, len(session_field))
+    return session_field[pos:].decode("utf-8")
+
+
+def _fields_match(message, expected) -> bool:
+    fields = message.DESCRIPTOR.fields_by_name
+    return set(fields) == set(expected) and all(
+        (fields[name].number, fields[name].type) == want for name, want in expected.items()
+    )
+
+
+def _request_schema_matches() -> bool:
+    """Whether NearestActionsRequest still has the field numbers and types that
+    serialize_request hard-codes; if not, requests go through the generated class."""
+    from google.protobuf.descriptor import FieldDescriptor as F
+
+    return _fields_match(
+        pb.NearestActionsRequest,
+        {
+            "session_id": (1, F.TYPE_STRING),
+            "proto_actions": (2, F.TYPE_FLOAT),
+            "k": (3, F.TYPE_UINT32),
+            "record": (4, F.TYPE_BOOL),
+            "request_id": (5, F.TYPE_UINT64),
+        },
+    )
+
+
+REQUEST_PATH_ENABLED = _request_schema_matches()
 
 
 class RawNearest(NamedTuple):
@@ -176,9 +218,31 @@ def _concat(chunks: List[np.ndarray], empty: np.ndarray) -> np.ndarray:
 SMALL_RESPONSE_BYTES = 4096
 
 
+def _schema_matches() -> bool:
+    """Whether the generated NearestActionsResponse still has the field numbers and
+    types parse_raw hard-codes. If the proto changes (say keys become fixed64), the
+    fast path switches itself off instead of misreading bytes; update parse_raw then."""
+    from google.protobuf.descriptor import FieldDescriptor as F
+
+    expected = {
+        "request_id": (1, F.TYPE_UINT64),
+        "version": (2, F.TYPE_UINT64),
+        "k": (3, F.TYPE_UINT32),
+        "k_truncated": (4, F.TYPE_BOOL),
+        "actions": (5, F.TYPE_FLOAT),
+        "keys": (6, F.TYPE_UINT64),
+        "distances": (7, F.TYPE_FLOAT),
+        "error": (8, F.TYPE_MESSAGE),
+    }
+    return _fields_match(pb.NearestActionsResponse, expected)
+
+
+RAW_PATH_ENABLED = _schema_matches()
+
+
 def parse_response(buf: bytes) -> RawNearest:
     """Response deserializer for the NearestActions call."""
-    if len(buf) < SMALL_RESPONSE_BYTES:
+    if len(buf) < SMALL_RESPONSE_BYTES or not RAW_PATH_ENABLED:
         return parse_generated(buf)
     return parse_raw(buf)
 
