@@ -517,7 +517,7 @@ async fn bad_inputs_get_exact_statuses_and_change_nothing() {
         "--max-size",
         "1000",
         "--max-message-bytes",
-        "65536",
+        "16384",
         "--max-preset-samples",
         "500",
     ];
@@ -832,6 +832,12 @@ async fn bad_inputs_get_exact_statuses_and_change_nothing() {
             "batch size (proto_actions / dims) must be in 1..=64, got 65".into(),
         ),
         (
+            "response over message limit",
+            query(&s.id, vec![0.1; 128], 21),
+            Code::InvalidArgument,
+            "the response would take up to 29632 bytes, above the message limit of 16384 bytes (--max-message-bytes): send fewer proto-actions or a smaller k".into(),
+        ),
+        (
             "unknown session",
             query(&unknown, vec![0.1, 0.1], 1),
             Code::NotFound,
@@ -861,7 +867,7 @@ async fn bad_inputs_get_exact_statuses_and_change_nothing() {
 
     // Nothing changed: the same sessions, versions, and counters of good requests only.
     let st = stats(&mut c, &s.id).await;
-    assert_eq!((st.queries, st.recorded_samples, st.buffer_fill, st.version), (10, 10, 10, 1));
+    assert_eq!((st.queries, st.recorded_samples, st.buffer_fill, st.version), (11, 11, 11, 1));
     let list = c.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner();
     assert_eq!(
         list.sessions.iter().map(|x| x.id.clone()).collect::<Vec<_>>(),

@@ -199,8 +199,14 @@ pub fn query(
             max: limits.max_batch as u64,
         });
     }
-    spec.bounds.import_batch("proto_actions", &req.proto_actions, unit)?;
     let k = (req.k as usize).min(set.len());
+    // An answer tonic could not encode would end the stream; refuse it in band instead.
+    // Per neighbour: n packed floats, a key varint of at most 10 bytes, a float.
+    let bytes = (rows * k) as u64 * (4 * n as u64 + 14) + 64;
+    if bytes > limits.max_message_bytes as u64 {
+        return Err(SessionError::ResponseTooLarge { bytes, max: limits.max_message_bytes });
+    }
+    spec.bounds.import_batch("proto_actions", &req.proto_actions, unit)?;
     Ok(Query { k, k_truncated: k < req.k as usize, record: req.record != Some(false), rows })
 }
 

@@ -32,6 +32,7 @@ pub fn code_of(e: &SessionError) -> Code {
         | SessionError::OutOfRange { .. }
         | SessionError::KAboveSize { .. }
         | SessionError::EmptyBatch { .. }
+        | SessionError::ResponseTooLarge { .. }
         | SessionError::UnknownEnum { .. } => Code::InvalidArgument,
         SessionError::NotFound { .. } => Code::NotFound,
         SessionError::NameTaken { .. } => Code::AlreadyExists,

@@ -23,6 +23,8 @@ pub enum SessionError {
     OutOfRange { field: &'static str, got: u64, min: u64, max: u64 },
     #[error("k = {k} is above the session size {size}")]
     KAboveSize { k: u32, size: usize },
+    #[error("the response would take up to {bytes} bytes, above the message limit of {max} bytes (--max-message-bytes): send fewer proto-actions or a smaller k")]
+    ResponseTooLarge { bytes: u64, max: usize },
     #[error("proto_actions is empty: send at least one proto-action of {dims} values")]
     EmptyBatch { dims: usize },
     #[error("{field}: unknown enum value {value}")]
