@@ -142,49 +142,60 @@ impl PointSet {
     pub fn from_tree(tree: &Tree, bounds: &Bounds, version: u64) -> Self {
         let n = tree.dims();
         assert_eq!(bounds.dims(), n, "bounds and tree dims differ");
-        let mut rows: Vec<(Vec<f64>, u64, u8)> = Vec::with_capacity(tree.len());
+        let mut unit = vec![0.0; tree.len() * n];
+        let mut keys = Vec::with_capacity(tree.len());
+        let mut levels = Vec::with_capacity(tree.len());
+        let mut rows = unit.chunks_exact_mut(n);
         tree.for_each_node(|node| {
-            let mut p = vec![0.0; n];
-            node.write_point(&mut p);
-            rows.push((p, key_id(node.level(), node.coords()), node.level()));
+            node.write_point(rows.next().expect("one row per node"));
+            keys.push(key_id(node.level(), node.coords()));
+            levels.push(node.level());
         });
-        Self::from_rows(n, rows, bounds, version)
+        Self::from_parts(n, unit, keys, levels, bounds, version)
     }
 
     /// A set from arbitrary distinct unit-cube points (for baselines and tests); keys are
-    /// the point indices.
+    /// the point indices in the set's (sorted) order.
     ///
     /// # Panics
     /// If `unit` is empty or ragged.
     pub fn from_unit_points(dims: usize, unit: &[f64], bounds: &Bounds, version: u64) -> Self {
-        assert!(!unit.is_empty() && unit.len().is_multiple_of(dims), "points must be dims-packed rows");
-        let rows = unit.chunks_exact(dims).map(|c| (c.to_vec(), 0, 0)).collect();
-        let mut set = Self::from_rows(dims, rows, bounds, version);
-        set.keys = (0..set.len() as u64).collect();
+        assert!(
+            !unit.is_empty() && unit.len().is_multiple_of(dims),
+            "points must be dims-packed rows"
+        );
+        let len = unit.len() / dims;
+        let mut set =
+            Self::from_parts(dims, unit.to_vec(), vec![0; len], vec![0; len], bounds, version);
+        set.keys = (0..len as u64).collect();
         set
     }
 
-    fn from_rows(
+    fn from_parts(
         n: usize,
-        mut rows: Vec<(Vec<f64>, u64, u8)>,
+        unit: Vec<f64>,
+        keys: Vec<u64>,
+        levels: Vec<u8>,
         bounds: &Bounds,
         version: u64,
     ) -> Self {
-        rows.sort_by(|a, b| {
-            a.0.iter()
-                .zip(&b.0)
+        let row = |i: u32| &unit[i as usize * n..(i as usize + 1) * n];
+        let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+        order.sort_unstable_by(|&a, &b| {
+            row(a)
+                .iter()
+                .zip(row(b))
                 .map(|(x, y)| x.total_cmp(y))
                 .find(|o| o.is_ne())
                 .unwrap_or(std::cmp::Ordering::Equal)
         });
-        let mut unit = Vec::with_capacity(rows.len() * n);
-        let mut keys = Vec::with_capacity(rows.len());
-        let mut levels = Vec::with_capacity(rows.len());
-        for (p, k, l) in rows {
-            unit.extend_from_slice(&p);
-            keys.push(k);
-            levels.push(l);
+        let mut sorted = Vec::with_capacity(unit.len());
+        for &i in &order {
+            sorted.extend_from_slice(row(i));
         }
+        let keys: Vec<u64> = order.iter().map(|&i| keys[i as usize]).collect();
+        let levels: Vec<u8> = order.iter().map(|&i| levels[i as usize]).collect();
+        let unit = sorted;
         let mut boxed = vec![0.0; unit.len()];
         for (u, b) in unit.chunks_exact(n).zip(boxed.chunks_exact_mut(n)) {
             bounds.to_box(u, b);

@@ -443,6 +443,37 @@ impl Tree {
         self.len == 0
     }
 
+    /// Bytes the tree holds on the heap (capacities of its arena, child index and
+    /// demand map), for the memory-per-point figure in the benchmarks.
+    pub fn heap_bytes(&self) -> usize {
+        fn vec<T>(v: &Vec<T>) -> usize {
+            v.capacity() * std::mem::size_of::<T>()
+        }
+        // A hashbrown entry costs its key, value and one control byte.
+        fn map<K, V>(m: &FxHashMap<K, V>) -> usize {
+            m.capacity() * (std::mem::size_of::<(K, V)>() + 1)
+        }
+        let children = match &self.children {
+            Children::Dense { block_of, slots, free_blocks } => {
+                vec(block_of) + vec(slots) + vec(free_blocks)
+            }
+            Children::Sparse(m) => map(m),
+        };
+        vec(&self.cell)
+            + vec(&self.level)
+            + vec(&self.coords)
+            + vec(&self.parent)
+            + vec(&self.branch)
+            + vec(&self.child_count)
+            + vec(&self.error)
+            + vec(&self.prune_error)
+            + vec(&self.born)
+            + vec(&self.alive)
+            + vec(&self.free)
+            + children
+            + map(&self.demand)
+    }
+
     /// Order-independent hash of the set of points: equal sets give equal fingerprints.
     pub fn fingerprint(&self) -> u64 {
         self.fingerprint

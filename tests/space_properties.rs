@@ -1,0 +1,218 @@
+//! Property tests of the pure core against its invariants and a brute-force K-NN oracle:
+//! after any sequence of feeds and updates the tree stays a valid 2^n-ary tree of at
+//! most k distinct lattice nodes, and every K-NN answer equals sorting all points.
+
+use std::collections::HashSet;
+
+use adaspace::space::{
+    adapt, brute_force_nearest, Bounds, ErrorFn, Limits, PointSet, Scratch, Tree, TreeConfig,
+};
+use proptest::prelude::*;
+
+fn error_fn() -> impl Strategy<Value = ErrorFn> {
+    prop_oneof![
+        Just(ErrorFn::Direct),
+        Just(ErrorFn::Square),
+        Just(ErrorFn::Sqrt),
+        (0.1f64..4.0).prop_map(ErrorFn::Power),
+    ]
+}
+
+/// A sample coordinate: mostly uniform, sometimes exactly on the lattice (split planes,
+/// points, corners), where ties and boundary cases live.
+fn coord() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        6 => 0.0f64..=1.0,
+        1 => (0u32..=16).prop_map(|i| i as f64 / 16.0),
+        1 => 0.2f64..0.3,
+    ]
+}
+
+#[derive(Debug, Clone)]
+struct Scenario {
+    cfg: TreeConfig,
+    /// Each step feeds one batch of samples and then updates.
+    batches: Vec<Vec<f64>>,
+}
+
+fn scenario() -> impl Strategy<Value = Scenario> {
+    (1usize..=4, 1usize..300, error_fn(), 2u32..12, 1usize..5).prop_flat_map(
+        |(dims, size, error_fn, max_depth, steps)| {
+            let batch = prop::collection::vec(prop::collection::vec(coord(), dims), 0..120)
+                .prop_map(|rows| rows.concat());
+            prop::collection::vec(batch, steps).prop_map(move |batches| Scenario {
+                cfg: TreeConfig { dims, size, error_fn, max_depth },
+                batches,
+            })
+        },
+    )
+}
+
+fn check_tree_invariants(tree: &Tree) -> Result<(), TestCaseError> {
+    let cfg = *tree.config();
+    prop_assert!(tree.len() <= cfg.size, "size {} above k {}", tree.len(), cfg.size);
+    let mut keys = HashSet::new();
+    tree.for_each_node(|n| {
+        keys.insert((n.level(), n.coords().to_vec()));
+    });
+    prop_assert_eq!(keys.len(), tree.len(), "two nodes share a key, so a point");
+    let mut roots = 0;
+    let mut failure = None;
+    tree.for_each_node(|n| {
+        let level = n.level();
+        if level as u32 > cfg.max_depth {
+            failure = Some(format!("node at level {level} beyond max depth {}", cfg.max_depth));
+        }
+        // Lattice coordinates below 2^level: the cell lies inside the unit cube, and
+        // distinct keys of one level are distinct, hence non-overlapping, cells.
+        if n.coords().iter().any(|&c| (c as u64) >= 1u64 << level) {
+            failure = Some(format!("node {:?} at level {level} is off the lattice", n.coords()));
+        }
+        let mut p = vec![0.0; cfg.dims];
+        n.write_point(&mut p);
+        if p.iter().any(|&x| !(0.0..=1.0).contains(&x)) {
+            failure = Some(format!("point {p:?} outside the unit cube"));
+        }
+        match n.parent_coords() {
+            None => roots += 1,
+            Some((pl, pc)) => {
+                let expected: Vec<u32> = n.coords().iter().map(|c| c >> 1).collect();
+                if pl + 1 != level || pc != expected.as_slice() {
+                    failure = Some("parent link does not match the key".into());
+                } else if !keys.contains(&(pl, pc.to_vec())) {
+                    failure = Some(format!("parent of {:?} missing", n.coords()));
+                }
+            }
+        }
+    });
+    prop_assert_eq!(roots, 1);
+    if let Some(f) = failure {
+        return Err(TestCaseError::fail(f));
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn feeds_and_updates_keep_the_tree_valid(s in scenario()) {
+        let limits = Limits::default();
+        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        check_tree_invariants(&tree)?;
+        for batch in &s.batches {
+            tree.feed(batch);
+            let report = tree.update();
+            prop_assert_eq!(report.size, tree.len());
+            check_tree_invariants(&tree)?;
+            let back = Tree::from_snapshot(&tree.snapshot(), &limits).unwrap();
+            prop_assert_eq!(back.fingerprint(), tree.fingerprint());
+            prop_assert_eq!(back.len(), tree.len());
+        }
+    }
+
+    #[test]
+    fn a_sample_is_counted_once_at_a_node_no_nearer_than_the_exact_nearest(
+        s in scenario(), x in prop::collection::vec(coord(), 4)
+    ) {
+        let limits = Limits::default();
+        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        for batch in &s.batches {
+            tree.feed(batch);
+            tree.update();
+        }
+        let x = &x[..s.cfg.dims];
+        let before = errors(&tree);
+        let report = tree.feed(x);
+        prop_assert_eq!(report.samples, 1);
+        let after = errors(&tree);
+        let changed: Vec<_> = before.iter().zip(&after).filter(|(a, b)| a != b).collect();
+        prop_assert!(changed.len() <= 1, "one sample changed {} nodes", changed.len());
+        let added: f64 = after.iter().sum::<f64>() - before.iter().sum::<f64>();
+        prop_assert!((added - report.walk_mean_error).abs() <= 1e-12);
+        let set = PointSet::from_tree(&tree, &Bounds::unit(s.cfg.dims, &limits).unwrap(), 0);
+        let exact = set.mean_error(x, s.cfg.error_fn);
+        prop_assert!(report.walk_mean_error >= exact - 1e-12);
+    }
+
+    #[test]
+    fn the_driver_never_ends_worse_than_it_started(s in scenario(), iterations in 1u32..6) {
+        let limits = Limits::default();
+        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        let samples = s.batches.concat();
+        let out = adapt(&mut tree, &samples, iterations);
+        prop_assert!(out.final_mean_error <= out.initial_mean_error);
+        let set = PointSet::from_tree(&tree, &Bounds::unit(s.cfg.dims, &limits).unwrap(), 0);
+        prop_assert!((set.mean_error(&samples, s.cfg.error_fn) - out.final_mean_error).abs() <= 1e-12);
+        check_tree_invariants(&tree)?;
+    }
+
+    #[test]
+    fn knn_equals_brute_force_on_adapted_sets(
+        s in scenario(), queries in prop::collection::vec(prop::collection::vec(coord(), 4), 1..20),
+        k in 1usize..40,
+    ) {
+        let limits = Limits::default();
+        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        for batch in &s.batches {
+            tree.feed(batch);
+            tree.update();
+        }
+        let set = PointSet::from_tree(&tree, &Bounds::unit(s.cfg.dims, &limits).unwrap(), 0);
+        let mut scratch = Scratch::default();
+        for q in &queries {
+            let q = &q[..s.cfg.dims];
+            let got = set.nearest(q, k, &mut scratch).to_vec();
+            let want = brute_force_nearest(set.unit_points(), s.cfg.dims, q, k.min(set.len()));
+            prop_assert_eq!(got, want);
+        }
+    }
+
+    #[test]
+    fn knn_equals_brute_force_on_arbitrary_points(
+        dims in 1usize..=6,
+        raw in prop::collection::vec(coord(), 6..3000),
+        queries in prop::collection::vec(coord(), 6..120),
+        k in 1usize..64,
+    ) {
+        let mut pts: Vec<Vec<f64>> = raw.chunks_exact(dims).map(|c| c.to_vec()).collect();
+        pts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        pts.dedup();
+        let unit = pts.concat();
+        let set = PointSet::from_unit_points(
+            dims, &unit, &Bounds::unit(dims, &Limits::default()).unwrap(), 0,
+        );
+        let mut scratch = Scratch::default();
+        for q in queries.chunks_exact(dims) {
+            let got = set.nearest(q, k, &mut scratch).to_vec();
+            let want = brute_force_nearest(set.unit_points(), dims, q, k.min(set.len()));
+            prop_assert_eq!(got, want);
+        }
+    }
+
+    #[test]
+    fn normalization_round_trips(
+        dims in 1usize..=16,
+        seed in prop::collection::vec((-1e6f64..1e6, 1e-3f64..1e6, 0.0f64..=1.0), 16),
+    ) {
+        let seed = &seed[..dims];
+        let low: Vec<f64> = seed.iter().map(|s| s.0).collect();
+        let high: Vec<f64> = seed.iter().map(|s| s.0 + s.1).collect();
+        let b = Bounds::new(low.clone(), high.clone(), &Limits::default()).unwrap();
+        let unit: Vec<f64> = seed.iter().map(|s| s.2).collect();
+        let mut boxed = vec![0.0; dims];
+        b.to_box(&unit, &mut boxed);
+        let mut back = vec![0.0; dims];
+        b.to_unit(&boxed, &mut back);
+        for j in 0..dims {
+            prop_assert!(boxed[j] >= low[j] - 1e-9 && boxed[j] <= high[j] + 1e-9);
+            prop_assert!((back[j] - unit[j]).abs() <= 1e-9, "axis {j}: {} vs {}", back[j], unit[j]);
+        }
+    }
+}
+
+fn errors(tree: &Tree) -> Vec<f64> {
+    let mut v = Vec::new();
+    tree.for_each_node(|n| v.push(n.error()));
+    v
+}
