@@ -1,7 +1,15 @@
 //! adaspace-agent: the bundled reference agent and simulators for adaspace.
 //!
 //! - [`env`]: cart-pole (1-D and 2-D) and MuJoCo-style inverted-pendulum simulators;
-//! - [`simulate`]: replay an action sequence through a simulator and print the states.
+//! - [`simulate`]: replay an action sequence through a simulator and print the states;
+//! - [`action_space`]: the K-nearest-actions seam to the adaspace server, and a local grid;
+//! - [`ddpg`], [`replay`], [`noise`]: the DDPG learner on candle;
+//! - [`agent`]: the Wolpertinger agent, its training loop and evaluation.
 
+pub mod action_space;
+pub mod agent;
+pub mod ddpg;
 pub mod env;
+pub mod noise;
+pub mod replay;
 pub mod simulate;

@@ -1,13 +1,18 @@
 //! adaspace-agent: command line of the reference agent and simulators.
 
 use std::fs::File;
-use std::io::{self, BufReader};
-use std::path::PathBuf;
+use std::io::{self, BufReader, BufWriter};
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
 
-use adaspace_agent::env::{make_env, EnvKind, EnvOptions, RewardKind};
+use adaspace_agent::action_space::{ActionSpaceClient, UniformGrid};
+use adaspace_agent::agent::{evaluate, train, ActionScale, TrainConfig, Wolpertinger};
+use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
+use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 
 #[derive(Debug, Parser)]
@@ -17,6 +22,10 @@ use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
     about = "Reference Wolpertinger agent and simulators for adaspace"
 )]
 struct Cli {
+    /// CPU threads for the network math. One is fastest for these small matrices on a
+    /// shared machine; more only help with large batches or hidden layers.
+    #[arg(long, global = true, default_value_t = 1)]
+    threads: usize,
     #[command(subcommand)]
     command: Command,
 }
@@ -25,6 +34,91 @@ struct Cli {
 enum Command {
     /// Replay actions through a simulator and print the state trajectory as CSV.
     Simulate(SimulateArgs),
+    /// Train a Wolpertinger agent on a uniform discrete action set.
+    Train(TrainArgs),
+    /// Evaluate a trained agent (no exploration noise).
+    Evaluate(EvaluateArgs),
+}
+
+/// The discrete action set and how the agent uses it.
+#[derive(Debug, Args)]
+struct SpaceArgs {
+    /// Number of discrete actions (split evenly over the axes for cartpole2d).
+    #[arg(long, default_value_t = 255)]
+    points: usize,
+    /// Nearest neighbours the critic chooses among (overrides --k-ratio).
+    #[arg(long)]
+    k: Option<usize>,
+    /// K as a fraction of the set size, rounded down (thesis: 0.1 to 0.3; 255 points give K = 25).
+    #[arg(long, default_value_t = 0.1)]
+    k_ratio: f64,
+}
+
+impl SpaceArgs {
+    fn build(&self, env: &dyn Env) -> anyhow::Result<(UniformGrid, usize)> {
+        let low: Vec<f32> = env.action_low().iter().map(|&v| v as f32).collect();
+        let high: Vec<f32> = env.action_high().iter().map(|&v| v as f32).collect();
+        let grid = UniformGrid::with_size(&low, &high, self.points)?;
+        let k = self
+            .k
+            .unwrap_or_else(|| (self.k_ratio * grid.len() as f64).floor() as usize)
+            .clamp(1, grid.len());
+        Ok((grid, k))
+    }
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    #[command(flatten)]
+    env: EnvArgs,
+    #[command(flatten)]
+    space: SpaceArgs,
+    /// Most environment steps to train for.
+    #[arg(long, default_value_t = 100_000)]
+    steps: usize,
+    /// Steps of random actions before learning starts.
+    #[arg(long, default_value_t = 1_000)]
+    warmup: usize,
+    /// One network update every this many environment steps.
+    #[arg(long, default_value_t = 1)]
+    train_every: usize,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    #[arg(long, default_value_t = 100_000)]
+    replay: usize,
+    /// Stop when the last 10 episodes average this return; default 95% of the step limit
+    /// with the survival reward, never with the precision reward.
+    #[arg(long)]
+    solved_return: Option<f64>,
+    /// Train for all --steps even once solved.
+    #[arg(long)]
+    no_early_stop: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory for metrics.csv and agent.safetensors.
+    #[arg(long, default_value = "runs/train")]
+    out: PathBuf,
+    /// Greedy evaluation episodes after training.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct EvaluateArgs {
+    #[command(flatten)]
+    env: EnvArgs,
+    #[command(flatten)]
+    space: SpaceArgs,
+    /// A checkpoint written by `train`.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    #[arg(long, default_value_t = 1_000_000)]
+    seed: u64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -113,18 +207,122 @@ fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
         Some(s) => Start::State(parse_state(s)?),
         None => Start::Reset(args.seed),
     };
-    simulate(
-        env.as_mut(),
-        start,
-        &actions,
-        io::BufWriter::new(io::stdout().lock()),
-    )?;
+    simulate(env.as_mut(), start, &actions, io::BufWriter::new(io::stdout().lock()))?;
     Ok(())
+}
+
+fn build_agent(
+    env: &dyn Env,
+    space: &SpaceArgs,
+    seed: u64,
+) -> anyhow::Result<Wolpertinger<UniformGrid>> {
+    let (grid, k) = space.build(env)?;
+    let ddpg = Ddpg::new(
+        env.state_dim(),
+        env.action_dim(),
+        DdpgConfig::default(),
+        &mut StdRng::seed_from_u64(seed),
+    )?;
+    let scale = ActionScale::new(env.action_low(), env.action_high());
+    Ok(Wolpertinger::new(ddpg, grid, scale, k))
+}
+
+fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
+    let opts = args.env.options();
+    let mut env = make_env(args.env.env.into(), &opts);
+    let mut agent = build_agent(env.as_ref(), &args.space, args.seed)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let metrics_path = args.out.join("metrics.csv");
+    let checkpoint = args.out.join("agent.safetensors");
+    let mut metrics = BufWriter::new(
+        File::create(&metrics_path)
+            .with_context(|| format!("creating {}", metrics_path.display()))?,
+    );
+    let solved_return = if args.no_early_stop {
+        None
+    } else {
+        args.solved_return.or_else(|| {
+            let limit = env.max_steps()?;
+            (opts.reward == RewardKind::Survival).then(|| 0.95 * f64::from(limit))
+        })
+    };
+    let cfg = TrainConfig {
+        batch_size: args.batch,
+        replay_capacity: args.replay,
+        warmup_steps: args.warmup,
+        train_every: args.train_every,
+        max_steps: args.steps,
+        solved_return,
+        seed: args.seed,
+        progress: !args.quiet,
+        ..TrainConfig::default()
+    };
+    eprintln!(
+        "training on {} with {} discrete actions, K = {}, up to {} steps{}",
+        env.name(),
+        agent.space.len(),
+        agent.k,
+        args.steps,
+        solved_return
+            .map_or(String::new(), |r| format!(", until the last 10 episodes average {r}"))
+    );
+    let summary = train(&mut agent, env.as_mut(), &cfg, Some(&mut metrics))?;
+    io::Write::flush(&mut metrics)?;
+    agent.ddpg.save(&checkpoint)?;
+    println!(
+        "steps {} updates {} episodes {} time {:.1} s throughput {:.0} steps/s",
+        summary.total_steps,
+        summary.updates,
+        summary.episodes.len(),
+        summary.seconds,
+        summary.steps_per_second()
+    );
+    match summary.solved_at {
+        Some((secs, steps)) => println!("solved after {secs:.1} s ({steps} steps)"),
+        None if solved_return.is_some() => println!("not solved within {} steps", args.steps),
+        None => {}
+    }
+    report_eval(&mut agent, env.as_mut(), args.eval_episodes, 1_000_000)?;
+    println!("metrics {}  checkpoint {}", metrics_path.display(), checkpoint.display());
+    Ok(())
+}
+
+fn report_eval(
+    agent: &mut Wolpertinger<UniformGrid>,
+    env: &mut dyn Env,
+    episodes: usize,
+    seed: u64,
+) -> anyhow::Result<()> {
+    if episodes == 0 {
+        return Ok(());
+    }
+    let eval = evaluate(agent, env, episodes, seed)?;
+    println!(
+        "evaluation over {} episodes: mean return {:.2}, mean |theta| {:.5} rad, lengths {:?}",
+        episodes,
+        eval.mean_return(),
+        eval.mean_tilt(),
+        eval.lengths
+    );
+    Ok(())
+}
+
+fn run_evaluate(args: &EvaluateArgs) -> anyhow::Result<()> {
+    let mut env = make_env(args.env.env.into(), &args.env.options());
+    let mut agent = build_agent(env.as_ref(), &args.space, 0)?;
+    agent.ddpg.load(Path::new(&args.checkpoint))?;
+    report_eval(&mut agent, env.as_mut(), args.episodes, args.seed)
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    // candle reads its thread count from the environment at every matrix product; set it
+    // before any thread exists.
+    std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string());
     match &cli.command {
         Command::Simulate(args) => run_simulate(args),
+        Command::Train(args) => run_train(args),
+        Command::Evaluate(args) => run_evaluate(args),
     }
 }

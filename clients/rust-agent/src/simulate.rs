@@ -14,12 +14,7 @@ pub enum SimulateError {
     #[error("line {line}: {message}")]
     BadLine { line: usize, message: String },
     #[error("line {line}: action has {got} components, {env} takes {expected}")]
-    ActionDim {
-        line: usize,
-        env: &'static str,
-        expected: usize,
-        got: usize,
-    },
+    ActionDim { line: usize, env: &'static str, expected: usize, got: usize },
     // The inner error is part of the message, not a `source`, so it is not printed twice.
     #[error("initial state: {0}")]
     State(EnvError),
@@ -77,10 +72,7 @@ pub fn read_actions(
                 message: format!("{v} is not a finite number"),
             });
         }
-        actions.push(Action {
-            line: line_no,
-            values,
-        });
+        actions.push(Action { line: line_no, values });
     }
     Ok(actions)
 }
@@ -89,9 +81,7 @@ pub fn read_actions(
 pub fn parse_state(text: &str) -> Result<Vec<f64>, SimulateError> {
     text.split(',')
         .map(|f| {
-            f.trim()
-                .parse::<f64>()
-                .map_err(|_| SimulateError::StateParse(f.trim().to_owned()))
+            f.trim().parse::<f64>().map_err(|_| SimulateError::StateParse(f.trim().to_owned()))
         })
         .collect()
 }
@@ -123,10 +113,8 @@ pub fn simulate(
     writeln!(out, "{}", env.state_names().join(","))?;
     write_row(&mut out, &env.state())?;
     for a in actions {
-        let step = env.step(&a.values).map_err(|error| SimulateError::Step {
-            line: a.line,
-            error,
-        })?;
+        let step =
+            env.step(&a.values).map_err(|error| SimulateError::Step { line: a.line, error })?;
         write_row(&mut out, &step.obs)?;
     }
     out.flush()?;
@@ -160,12 +148,9 @@ mod tests {
 
     #[test]
     fn cartpole_csv_has_header_initial_state_and_one_row_per_action() {
-        let csv = run(
-            EnvKind::CartPole,
-            Start::State(vec![0.0, 0.0, 0.0, 0.0]),
-            "10\n\n-10\n0.5\n",
-        )
-        .unwrap();
+        let csv =
+            run(EnvKind::CartPole, Start::State(vec![0.0, 0.0, 0.0, 0.0]), "10\n\n-10\n0.5\n")
+                .unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "x,x_dot,theta,theta_dot");
         assert_eq!(lines[1], "0,0,0,0");
@@ -179,20 +164,10 @@ mod tests {
     #[test]
     fn does_not_stop_when_the_pole_falls() {
         let input = "0\n".repeat(300);
-        let csv = run(
-            EnvKind::CartPole,
-            Start::State(vec![0.0, 0.0, 0.1, 0.0]),
-            &input,
-        )
-        .unwrap();
+        let csv = run(EnvKind::CartPole, Start::State(vec![0.0, 0.0, 0.1, 0.0]), &input).unwrap();
         assert_eq!(csv.lines().count(), 302);
-        let last: Vec<f64> = csv
-            .lines()
-            .last()
-            .unwrap()
-            .split(',')
-            .map(|v| v.parse().unwrap())
-            .collect();
+        let last: Vec<f64> =
+            csv.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
         assert!(last[2].abs() > 1.0, "{last:?}");
     }
 
@@ -200,44 +175,23 @@ mod tests {
     fn errors_name_the_line() {
         let err = run(EnvKind::CartPole, Start::Reset(Some(0)), "1\n\n2,3\n").unwrap_err();
         assert!(
-            matches!(
-                err,
-                SimulateError::ActionDim {
-                    line: 3,
-                    expected: 1,
-                    got: 2,
-                    ..
-                }
-            ),
+            matches!(err, SimulateError::ActionDim { line: 3, expected: 1, got: 2, .. }),
             "{err}"
         );
         assert!(err.to_string().starts_with("line 3:"), "{err}");
 
         let err = run(EnvKind::CartPole2d, Start::Reset(Some(0)), "1,2\n1,x\n").unwrap_err();
-        assert!(
-            matches!(err, SimulateError::BadLine { line: 2, .. }),
-            "{err}"
-        );
+        assert!(matches!(err, SimulateError::BadLine { line: 2, .. }), "{err}");
 
         let err = run(EnvKind::Pendulum, Start::Reset(Some(0)), "nan\n").unwrap_err();
-        assert!(
-            matches!(err, SimulateError::BadLine { line: 1, .. }),
-            "{err}"
-        );
+        assert!(matches!(err, SimulateError::BadLine { line: 1, .. }), "{err}");
     }
 
     #[test]
     fn wrong_state_length_is_rejected() {
         let err = run(EnvKind::CartPole2d, Start::State(vec![0.0; 4]), "").unwrap_err();
         assert!(
-            matches!(
-                err,
-                SimulateError::State(EnvError::StateDim {
-                    expected: 8,
-                    got: 4,
-                    ..
-                })
-            ),
+            matches!(err, SimulateError::State(EnvError::StateDim { expected: 8, got: 4, .. })),
             "{err}"
         );
     }

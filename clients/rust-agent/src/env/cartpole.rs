@@ -161,16 +161,19 @@ impl Env for CartPole {
             RewardKind::Survival => 1.0,
             RewardKind::Precision => precision_reward(theta, self.cfg.theta_threshold),
         };
-        Ok(Step {
-            obs: self.state(),
-            reward,
-            terminated,
-            truncated,
-        })
+        Ok(Step { obs: self.state(), reward, terminated, truncated })
     }
 
     fn state(&self) -> Vec<f64> {
         self.state.as_slice().to_vec()
+    }
+
+    fn max_steps(&self) -> Option<u32> {
+        self.cfg.max_steps
+    }
+
+    fn tilt(&self) -> f64 {
+        self.state[2].abs()
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
@@ -192,10 +195,7 @@ mod tests {
             ..CartPoleConfig::default()
         });
         env.set_state(&start).unwrap();
-        forces
-            .iter()
-            .map(|&f| env.step(&[f]).unwrap().obs)
-            .collect()
+        forces.iter().map(|&f| env.step(&[f]).unwrap().obs).collect()
     }
 
     fn assert_close(got: &[f64], want: &[f64], tol: f64) {
@@ -236,24 +236,9 @@ mod tests {
                 -0.031374472617711716,
                 -0.05389855754242684,
             ],
-            [
-                0.01244778737998633,
-                0.07571574125840116,
-                -0.032452443768560255,
-                -0.27587053906366665,
-            ],
-            [
-                0.013962102205154354,
-                0.07617838533410382,
-                -0.037969854549833586,
-                -0.2861034836314441,
-            ],
-            [
-                0.01548566991183643,
-                0.027943971931725195,
-                -0.043691924222462465,
-                -0.224964467380832,
-            ],
+            [0.01244778737998633, 0.07571574125840116, -0.032452443768560255, -0.27587053906366665],
+            [0.013962102205154354, 0.07617838533410382, -0.037969854549833586, -0.2861034836314441],
+            [0.01548566991183643, 0.027943971931725195, -0.043691924222462465, -0.224964467380832],
         ];
         let got = rollout([0.01, 0.06, -0.02, -0.23], &forces);
         for (g, w) in got.iter().zip(&want) {
@@ -280,20 +265,16 @@ mod tests {
         env.set_state(&[2.399, 1.0, 0.0, 0.0]).unwrap();
         assert!(env.step(&[0.0]).unwrap().terminated);
 
-        let mut free = CartPole::new(CartPoleConfig {
-            x_threshold: None,
-            ..CartPoleConfig::default()
-        });
+        let mut free =
+            CartPole::new(CartPoleConfig { x_threshold: None, ..CartPoleConfig::default() });
         free.set_state(&[2.399, 1.0, 0.0, 0.0]).unwrap();
         assert!(!free.step(&[0.0]).unwrap().terminated);
     }
 
     #[test]
     fn truncates_at_step_limit() {
-        let mut env = CartPole::new(CartPoleConfig {
-            max_steps: Some(2),
-            ..CartPoleConfig::default()
-        });
+        let mut env =
+            CartPole::new(CartPoleConfig { max_steps: Some(2), ..CartPoleConfig::default() });
         env.set_state(&[0.0; 4]).unwrap();
         assert!(!env.step(&[0.0]).unwrap().truncated);
         assert!(env.step(&[0.0]).unwrap().truncated);

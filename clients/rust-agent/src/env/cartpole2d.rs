@@ -68,16 +68,7 @@ use rand::rngs::StdRng;
 use super::{check_state, clamp_action, new_rng, precision_reward, rk4_step, uniform_state};
 use super::{Env, EnvError, RewardKind, Step};
 
-const STATE_NAMES: &[&str] = &[
-    "x",
-    "x_dot",
-    "y",
-    "y_dot",
-    "theta",
-    "theta_dot",
-    "phi",
-    "phi_dot",
-];
+const STATE_NAMES: &[&str] = &["x", "x_dot", "y", "y_dot", "theta", "theta_dot", "phi", "phi_dot"];
 
 type State = SVector<f64, 8>;
 
@@ -157,12 +148,8 @@ impl CartPole2dParams {
         );
         // Positive definite away from the chart singularity cos φ = 0; past it the state
         // is meaningless anyway, so NaNs (and termination) are the honest answer.
-        let acc = mass
-            .cholesky()
-            .map_or(Vector4::repeat(f64::NAN), |c| c.solve(&rhs));
-        State::from([
-            x_dot, acc[0], y_dot, acc[1], theta_dot, acc[2], phi_dot, acc[3],
-        ])
+        let acc = mass.cholesky().map_or(Vector4::repeat(f64::NAN), |c| c.solve(&rhs));
+        State::from([x_dot, acc[0], y_dot, acc[1], theta_dot, acc[2], phi_dot, acc[3]])
     }
 
     /// Kinetic plus potential energy of state `s`.
@@ -295,10 +282,8 @@ impl Env for CartPole2d {
         self.steps = self.steps.saturating_add(1);
         let s = &self.state;
         let angle = tilt(s[4], s[6]);
-        let off_track = self
-            .cfg
-            .track_limit
-            .is_some_and(|lim| s[0].abs() > lim || s[2].abs() > lim);
+        let off_track =
+            self.cfg.track_limit.is_some_and(|lim| s[0].abs() > lim || s[2].abs() > lim);
         let terminated =
             !s.iter().all(|v| v.is_finite()) || angle > self.cfg.tilt_threshold || off_track;
         let truncated = !terminated && self.cfg.max_steps.is_some_and(|n| self.steps >= n);
@@ -306,16 +291,19 @@ impl Env for CartPole2d {
             RewardKind::Survival => 1.0,
             RewardKind::Precision => precision_reward(angle, self.cfg.tilt_threshold),
         };
-        Ok(Step {
-            obs: self.state(),
-            reward,
-            terminated,
-            truncated,
-        })
+        Ok(Step { obs: self.state(), reward, terminated, truncated })
     }
 
     fn state(&self) -> Vec<f64> {
         self.state.as_slice().to_vec()
+    }
+
+    fn max_steps(&self) -> Option<u32> {
+        self.cfg.max_steps
+    }
+
+    fn tilt(&self) -> f64 {
+        tilt(self.state[4], self.state[6])
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
@@ -368,10 +356,9 @@ mod tests {
     fn conserves_energy_without_force_or_friction() {
         // A genuinely 3-D motion: tilted on both axes, spinning, cart drifting diagonally.
         // Falling from near upright and, separately, swinging below the pivot.
-        for start in [
-            [0.0, 0.3, 0.0, -0.2, 0.15, 0.5, 0.1, -0.4],
-            [0.0, 0.1, 0.0, 0.2, 2.6, 0.0, 0.3, 1.0],
-        ] {
+        for start in
+            [[0.0, 0.3, 0.0, -0.2, 0.15, 0.5, 0.1, -0.4], [0.0, 0.1, 0.0, 0.2, 2.6, 0.0, 0.3, 1.0]]
+        {
             let mut env = free_env();
             env.set_state(&start).unwrap();
             let e0 = env.energy();
@@ -383,10 +370,7 @@ mod tests {
             let s = env.state();
             assert!(s.iter().all(|v| v.is_finite()), "{s:?}");
             // Moved far from where it started (the test would be vacuous otherwise).
-            assert!(
-                (s[4] - start[4]).abs() + (s[6] - start[6]).abs() > 0.5,
-                "{s:?}"
-            );
+            assert!((s[4] - start[4]).abs() + (s[6] - start[6]).abs() > 0.5, "{s:?}");
             assert!(worst < 1e-6, "energy drift {worst} from {e0}");
         }
     }
@@ -405,31 +389,23 @@ mod tests {
             (total * s[1] + ml * u_dot.x, total * s[3] + ml * u_dot.y)
         };
         let mut env = free_env();
-        env.set_state(&[0.0, 0.3, 0.0, -0.2, 0.15, 0.5, 0.1, -0.4])
-            .unwrap();
+        env.set_state(&[0.0, 0.3, 0.0, -0.2, 0.15, 0.5, 0.1, -0.4]).unwrap();
         let m0 = momentum(&env.state());
         for _ in 0..50 {
             env.step(&[0.0, 0.0]).unwrap();
         }
         let m1 = momentum(&env.state());
-        assert!(
-            (m1.0 - m0.0).abs() < 1e-6 && (m1.1 - m0.1).abs() < 1e-6,
-            "{m0:?} {m1:?}"
-        );
+        assert!((m1.0 - m0.0).abs() < 1e-6 && (m1.1 - m0.1).abs() < 1e-6, "{m0:?} {m1:?}");
     }
 
     #[test]
     fn friction_dissipates_energy() {
-        let mut cfg = CartPole2dConfig {
-            track_limit: None,
-            max_steps: None,
-            ..CartPole2dConfig::default()
-        };
+        let mut cfg =
+            CartPole2dConfig { track_limit: None, max_steps: None, ..CartPole2dConfig::default() };
         cfg.params.cart_friction = 0.5;
         cfg.params.pivot_friction = 0.05;
         let mut env = CartPole2d::new(cfg);
-        env.set_state(&[0.0, 0.1, 0.0, 0.2, 2.6, 0.0, 0.3, 1.0])
-            .unwrap();
+        env.set_state(&[0.0, 0.1, 0.0, 0.2, 2.6, 0.0, 0.3, 1.0]).unwrap();
         let e0 = env.energy();
         for _ in 0..200 {
             env.step(&[0.0, 0.0]).unwrap();
@@ -446,10 +422,7 @@ mod tests {
         let mut b = free_env();
         a.set_state(&[0.0; 8]).unwrap();
         b.set_state(&[0.0; 8]).unwrap();
-        assert_eq!(
-            a.step(&[100.0, -100.0]).unwrap().obs,
-            b.step(&[10.0, -5.0]).unwrap().obs
-        );
+        assert_eq!(a.step(&[100.0, -100.0]).unwrap().obs, b.step(&[10.0, -5.0]).unwrap().obs);
     }
 
     #[test]
@@ -460,8 +433,7 @@ mod tests {
         assert!((t - (0.15f64.cos() * 0.15f64.cos()).acos()).abs() < 1e-12);
         let mut env = CartPole2d::new(CartPole2dConfig::default());
         // Each angle alone is inside 0.2, together they are not.
-        env.set_state(&[0.0, 0.0, 0.0, 0.0, 0.15, 0.0, 0.15, 0.0])
-            .unwrap();
+        env.set_state(&[0.0, 0.0, 0.0, 0.0, 0.15, 0.0, 0.15, 0.0]).unwrap();
         assert!(env.step(&[0.0, 0.0]).unwrap().terminated);
     }
 
@@ -477,12 +449,7 @@ mod tests {
             e += p.deriv(&e, 4.0, -2.0) * 1e-5;
         }
         for i in 0..8 {
-            assert!(
-                (rk[i] - e[i]).abs() < 1e-5,
-                "component {i}: {} vs {}",
-                rk[i],
-                e[i]
-            );
+            assert!((rk[i] - e[i]).abs() < 1e-5, "component {i}: {} vs {}", rk[i], e[i]);
         }
     }
 }

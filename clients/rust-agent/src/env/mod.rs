@@ -32,11 +32,7 @@ pub enum EnvError {
     #[error("action component {index} is not finite ({value})")]
     NonFiniteAction { index: usize, value: f64 },
     #[error("state has {got} components, the environment has {expected} ({names})")]
-    StateDim {
-        expected: usize,
-        got: usize,
-        names: String,
-    },
+    StateDim { expected: usize, got: usize, names: String },
     #[error("state component {name} is not finite ({value})")]
     NonFiniteState { name: &'static str, value: f64 },
     #[error("unknown environment {0:?} (expected cartpole, cartpole2d or pendulum)")]
@@ -119,6 +115,11 @@ pub trait Env: Send + fmt::Debug {
     fn step(&mut self, action: &[f64]) -> Result<Step, EnvError>;
     /// The current state.
     fn state(&self) -> Vec<f64>;
+    /// The episode step limit (truncation), if any.
+    fn max_steps(&self) -> Option<u32>;
+    /// The pole's current tilt from vertical in radians, `≥ 0` (the thesis's precision
+    /// measure; for the 2-D cart-pole the angle between the pole and the vertical).
+    fn tilt(&self) -> f64;
     /// Overwrite the state and restart the episode's step count.
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError>;
 }
@@ -186,10 +187,7 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
     };
     match kind {
         EnvKind::CartPole => {
-            let mut c = CartPoleConfig {
-                reward: opts.reward,
-                ..CartPoleConfig::default()
-            };
+            let mut c = CartPoleConfig { reward: opts.reward, ..CartPoleConfig::default() };
             if opts.unbounded_track {
                 c.x_threshold = None;
             }
@@ -200,10 +198,7 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
             Box::new(CartPole::new(c))
         }
         EnvKind::CartPole2d => {
-            let mut c = CartPole2dConfig {
-                reward: opts.reward,
-                ..CartPole2dConfig::default()
-            };
+            let mut c = CartPole2dConfig { reward: opts.reward, ..CartPole2dConfig::default() };
             if opts.unbounded_track {
                 c.track_limit = None;
             }
@@ -214,10 +209,7 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
             Box::new(CartPole2d::new(c))
         }
         EnvKind::Pendulum => {
-            let mut c = PendulumConfig {
-                reward: opts.reward,
-                ..PendulumConfig::default()
-            };
+            let mut c = PendulumConfig { reward: opts.reward, ..PendulumConfig::default() };
             if let Some(a) = opts.angle_limit {
                 c.theta_threshold = a;
             }
@@ -234,10 +226,7 @@ pub(crate) fn clamp_action<const A: usize>(
     high: &[f64; A],
 ) -> Result<[f64; A], EnvError> {
     if action.len() != A {
-        return Err(EnvError::ActionDim {
-            expected: A,
-            got: action.len(),
-        });
+        return Err(EnvError::ActionDim { expected: A, got: action.len() });
     }
     let mut out = [0.0; A];
     for (i, &a) in action.iter().enumerate() {
@@ -255,11 +244,7 @@ pub(crate) fn check_state<const N: usize>(
     names: &'static [&'static str],
 ) -> Result<SVector<f64, N>, EnvError> {
     if state.len() != N {
-        return Err(EnvError::StateDim {
-            expected: N,
-            got: state.len(),
-            names: names.join(","),
-        });
+        return Err(EnvError::StateDim { expected: N, got: state.len(), names: names.join(",") });
     }
     for (&v, &name) in state.iter().zip(names) {
         if !v.is_finite() {
@@ -322,10 +307,7 @@ mod tests {
         assert_eq!(clamp_action(&[5.0, -5.0], &low, &high), Ok([1.0, -2.0]));
         assert_eq!(
             clamp_action(&[0.0], &low, &high),
-            Err(EnvError::ActionDim {
-                expected: 2,
-                got: 1
-            })
+            Err(EnvError::ActionDim { expected: 2, got: 1 })
         );
         assert!(matches!(
             clamp_action(&[0.0, f64::NAN], &low, &high),

@@ -195,10 +195,7 @@ struct Dynamics {
 
 impl Dynamics {
     fn new(p: PendulumParams, timestep: f64) -> Self {
-        let minv0 = p
-            .mass_matrix(0.0)
-            .try_inverse()
-            .expect("the mass matrix is positive definite");
+        let minv0 = p.mass_matrix(0.0).try_inverse().expect("the mass matrix is positive definite");
         Self {
             p,
             invweight0: [minv0[(0, 0)], minv0[(1, 1)]],
@@ -342,9 +339,8 @@ impl Env for InvertedPendulum {
         let [u] = clamp_action(action, &self.low, &self.high)?;
         let force = self.cfg.params.gear * u;
         for _ in 0..self.cfg.frame_skip {
-            self.state = rk4_step(&self.state, self.cfg.timestep, |s| {
-                self.dynamics.deriv(s, force)
-            });
+            self.state =
+                rk4_step(&self.state, self.cfg.timestep, |s| self.dynamics.deriv(s, force));
         }
         self.steps = self.steps.saturating_add(1);
         let theta = self.state[1];
@@ -356,16 +352,19 @@ impl Env for InvertedPendulum {
             (RewardKind::Survival, false) => 1.0,
             (RewardKind::Precision, false) => precision_reward(theta, self.cfg.theta_threshold),
         };
-        Ok(Step {
-            obs: self.state(),
-            reward,
-            terminated,
-            truncated,
-        })
+        Ok(Step { obs: self.state(), reward, terminated, truncated })
     }
 
     fn state(&self) -> Vec<f64> {
         self.state.as_slice().to_vec()
+    }
+
+    fn max_steps(&self) -> Option<u32> {
+        self.cfg.max_steps
+    }
+
+    fn tilt(&self) -> f64 {
+        self.state[1].abs()
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
@@ -381,10 +380,7 @@ mod tests {
 
     fn rollout(env: &mut InvertedPendulum, start: [f64; 4], actions: &[f64]) -> Vec<Vec<f64>> {
         env.set_state(&start).unwrap();
-        actions
-            .iter()
-            .map(|&a| env.step(&[a]).unwrap().obs)
-            .collect()
+        actions.iter().map(|&a| env.step(&[a]).unwrap().obs).collect()
     }
 
     #[test]
@@ -392,30 +388,12 @@ mod tests {
         // body_mass and body_inertia as MuJoCo 3 compiles gymnasium's
         // inverted_pendulum.xml (tools/gym_reference.py prints them).
         let p = PendulumParams::mujoco();
-        assert!(
-            (p.mass_cart - 10.47197551196598).abs() < 1e-12,
-            "{}",
-            p.mass_cart
-        );
-        assert!(
-            (p.mass_pole - 5.018591641363306).abs() < 1e-12,
-            "{}",
-            p.mass_pole
-        );
-        assert!(
-            (p.inertia_com - 0.1887497668730885).abs() < 1e-12,
-            "{}",
-            p.inertia_com
-        );
+        assert!((p.mass_cart - 10.47197551196598).abs() < 1e-12, "{}", p.mass_cart);
+        assert!((p.mass_pole - 5.018591641363306).abs() < 1e-12, "{}", p.mass_pole);
+        assert!((p.inertia_com - 0.1887497668730885).abs() < 1e-12, "{}", p.inertia_com);
         // body_ipos of the pole: (0.0005, 0, 0.3).
-        let (cx, cz) = (
-            p.com_distance * p.com_angle.sin(),
-            p.com_distance * p.com_angle.cos(),
-        );
-        assert!(
-            (cx - 0.0005).abs() < 1e-15 && (cz - 0.3).abs() < 1e-15,
-            "{cx} {cz}"
-        );
+        let (cx, cz) = (p.com_distance * p.com_angle.sin(), p.com_distance * p.com_angle.cos());
+        assert!((cx - 0.0005).abs() < 1e-15 && (cz - 0.3).abs() < 1e-15, "{cx} {cz}");
     }
 
     #[test]
@@ -424,49 +402,15 @@ mod tests {
         // (tools/gym_reference.py, case "free"). Same equations, same RK4: agreement
         // to rounding, far tighter than any modelling slip would allow.
         let want: [[f64; 4]; 6] = [
-            [
-                0.09525663822899659,
-                0.05512993541249147,
-                -0.03780684181131824,
-                -0.03768716975169226,
-            ],
-            [
-                0.0856404827586142,
-                0.07337289707221299,
-                -0.4417509827175884,
-                0.9393537951269235,
-            ],
-            [
-                0.08786744365488897,
-                0.06557100449335711,
-                0.5498815624558092,
-                -1.3000463314492834,
-            ],
-            [
-                0.10952203421919013,
-                0.0168531030897519,
-                0.5339145333590175,
-                -1.1474071333388611,
-            ],
-            [
-                0.11735672365736569,
-                0.0036524624436978367,
-                -0.13946203895549625,
-                0.46224810303514463,
-            ],
-            [
-                0.12181031689208194,
-                -0.0013870355750575953,
-                0.360440704842877,
-                -0.6989278650574944,
-            ],
+            [0.09525663822899659, 0.05512993541249147, -0.03780684181131824, -0.03768716975169226],
+            [0.0856404827586142, 0.07337289707221299, -0.4417509827175884, 0.9393537951269235],
+            [0.08786744365488897, 0.06557100449335711, 0.5498815624558092, -1.3000463314492834],
+            [0.10952203421919013, 0.0168531030897519, 0.5339145333590175, -1.1474071333388611],
+            [0.11735672365736569, 0.0036524624436978367, -0.13946203895549625, 0.46224810303514463],
+            [0.12181031689208194, -0.0013870355750575953, 0.360440704842877, -0.6989278650574944],
         ];
         let mut env = InvertedPendulum::new(PendulumConfig::default());
-        let got = rollout(
-            &mut env,
-            [0.1, 0.05, -0.2, 0.3],
-            &[0.5, -1.2, 3.0, 0.0, -2.0, 1.5],
-        );
+        let got = rollout(&mut env, [0.1, 0.05, -0.2, 0.3], &[0.5, -1.2, 3.0, 0.0, -2.0, 1.5]);
         assert_rows_close(&got, &want, 1e-9);
     }
 
@@ -476,49 +420,15 @@ mod tests {
         // the cart overshoot ~2 cm and pushes it back; ours resolves the constraint the
         // same way, so it must follow to well under a micrometre.
         let want: [[f64; 4]; 6] = [
-            [
-                1.0018969249040162,
-                -0.04592365398318496,
-                1.4114923003923174,
-                -1.3789420400749308,
-            ],
-            [
-                1.0226274328208838,
-                -0.01822766679643096,
-                0.003513693428908893,
-                1.846687590095255,
-            ],
-            [
-                1.017218082655552,
-                0.0663075667230687,
-                -0.18871199018993964,
-                2.189204663589075,
-            ],
-            [
-                1.009550737564701,
-                0.1532205708882594,
-                -0.1893600829230858,
-                2.157733350474542,
-            ],
-            [
-                1.001993163016258,
-                0.2401553186527072,
-                -0.18967205666256773,
-                2.2042696428778195,
-            ],
-            [
-                0.9942973223737992,
-                0.3307199927630315,
-                -0.19594264589656557,
-                2.3377127791572803,
-            ],
+            [1.0018969249040162, -0.04592365398318496, 1.4114923003923174, -1.3789420400749308],
+            [1.0226274328208838, -0.01822766679643096, 0.003513693428908893, 1.846687590095255],
+            [1.017218082655552, 0.0663075667230687, -0.18871199018993964, 2.189204663589075],
+            [1.009550737564701, 0.1532205708882594, -0.1893600829230858, 2.157733350474542],
+            [1.001993163016258, 0.2401553186527072, -0.18967205666256773, 2.2042696428778195],
+            [0.9942973223737992, 0.3307199927630315, -0.19594264589656557, 2.3377127791572803],
         ];
         let mut env = InvertedPendulum::new(PendulumConfig::default());
-        let got = rollout(
-            &mut env,
-            [0.95, 0.0, 0.8, 0.0],
-            &[3.0, 3.0, 3.0, 0.0, 0.0, 0.0],
-        );
+        let got = rollout(&mut env, [0.95, 0.0, 0.8, 0.0], &[3.0, 3.0, 3.0, 0.0, 0.0, 0.0]);
         assert_rows_close(&got, &want, 1e-6);
     }
 
@@ -526,49 +436,15 @@ mod tests {
     fn hinge_limit_follows_mujoco_soft_constraint() {
         // Case "hinge": the pole thrown past 90° into its joint limit.
         let want: [[f64; 4]; 6] = [
-            [
-                0.0006356290150338377,
-                1.5340722228213424,
-                0.03643697360260749,
-                3.699242723185955,
-            ],
-            [
-                0.002617073730347399,
-                1.6094050931068518,
-                0.05125698810138673,
-                0.3752281613364057,
-            ],
-            [
-                -0.01088773589288914,
-                1.6053865841626864,
-                -0.7251312779212449,
-                -0.3306283787263231,
-            ],
-            [
-                -0.03984744202667524,
-                1.5920113058577474,
-                -0.7227533042246195,
-                -0.2956352635868529,
-            ],
-            [
-                -0.06871052873526388,
-                1.5826746155975746,
-                -0.720460873373886,
-                -0.17332416306969417,
-            ],
-            [
-                -0.09748808619091606,
-                1.5776083433439694,
-                -0.7184470311297876,
-                -0.08747103544303904,
-            ],
+            [0.0006356290150338377, 1.5340722228213424, 0.03643697360260749, 3.699242723185955],
+            [0.002617073730347399, 1.6094050931068518, 0.05125698810138673, 0.3752281613364057],
+            [-0.01088773589288914, 1.6053865841626864, -0.7251312779212449, -0.3306283787263231],
+            [-0.03984744202667524, 1.5920113058577474, -0.7227533042246195, -0.2956352635868529],
+            [-0.06871052873526388, 1.5826746155975746, -0.720460873373886, -0.17332416306969417],
+            [-0.09748808619091606, 1.5776083433439694, -0.7184470311297876, -0.08747103544303904],
         ];
         let mut env = InvertedPendulum::new(PendulumConfig::default());
-        let got = rollout(
-            &mut env,
-            [0.0, 1.4, 0.0, 3.0],
-            &[0.0, 0.0, -3.0, 0.0, 0.0, 0.0],
-        );
+        let got = rollout(&mut env, [0.0, 1.4, 0.0, 3.0], &[0.0, 0.0, -3.0, 0.0, 0.0, 0.0]);
         assert_rows_close(&got, &want, 1e-6);
     }
 
@@ -618,10 +494,7 @@ mod tests {
         // error: small, and shrinking ~16x when the step halves. A mismatch between the
         // equations of motion and the energy would leave a drift that does not shrink.
         assert!(coarse < 1e-3 * e0.abs(), "drift {coarse} of {e0}");
-        assert!(
-            coarse / fine > 10.0,
-            "drift {coarse} at 0.02 s, {fine} at 0.01 s"
-        );
+        assert!(coarse / fine > 10.0, "drift {coarse} at 0.02 s, {fine} at 0.01 s");
     }
 
     #[test]
@@ -635,11 +508,7 @@ mod tests {
         for _ in 0..200 {
             env.step(&[0.0]).unwrap();
             // Viscous damping never adds energy (up to integration error).
-            assert!(
-                env.energy() < previous + 1e-6,
-                "{} after {previous}",
-                env.energy()
-            );
+            assert!(env.energy() < previous + 1e-6, "{} after {previous}", env.energy());
             previous = env.energy();
         }
         assert!(env.energy() < e0 - 1.0, "{} vs {e0}", env.energy());
@@ -649,10 +518,7 @@ mod tests {
     fn control_is_clamped_and_scaled_by_gear() {
         let mut a = InvertedPendulum::new(PendulumConfig::default());
         let mut b = InvertedPendulum::new(PendulumConfig::default());
-        assert_eq!(
-            rollout(&mut a, [0.0; 4], &[50.0]),
-            rollout(&mut b, [0.0; 4], &[3.0])
-        );
+        assert_eq!(rollout(&mut a, [0.0; 4], &[50.0]), rollout(&mut b, [0.0; 4], &[3.0]));
         // 300 N on ~15.5 kg: the cart accelerates at roughly F/(m_c + m_p·(1 − …)) > 15 m/s².
         let s = a.state();
         assert!(s[2] > 15.0 * 0.04 && s[3] < 0.0, "{s:?}");
