@@ -664,16 +664,17 @@ async fn bad_inputs_get_exact_statuses_and_change_nothing() {
 
     let unknown = uuid::Uuid::new_v4().to_string();
     let bad_policy = Some(pb::AdaptationPolicy { mode: 5, ..Default::default() });
-    // A deadline shorter than any adaptation: the server answers DEADLINE_EXCEEDED itself.
+    // A deadline too short to adapt in: DEADLINE_EXCEEDED at once, from the server itself
+    // (tonic's own timer would answer CANCELLED at 30 ms).
     let mut short =
         tonic::Request::new(pb::AdaptRequest { session_id: s.id.clone(), max_iterations: 0 });
-    short.set_timeout(Duration::from_millis(1));
+    short.set_timeout(Duration::from_millis(30));
     let unary: Vec<(&str, Result<(), tonic::Status>, Code, String)> = vec![
         (
             "adapt deadline",
             c.adapt(short).await.map(drop),
             Code::DeadlineExceeded,
-            "the call deadline leaves no time to adapt session".into(),
+            "the call deadline leaves under 50 ms to adapt session".into(),
         ),
         (
             "get empty id",

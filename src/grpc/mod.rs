@@ -188,6 +188,11 @@ impl Answerer {
     }
 }
 
+/// Adapt calls whose deadline leaves less than this are refused at once rather than
+/// started: even a small adaptation (feed, update, exact error, persist) takes a few
+/// milliseconds, and the answer must beat tonic's own timer at the deadline.
+const MIN_ADAPT_TIME: Duration = Duration::from_millis(50);
+
 /// The `grpc-timeout` header as a duration (gRPC over HTTP/2: digits and a unit).
 fn grpc_timeout<T>(req: &Request<T>) -> Option<Duration> {
     let v = req.metadata().get("grpc-timeout")?.to_str().ok()?;
@@ -267,14 +272,19 @@ impl ActionSpace for Service {
         req: Request<pb::AdaptRequest>,
     ) -> Result<Response<pb::AdaptReport>, Status> {
         // Answer a little before the client's deadline, so the client gets our
-        // DEADLINE_EXCEEDED (and its message) rather than its own timer's.
+        // DEADLINE_EXCEEDED (and its message) rather than tonic's CANCELLED, which its
+        // own timer sends at the deadline itself.
         let deadline =
             grpc_timeout(&req).map(|d| d.saturating_sub(d / 20 + Duration::from_millis(2)));
         let req = req.into_inner();
         let session = self.registry.get(&req.session_id)?;
         let max_iterations = convert::max_iterations_of(&req)?;
-        if deadline.is_some_and(|d| d.is_zero()) {
-            return Err(SessionError::DeadlineTooShort { id: req.session_id }.into());
+        if deadline.is_some_and(|d| d < MIN_ADAPT_TIME) {
+            return Err(SessionError::DeadlineTooShort {
+                id: req.session_id,
+                min_ms: MIN_ADAPT_TIME.as_millis() as u64,
+            }
+            .into());
         }
         let work = session.adapt_now(max_iterations);
         let report = match deadline {

@@ -33,8 +33,10 @@ pub enum SessionError {
     AdaptationOff { id: String },
     #[error("adaptation of session {id} did not finish within the call deadline; it goes on in the background")]
     Deadline { id: String },
-    #[error("the call deadline leaves no time to adapt session {id}; nothing was started")]
-    DeadlineTooShort { id: String },
+    #[error(
+        "the call deadline leaves under {min_ms} ms to adapt session {id}; nothing was started"
+    )]
+    DeadlineTooShort { id: String, min_ms: u64 },
     #[error("the server is shutting down")]
     ShuttingDown,
     #[error("session {id} could not be persisted, nothing was swapped: {source}")]
