@@ -1164,3 +1164,25 @@ async fn loadtest_reports_every_phase_and_cleans_up() {
         .sessions
         .is_empty());
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn warmup_samples_are_counted_not_buffered_and_off_buffers_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let mut req = spec(vec![0.0], vec![1.0], 15, MANUAL, 0);
+    req.policy.as_mut().unwrap().warmup = 5;
+    let warm = c.create_session(req).await.unwrap().into_inner();
+    let off = c.create_session(spec(vec![0.0], vec![1.0], 15, OFF, 0)).await.unwrap().into_inner();
+    let mut stream = Stream::open(&mut c).await;
+    for id in [&warm.id, &off.id] {
+        stream.ask(query(id, vec![0.1, 0.2, 0.3], 1)).await;
+        stream.ask(query(id, vec![0.4, 0.5, 0.6, 0.7, 0.8], 1)).await;
+    }
+    let st = stats(&mut c, &warm.id).await;
+    assert_eq!((st.queries, st.recorded_samples, st.buffer_fill), (8, 8, 3));
+    let report = c.adapt(pb::AdaptRequest { session_id: warm.id.clone(), max_iterations: 0 }).await;
+    assert_eq!(report.unwrap().into_inner().samples, 3, "only the rows after the warm-up");
+    let st = stats(&mut c, &off.id).await;
+    assert_eq!((st.queries, st.recorded_samples, st.buffer_fill), (8, 0, 0));
+}
