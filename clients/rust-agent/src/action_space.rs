@@ -3,8 +3,9 @@
 //! [`ActionSpaceClient`] is the seam between the Wolpertinger agent and the adaspace
 //! server: the agent only ever asks for the K discrete actions nearest a proto-action.
 //! [`UniformGrid`] answers locally from a fixed uniform grid (the thesis's baseline, and
-//! how the agent trains and is tested without a server); the gRPC implementation over
-//! `NearestActions` plugs in behind the same trait.
+//! how the agent trains and is tested without a server, and a speed reference); the gRPC
+//! implementation over `NearestActions`, [`crate::grpc_space::GrpcActionSpace`], is the
+//! default.
 //!
 //! Conventions match the server's (`proto/adaspace/v1/action_space.proto`): coordinates
 //! are in the action box (`low..high`), distances are Euclidean in the unit cube (the box
@@ -24,7 +25,7 @@ pub enum ActionSpaceError {
 }
 
 /// A source of discrete actions near a continuous proto-action.
-pub trait ActionSpaceClient: Send {
+pub trait ActionSpaceClient: Send + std::fmt::Debug {
     /// The `min(k, len)` discrete actions nearest `proto` (box coordinates), nearest first.
     fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError>;
     /// Version of the action set the last answer came from (bumps on every swap).
@@ -33,6 +34,19 @@ pub trait ActionSpaceClient: Send {
     fn len(&self) -> usize;
     fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+}
+
+/// So the command line can pick the implementation at run time.
+impl<T: ActionSpaceClient + ?Sized> ActionSpaceClient for Box<T> {
+    fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError> {
+        (**self).nearest(proto, k)
+    }
+    fn version(&self) -> u64 {
+        (**self).version()
+    }
+    fn len(&self) -> usize {
+        (**self).len()
     }
 }
 

@@ -6,6 +6,7 @@
 //! action actually applied, so the critic learns the values of real actions.
 
 use std::io::Write;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -132,9 +133,27 @@ pub struct TrainConfig {
     /// Stop once the mean return of the last `solved_window` episodes reaches this.
     pub solved_return: Option<f64>,
     pub solved_window: usize,
+    /// Greedy (noise-free) evaluation every this many environment steps, at the next
+    /// episode boundary; 0 = never. Exploration noise hides how good the policy is, so
+    /// training episodes alone are a poor stop signal.
+    pub eval_every: usize,
+    pub eval_episodes: usize,
+    /// Stop once a periodic evaluation's mean return reaches this.
+    pub eval_solved_return: Option<f64>,
+    /// Where the best periodic evaluation's networks are saved. DDPG's returns are not
+    /// monotone in training time, so the best evaluated policy is the one to keep.
+    pub best_checkpoint: Option<PathBuf>,
+    /// Exploration noise scale: linear from `noise_start` to `noise_end` over
+    /// `noise_decay_steps` (multiplies the OU process's σ-scaled output).
+    pub noise_start: f64,
+    pub noise_end: f64,
+    pub noise_decay_steps: usize,
     pub seed: u64,
     pub progress: bool,
 }
+
+/// Seeds of the periodic evaluations' episodes (distinct from the final evaluation's).
+pub const PERIODIC_EVAL_SEED: u64 = 500_000;
 
 impl Default for TrainConfig {
     fn default() -> Self {
@@ -147,6 +166,13 @@ impl Default for TrainConfig {
             max_steps: 100_000,
             solved_return: None,
             solved_window: 10,
+            eval_every: 0,
+            eval_episodes: 5,
+            eval_solved_return: None,
+            best_checkpoint: None,
+            noise_start: 1.0,
+            noise_end: 1.0,
+            noise_decay_steps: 1,
             seed: 0,
             progress: true,
         }
@@ -186,10 +212,35 @@ impl EpisodeRecord {
     }
 }
 
+/// One periodic greedy evaluation during training.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRecord {
+    pub total_steps: usize,
+    pub seconds: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    pub mean_tilt: f64,
+}
+
+impl EvalRecord {
+    pub const CSV_HEADER: &'static str =
+        "total_steps,seconds,mean_return,mean_length,mean_abs_theta";
+
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{:.3},{},{},{}",
+            self.total_steps, self.seconds, self.mean_return, self.mean_length, self.mean_tilt
+        )
+    }
+}
+
 /// What a training run did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainSummary {
     pub episodes: Vec<EpisodeRecord>,
+    pub evaluations: Vec<EvalRecord>,
+    /// Index into `evaluations` of the best one (saved to `best_checkpoint`).
+    pub best_eval: Option<usize>,
     pub total_steps: usize,
     pub updates: usize,
     pub seconds: f64,
@@ -238,6 +289,8 @@ pub fn train<C: ActionSpaceClient>(
     let start = Instant::now();
     let mut summary = TrainSummary {
         episodes: Vec::new(),
+        evaluations: Vec::new(),
+        best_eval: None,
         total_steps: 0,
         updates: 0,
         seconds: 0.0,
@@ -249,6 +302,7 @@ pub fn train<C: ActionSpaceClient>(
         (0usize, 0.0, 0.0, 0.0, 0usize);
     let low = env.action_low().to_vec();
     let high = env.action_high().to_vec();
+    let mut next_eval = cfg.warmup_steps + cfg.eval_every;
 
     while summary.total_steps < cfg.max_steps {
         let action = if summary.total_steps < cfg.warmup_steps {
@@ -257,7 +311,8 @@ pub fn train<C: ActionSpaceClient>(
                 low.iter().zip(&high).map(|(&l, &h)| rng.random_range(l..=h) as f32).collect();
             agent.space.nearest(&proto, 1)?.into_iter().next().ok_or(AgentError::NoActions)?
         } else {
-            let n = noise.sample(&mut rng).to_vec();
+            let scale = noise_scale(cfg, summary.total_steps - cfg.warmup_steps);
+            let n: Vec<f64> = noise.sample(&mut rng).iter().map(|x| x * scale).collect();
             agent.act(&obs, Some(&n))?.action
         };
         let step = env.step(&action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>())?;
@@ -325,6 +380,36 @@ pub fn train<C: ActionSpaceClient>(
                     }
                 }
             }
+            if cfg.eval_every > 0 && summary.total_steps >= next_eval {
+                next_eval = summary.total_steps + cfg.eval_every;
+                let eval = evaluate(agent, env, cfg.eval_episodes.max(1), PERIODIC_EVAL_SEED)?;
+                let record = EvalRecord {
+                    total_steps: summary.total_steps,
+                    seconds: start.elapsed().as_secs_f64(),
+                    mean_return: eval.mean_return(),
+                    mean_length: eval.lengths.iter().sum::<usize>() as f64
+                        / eval.lengths.len().max(1) as f64,
+                    mean_tilt: eval.mean_tilt(),
+                };
+                let best = summary.best_eval.map(|i| &summary.evaluations[i]);
+                // Ties go to the later, more trained policy.
+                if best.is_none_or(|b| record.mean_return >= b.mean_return) {
+                    summary.best_eval = Some(summary.evaluations.len());
+                    if let Some(path) = &cfg.best_checkpoint {
+                        agent.ddpg.save(path)?;
+                    }
+                }
+                bar.println(format!(
+                    "evaluation at {} steps: mean return {:.1}",
+                    record.total_steps, record.mean_return
+                ));
+                let solved = cfg.eval_solved_return.is_some_and(|t| record.mean_return >= t);
+                summary.evaluations.push(record);
+                if solved && summary.solved_at.is_none() {
+                    summary.solved_at = Some((start.elapsed().as_secs_f64(), summary.total_steps));
+                    break;
+                }
+            }
             obs = to_f32(&env.reset(None));
             noise.reset();
             (ep_len, ep_return, ep_tilt, ep_loss, ep_updates) = (0, 0.0, 0.0, 0.0, 0);
@@ -336,6 +421,12 @@ pub fn train<C: ActionSpaceClient>(
     bar.finish_and_clear();
     summary.seconds = start.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// The exploration noise multiplier `steps` after the warm-up.
+fn noise_scale(cfg: &TrainConfig, steps: usize) -> f64 {
+    let f = (steps as f64 / cfg.noise_decay_steps.max(1) as f64).min(1.0);
+    cfg.noise_start + (cfg.noise_end - cfg.noise_start) * f
 }
 
 /// Result of greedy evaluation.
@@ -400,6 +491,47 @@ mod tests {
         let high: Vec<f32> = env.action_high().iter().map(|&v| v as f32).collect();
         let grid = UniformGrid::with_size(&low, &high, points).unwrap();
         Wolpertinger::new(ddpg, grid, ActionScale::new(env.action_low(), env.action_high()), k)
+    }
+
+    #[test]
+    fn noise_scale_decays_linearly_then_holds() {
+        let cfg = TrainConfig {
+            noise_start: 1.0,
+            noise_end: 0.2,
+            noise_decay_steps: 100,
+            ..TrainConfig::default()
+        };
+        assert_eq!(noise_scale(&cfg, 0), 1.0);
+        assert!((noise_scale(&cfg, 50) - 0.6).abs() < 1e-12);
+        assert!((noise_scale(&cfg, 100) - 0.2).abs() < 1e-12);
+        assert!((noise_scale(&cfg, 10_000) - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn periodic_evaluation_keeps_the_best_checkpoint() {
+        let mut env = make_env(EnvKind::CartPole, &EnvOptions::default());
+        let mut agent = small_agent(env.as_ref(), 31, 5, 2);
+        let dir = tempfile::tempdir().unwrap();
+        let best = dir.path().join("best.safetensors");
+        let cfg = TrainConfig {
+            warmup_steps: 100,
+            max_steps: 700,
+            eval_every: 200,
+            eval_episodes: 2,
+            best_checkpoint: Some(best.clone()),
+            progress: false,
+            ..TrainConfig::default()
+        };
+        let summary = train(&mut agent, env.as_mut(), &cfg, None).unwrap();
+        // Evaluations happen at the first episode end at least 200 steps after the last.
+        assert!(summary.evaluations.len() >= 2, "{:?}", summary.evaluations);
+        for w in summary.evaluations.windows(2) {
+            assert!(w[1].total_steps >= w[0].total_steps + 200);
+        }
+        let i = summary.best_eval.unwrap();
+        let top = summary.evaluations.iter().map(|e| e.mean_return).fold(f64::MIN, f64::max);
+        assert_eq!(summary.evaluations[i].mean_return, top);
+        assert!(best.exists());
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! - [`env`]: cart-pole (1-D and 2-D) and MuJoCo-style inverted-pendulum simulators;
 //! - [`simulate`]: replay an action sequence through a simulator and print the states;
 //! - [`action_space`]: the K-nearest-actions seam to the adaspace server, and a local grid;
+//! - [`grpc_space`]: that seam over the adaspace server's gRPC API (remote or embedded);
 //! - [`ddpg`], [`replay`], [`noise`]: the DDPG learner on candle;
 //! - [`agent`]: the Wolpertinger agent, its training loop and evaluation.
 
@@ -10,6 +11,7 @@ pub mod action_space;
 pub mod agent;
 pub mod ddpg;
 pub mod env;
+pub mod grpc_space;
 pub mod noise;
 pub mod replay;
 pub mod simulate;

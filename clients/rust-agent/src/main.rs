@@ -10,9 +10,10 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 
 use adaspace_agent::action_space::{ActionSpaceClient, UniformGrid};
-use adaspace_agent::agent::{evaluate, train, ActionScale, TrainConfig, Wolpertinger};
+use adaspace_agent::agent::{evaluate, train, ActionScale, EvalRecord, TrainConfig, Wolpertinger};
 use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
 use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
+use adaspace_agent::grpc_space::{GrpcActionSpace, SessionConfig};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 
 #[derive(Debug, Parser)]
@@ -43,7 +44,8 @@ enum Command {
 /// The discrete action set and how the agent uses it.
 #[derive(Debug, Args)]
 struct SpaceArgs {
-    /// Number of discrete actions (split evenly over the axes for cartpole2d).
+    /// Number of discrete actions. On the server: the largest full tree that fits (255
+    /// in 1-D, 85 in 2-D for 255); with --local-grid: round(points^(1/n)) per axis.
     #[arg(long, default_value_t = 255)]
     points: usize,
     /// Nearest neighbours the critic chooses among (overrides --k-ratio).
@@ -52,18 +54,43 @@ struct SpaceArgs {
     /// K as a fraction of the set size, rounded down (thesis: 0.1 to 0.3; 255 points give K = 25).
     #[arg(long, default_value_t = 0.1)]
     k_ratio: f64,
+    /// A running adaspace server (e.g. http://127.0.0.1:50051); default: start one
+    /// in-process on a loopback port and talk gRPC to it.
+    #[arg(long, conflicts_with = "local_grid")]
+    server: Option<String>,
+    /// Answer nearest-action queries from a local uniform grid instead of the server
+    /// (no gRPC; for speed comparisons).
+    #[arg(long)]
+    local_grid: bool,
 }
 
 impl SpaceArgs {
-    fn build(&self, env: &dyn Env) -> anyhow::Result<(UniformGrid, usize)> {
-        let low: Vec<f32> = env.action_low().iter().map(|&v| v as f32).collect();
-        let high: Vec<f32> = env.action_high().iter().map(|&v| v as f32).collect();
-        let grid = UniformGrid::with_size(&low, &high, self.points)?;
+    fn build(&self, env: &dyn Env) -> anyhow::Result<(Box<dyn ActionSpaceClient>, usize)> {
+        let space: Box<dyn ActionSpaceClient> = if self.local_grid {
+            let low: Vec<f32> = env.action_low().iter().map(|&v| v as f32).collect();
+            let high: Vec<f32> = env.action_high().iter().map(|&v| v as f32).collect();
+            Box::new(UniformGrid::with_size(&low, &high, self.points)?)
+        } else {
+            let session =
+                SessionConfig::uniform(env.action_low(), env.action_high(), self.points as u64);
+            Box::new(match &self.server {
+                Some(url) => GrpcActionSpace::connect(url, &session)?,
+                None => GrpcActionSpace::embedded(&session)?,
+            })
+        };
         let k = self
             .k
-            .unwrap_or_else(|| (self.k_ratio * grid.len() as f64).floor() as usize)
-            .clamp(1, grid.len());
-        Ok((grid, k))
+            .unwrap_or_else(|| (self.k_ratio * space.len() as f64).floor() as usize)
+            .clamp(1, space.len().max(1));
+        Ok((space, k))
+    }
+
+    fn describe(&self) -> String {
+        match (&self.server, self.local_grid) {
+            (_, true) => "a local uniform grid".to_owned(),
+            (Some(url), false) => format!("the adaspace server at {url}"),
+            (None, false) => "an embedded adaspace server (gRPC on loopback)".to_owned(),
+        }
     }
 }
 
@@ -86,13 +113,36 @@ struct TrainArgs {
     batch: usize,
     #[arg(long, default_value_t = 100_000)]
     replay: usize,
-    /// Stop when the last 10 episodes average this return; default 95% of the step limit
-    /// with the survival reward, never with the precision reward.
+    /// Stop when a periodic greedy evaluation averages this return; default 95% of the
+    /// step limit with the survival reward, never with the precision reward.
     #[arg(long)]
     solved_return: Option<f64>,
     /// Train for all --steps even once solved.
     #[arg(long)]
     no_early_stop: bool,
+    /// Greedy evaluation every this many steps (0 = never); the best is kept as the checkpoint.
+    #[arg(long, default_value_t = 2_000)]
+    eval_every: usize,
+    /// Episodes per periodic evaluation.
+    #[arg(long, default_value_t = 5)]
+    periodic_eval_episodes: usize,
+    /// Soft target-update rate τ.
+    #[arg(long, default_value_t = DdpgConfig::default().tau)]
+    tau: f64,
+    #[arg(long, default_value_t = DdpgConfig::default().actor_lr)]
+    actor_lr: f64,
+    #[arg(long, default_value_t = DdpgConfig::default().critic_lr)]
+    critic_lr: f64,
+    #[arg(long, default_value_t = DdpgConfig::default().gamma)]
+    gamma: f64,
+    /// Exploration noise scale at the end of the warm-up (1 = OU with σ 0.2).
+    #[arg(long, default_value_t = 1.0)]
+    noise_start: f64,
+    /// Exploration noise scale after --noise-decay-steps.
+    #[arg(long, default_value_t = 1.0)]
+    noise_end: f64,
+    #[arg(long, default_value_t = 10_000)]
+    noise_decay_steps: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Output directory for metrics.csv and agent.safetensors.
@@ -214,15 +264,12 @@ fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
 fn build_agent(
     env: &dyn Env,
     space: &SpaceArgs,
+    ddpg: DdpgConfig,
     seed: u64,
-) -> anyhow::Result<Wolpertinger<UniformGrid>> {
+) -> anyhow::Result<Wolpertinger<Box<dyn ActionSpaceClient>>> {
     let (grid, k) = space.build(env)?;
-    let ddpg = Ddpg::new(
-        env.state_dim(),
-        env.action_dim(),
-        DdpgConfig::default(),
-        &mut StdRng::seed_from_u64(seed),
-    )?;
+    let ddpg =
+        Ddpg::new(env.state_dim(), env.action_dim(), ddpg, &mut StdRng::seed_from_u64(seed))?;
     let scale = ActionScale::new(env.action_low(), env.action_high());
     Ok(Wolpertinger::new(ddpg, grid, scale, k))
 }
@@ -230,11 +277,20 @@ fn build_agent(
 fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     let opts = args.env.options();
     let mut env = make_env(args.env.env.into(), &opts);
-    let mut agent = build_agent(env.as_ref(), &args.space, args.seed)?;
+    let ddpg = DdpgConfig {
+        tau: args.tau,
+        actor_lr: args.actor_lr,
+        critic_lr: args.critic_lr,
+        gamma: args.gamma,
+        ..DdpgConfig::default()
+    };
+    let mut agent = build_agent(env.as_ref(), &args.space, ddpg, args.seed)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let metrics_path = args.out.join("metrics.csv");
     let checkpoint = args.out.join("agent.safetensors");
+    let last = args.out.join("last.safetensors");
+    let eval_path = args.out.join("evaluations.csv");
     let mut metrics = BufWriter::new(
         File::create(&metrics_path)
             .with_context(|| format!("creating {}", metrics_path.display()))?,
@@ -253,23 +309,54 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         warmup_steps: args.warmup,
         train_every: args.train_every,
         max_steps: args.steps,
-        solved_return,
+        eval_every: args.eval_every,
+        eval_episodes: args.periodic_eval_episodes,
+        eval_solved_return: solved_return,
+        best_checkpoint: Some(checkpoint.clone()),
+        noise_start: args.noise_start,
+        noise_end: args.noise_end,
+        noise_decay_steps: args.noise_decay_steps,
         seed: args.seed,
         progress: !args.quiet,
         ..TrainConfig::default()
     };
     eprintln!(
-        "training on {} with {} discrete actions, K = {}, up to {} steps{}",
+        "training on {} with {} discrete actions from {}, K = {}, up to {} steps{}",
         env.name(),
         agent.space.len(),
+        args.space.describe(),
         agent.k,
         args.steps,
-        solved_return
-            .map_or(String::new(), |r| format!(", until the last 10 episodes average {r}"))
+        solved_return.map_or(String::new(), |r| format!(
+            ", until a greedy evaluation every {} steps averages {r}",
+            args.eval_every
+        ))
     );
     let summary = train(&mut agent, env.as_mut(), &cfg, Some(&mut metrics))?;
     io::Write::flush(&mut metrics)?;
-    agent.ddpg.save(&checkpoint)?;
+    agent.ddpg.save(&last)?;
+    let mut evals = BufWriter::new(
+        File::create(&eval_path).with_context(|| format!("creating {}", eval_path.display()))?,
+    );
+    io::Write::write_all(&mut evals, format!("{}\n", EvalRecord::CSV_HEADER).as_bytes())?;
+    for e in &summary.evaluations {
+        io::Write::write_all(&mut evals, format!("{}\n", e.csv_row()).as_bytes())?;
+    }
+    io::Write::flush(&mut evals)?;
+    match summary.best_eval {
+        // The final evaluation is of the policy the checkpoint holds.
+        Some(i) => {
+            let best = &summary.evaluations[i];
+            println!(
+                "best periodic evaluation: mean return {:.1} at {} steps (kept in {})",
+                best.mean_return,
+                best.total_steps,
+                checkpoint.display()
+            );
+            agent.ddpg.load(&checkpoint)?;
+        }
+        None => agent.ddpg.save(&checkpoint)?,
+    }
     println!(
         "steps {} updates {} episodes {} time {:.1} s throughput {:.0} steps/s",
         summary.total_steps,
@@ -289,7 +376,7 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
 }
 
 fn report_eval(
-    agent: &mut Wolpertinger<UniformGrid>,
+    agent: &mut Wolpertinger<impl ActionSpaceClient>,
     env: &mut dyn Env,
     episodes: usize,
     seed: u64,
@@ -310,7 +397,7 @@ fn report_eval(
 
 fn run_evaluate(args: &EvaluateArgs) -> anyhow::Result<()> {
     let mut env = make_env(args.env.env.into(), &args.env.options());
-    let mut agent = build_agent(env.as_ref(), &args.space, 0)?;
+    let mut agent = build_agent(env.as_ref(), &args.space, DdpgConfig::default(), 0)?;
     agent.ddpg.load(Path::new(&args.checkpoint))?;
     report_eval(&mut agent, env.as_mut(), args.episodes, args.seed)
 }

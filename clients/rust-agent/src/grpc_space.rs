@@ -1,0 +1,406 @@
+//! The real action space: an [`ActionSpaceClient`] over the adaspace server's gRPC API.
+//!
+//! [`GrpcActionSpace`] creates one session (the environment's action box, a size, an
+//! error function and an adaptation policy) and answers every [`ActionSpaceClient::nearest`]
+//! over *one* long-lived bidirectional `NearestActions` stream: requests go into an mpsc
+//! channel that feeds the request stream, and the call waits for the matching response.
+//! The agent's loop is synchronous and CPU-bound, so the client owns a small tokio
+//! runtime and blocks on it per call rather than making the whole agent async.
+//!
+//! Without a server URL, [`GrpcActionSpace::embedded`] starts the adaspace server
+//! in-process on an ephemeral loopback port, assembled from the `adaspace` library's
+//! public parts the way `adaspace serve` assembles them (store, registry, service), and
+//! still talks gRPC to it: the agent exercises exactly the path a remote agent would.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use adaspace::config::ServerLimits;
+use adaspace::grpc::Service;
+use adaspace::proto::v1::action_space_server::ActionSpaceServer;
+use adaspace::proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
+use adaspace::session::Registry;
+use adaspace::store::Store;
+use tokio::net::TcpListener;
+use tokio::runtime::Runtime;
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::transport::server::TcpIncoming;
+use tonic::transport::{Channel, Endpoint, Server};
+use tonic::Streaming;
+
+use crate::action_space::{ActionSpaceClient, ActionSpaceError};
+
+/// Largest message either side accepts; a K × n answer for one proto-action is tiny, but
+/// `GetActionSet` on a large set is not.
+const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+/// What session to create.
+#[derive(Debug, Clone)]
+pub struct SessionConfig {
+    pub low: Vec<f64>,
+    pub high: Vec<f64>,
+    /// Discrete actions the set holds at most (the initial set is the largest full tree
+    /// that fits: 255 points in 1-D for 255, 85 in 2-D).
+    pub size: u64,
+    pub error_function: pb::ErrorFunction,
+    pub policy: pb::AdaptationPolicy,
+    /// Optional session name (must be unique among the server's live sessions).
+    pub name: String,
+}
+
+impl SessionConfig {
+    /// A session that never adapts (the thesis's uniform baseline), squared-distance error.
+    pub fn uniform(low: &[f64], high: &[f64], size: u64) -> Self {
+        Self {
+            low: low.to_vec(),
+            high: high.to_vec(),
+            size,
+            error_function: pb::ErrorFunction {
+                kind: pb::error_function::Kind::Square as i32,
+                power: 0.0,
+            },
+            policy: policy_off(),
+            name: String::new(),
+        }
+    }
+}
+
+/// Adaptation off: the initial uniform tree for ever.
+pub fn policy_off() -> pb::AdaptationPolicy {
+    pb::AdaptationPolicy { mode: pb::adaptation_policy::Mode::Off as i32, ..Default::default() }
+}
+
+/// Adapt every `every` recorded proto-actions, after `warmup` ignored ones.
+pub fn policy_auto(every: u64, warmup: u64) -> pb::AdaptationPolicy {
+    pb::AdaptationPolicy {
+        mode: pb::adaptation_policy::Mode::Auto as i32,
+        adapt_every: every,
+        warmup,
+        max_iterations: 0,
+    }
+}
+
+fn service_error(context: &str, e: impl std::fmt::Display) -> ActionSpaceError {
+    ActionSpaceError::Service(format!("{context}: {e}"))
+}
+
+/// An adaspace server running inside this process on a loopback port.
+#[derive(Debug)]
+pub struct EmbeddedServer {
+    addr: SocketAddr,
+    registry: Arc<Registry>,
+    drain: watch::Sender<bool>,
+    serving: Option<JoinHandle<Result<(), tonic::transport::Error>>>,
+    /// Session snapshots go here; removed when the server is dropped.
+    _data_dir: tempfile::TempDir,
+}
+
+impl EmbeddedServer {
+    /// Starts the server on `127.0.0.1:0`; must run inside a tokio runtime.
+    pub async fn start() -> Result<Self, ActionSpaceError> {
+        let data_dir = tempfile::tempdir().map_err(|e| service_error("embedded data dir", e))?;
+        let store = Store::open(data_dir.path()).map_err(|e| service_error("embedded store", e))?;
+        let limits = ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() };
+        let registry =
+            Registry::restore(store, limits).map_err(|e| service_error("embedded registry", e))?;
+        let listener = TcpListener::bind(("127.0.0.1", 0))
+            .await
+            .map_err(|e| service_error("binding the embedded server", e))?;
+        let addr = listener.local_addr().map_err(|e| service_error("embedded address", e))?;
+        let (drain, draining) = watch::channel(false);
+        let api = ActionSpaceServer::new(Service::new(registry.clone(), draining.clone()))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
+        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+        let mut stop = draining;
+        let serving = tokio::spawn(
+            Server::builder().add_service(api).serve_with_incoming_shutdown(incoming, async move {
+                let _ = stop.wait_for(|d| *d).await;
+            }),
+        );
+        Ok(Self { addr, registry, drain, serving: Some(serving), _data_dir: data_dir })
+    }
+
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Drains (open streams end with UNAVAILABLE), waits briefly for the transport, then
+    /// stops the session workers.
+    pub async fn shutdown(mut self) {
+        let _ = self.drain.send(true);
+        if let Some(serving) = self.serving.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), serving).await;
+        }
+        self.registry.shutdown().await;
+    }
+}
+
+/// The adaspace server as the agent's action space, over gRPC.
+#[derive(Debug)]
+pub struct GrpcActionSpace {
+    // Field order is drop order: the stream and client go before the runtime they use.
+    requests: Option<mpsc::Sender<pb::NearestActionsRequest>>,
+    responses: Option<Streaming<pb::NearestActionsResponse>>,
+    /// `None` only while dropping: the connection must close before an embedded server
+    /// shuts down, or its graceful shutdown waits for it.
+    client: Option<GrpcClient<Channel>>,
+    session_id: String,
+    dims: usize,
+    /// The session's size: the server refuses a K above it, the trait promises min(k, len).
+    size: u64,
+    version: u64,
+    points: usize,
+    next_request: u64,
+    /// Whether queries are recorded for adaptation (the server's `record` flag).
+    pub record: bool,
+    server: Option<EmbeddedServer>,
+    runtime: Runtime,
+}
+
+impl GrpcActionSpace {
+    /// Connects to a running server at `url` (e.g. `http://127.0.0.1:50051`) and creates
+    /// a session there; the session is deleted when this is dropped.
+    pub fn connect(url: &str, session: &SessionConfig) -> Result<Self, ActionSpaceError> {
+        let runtime = runtime()?;
+        let url = url.to_owned();
+        let client = runtime.block_on(connect(url))?;
+        Self::open(runtime, client, None, session)
+    }
+
+    /// Starts an in-process server on an ephemeral loopback port and creates a session on
+    /// it over gRPC; the server stops when this is dropped.
+    pub fn embedded(session: &SessionConfig) -> Result<Self, ActionSpaceError> {
+        let runtime = runtime()?;
+        let server = runtime.block_on(EmbeddedServer::start())?;
+        let client = runtime.block_on(connect(server.url()))?;
+        Self::open(runtime, client, Some(server), session)
+    }
+
+    fn open(
+        runtime: Runtime,
+        mut client: GrpcClient<Channel>,
+        server: Option<EmbeddedServer>,
+        cfg: &SessionConfig,
+    ) -> Result<Self, ActionSpaceError> {
+        let req = pb::CreateSessionRequest {
+            low: cfg.low.clone(),
+            high: cfg.high.clone(),
+            size: cfg.size,
+            error_function: Some(cfg.error_function),
+            policy: Some(cfg.policy),
+            name: cfg.name.clone(),
+            ..Default::default()
+        };
+        let (session, requests, responses) = runtime.block_on(async {
+            let session = client
+                .create_session(req)
+                .await
+                .map_err(|s| service_error("CreateSession", s.message()))?
+                .into_inner();
+            // A small buffer is enough: the agent has one request in flight at a time.
+            let (tx, rx) = mpsc::channel(4);
+            let responses = client
+                .nearest_actions(ReceiverStream::new(rx))
+                .await
+                .map_err(|s| service_error("opening NearestActions", s.message()))?
+                .into_inner();
+            Ok::<_, ActionSpaceError>((session, tx, responses))
+        })?;
+        Ok(Self {
+            requests: Some(requests),
+            responses: Some(responses),
+            client: Some(client),
+            session_id: session.id,
+            dims: session.dims as usize,
+            size: session.spec.map_or(cfg.size, |s| s.size),
+            version: session.version,
+            points: session.points as usize,
+            next_request: 0,
+            record: true,
+            server,
+            runtime,
+        })
+    }
+
+    pub fn session_id(&self) -> &str {
+        &self.session_id
+    }
+
+    /// A handle for one unary call (cheap: a channel handle clone).
+    fn grpc(&self) -> Result<GrpcClient<Channel>, ActionSpaceError> {
+        self.client.clone().ok_or_else(|| service_error("gRPC", "the client is closed"))
+    }
+
+    /// The embedded server's address, if this client started one.
+    pub fn embedded_addr(&self) -> Option<SocketAddr> {
+        self.server.as_ref().map(EmbeddedServer::addr)
+    }
+
+    /// All current discrete actions (box coordinates) and the set's version.
+    pub fn action_set(&mut self) -> Result<(Vec<Vec<f64>>, u64), ActionSpaceError> {
+        let req = pb::GetActionSetRequest { session_id: self.session_id.clone() };
+        let set = self
+            .runtime
+            .block_on(self.grpc()?.get_action_set(req))
+            .map_err(|s| service_error("GetActionSet", s.message()))?
+            .into_inner();
+        let n = (set.dims as usize).max(1);
+        Ok((set.points.chunks(n).map(<[f64]>::to_vec).collect(), set.version))
+    }
+
+    /// Replaces the session's adaptation policy (e.g. turn adaptation on for evaluation).
+    pub fn set_policy(&mut self, policy: pb::AdaptationPolicy) -> Result<(), ActionSpaceError> {
+        let req =
+            pb::UpdateSessionRequest { session_id: self.session_id.clone(), policy: Some(policy) };
+        self.runtime
+            .block_on(self.grpc()?.update_session(req))
+            .map_err(|s| service_error("UpdateSession", s.message()))?;
+        Ok(())
+    }
+
+    /// Runs an adaptation on the buffered proto-actions now and waits for its report.
+    pub fn adapt_now(&mut self) -> Result<pb::AdaptReport, ActionSpaceError> {
+        let req = pb::AdaptRequest { session_id: self.session_id.clone(), max_iterations: 0 };
+        let report = self
+            .runtime
+            .block_on(self.grpc()?.adapt(req))
+            .map_err(|s| service_error("Adapt", s.message()))?
+            .into_inner();
+        self.refresh()?;
+        Ok(report)
+    }
+
+    /// Re-reads the session's version and point count.
+    fn refresh(&mut self) -> Result<(), ActionSpaceError> {
+        let req = pb::GetSessionRequest { session_id: self.session_id.clone() };
+        let s = self
+            .runtime
+            .block_on(self.grpc()?.get_session(req))
+            .map_err(|s| service_error("GetSession", s.message()))?
+            .into_inner();
+        self.version = s.version;
+        self.points = s.points as usize;
+        Ok(())
+    }
+}
+
+fn runtime() -> Result<Runtime, ActionSpaceError> {
+    // One worker: the agent's own thread does the network math and blocks in `block_on`
+    // for each lookup; the worker carries the HTTP/2 connections (and the embedded
+    // server), so a 2-core machine keeps a core for each.
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("adaspace-grpc")
+        .enable_all()
+        .build()
+        .map_err(|e| service_error("tokio runtime", e))
+}
+
+async fn connect(url: String) -> Result<GrpcClient<Channel>, ActionSpaceError> {
+    let channel = Endpoint::from_shared(url.clone())
+        .map_err(|e| service_error(&format!("server URL {url:?}"), e))?
+        .tcp_nodelay(true)
+        .connect_timeout(Duration::from_secs(5))
+        .connect()
+        .await
+        .map_err(|e| service_error(&format!("connecting to {url}"), e))?;
+    Ok(GrpcClient::new(channel)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES))
+}
+
+impl ActionSpaceClient for GrpcActionSpace {
+    fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError> {
+        if proto.len() != self.dims {
+            return Err(ActionSpaceError::Dim { expected: self.dims, got: proto.len() });
+        }
+        if k == 0 {
+            return Err(ActionSpaceError::ZeroK);
+        }
+        self.next_request += 1;
+        let id = self.next_request;
+        let req = pb::NearestActionsRequest {
+            session_id: self.session_id.clone(),
+            proto_actions: proto.to_vec(),
+            k: u32::try_from((k as u64).min(self.size)).unwrap_or(u32::MAX),
+            record: Some(self.record),
+            request_id: id,
+        };
+        let (Some(tx), Some(rx)) = (self.requests.as_ref(), self.responses.as_mut()) else {
+            return Err(service_error("NearestActions", "the stream has ended"));
+        };
+        let resp = self.runtime.block_on(async {
+            tx.send(req).await.map_err(|_| service_error("NearestActions", "the stream closed"))?;
+            rx.message()
+                .await
+                .map_err(|s| service_error("NearestActions", s.message()))?
+                .ok_or_else(|| service_error("NearestActions", "the server ended the stream"))
+        });
+        let resp = match resp {
+            Ok(r) => r,
+            Err(e) => {
+                // A broken stream does not come back; later calls fail at once.
+                self.requests = None;
+                self.responses = None;
+                return Err(e);
+            }
+        };
+        if let Some(err) = resp.error {
+            return Err(service_error(
+                "NearestActions",
+                format!("{} (code {})", err.message, err.code),
+            ));
+        }
+        if resp.request_id != id {
+            return Err(service_error(
+                "NearestActions",
+                format!("response {} to request {id}", resp.request_id),
+            ));
+        }
+        if resp.version != self.version {
+            // A swap: the set's size may have changed too.
+            self.refresh()?;
+            self.version = resp.version;
+        }
+        Ok(resp.actions.chunks(self.dims).map(<[f32]>::to_vec).collect())
+    }
+
+    fn version(&self) -> u64 {
+        self.version
+    }
+
+    fn len(&self) -> usize {
+        self.points
+    }
+}
+
+impl Drop for GrpcActionSpace {
+    fn drop(&mut self) {
+        // Ending the request stream lets the server finish the call cleanly.
+        self.requests = None;
+        self.responses = None;
+        let req = pb::DeleteSessionRequest { session_id: self.session_id.clone() };
+        let client = self.client.take();
+        let server = self.server.take();
+        self.runtime.block_on(async move {
+            if let Some(mut client) = client {
+                // Best effort: an external server keeps no stale session; a failure here
+                // (server gone) changes nothing for the agent.
+                let _ =
+                    tokio::time::timeout(Duration::from_secs(2), client.delete_session(req)).await;
+            }
+            if let Some(server) = server {
+                server.shutdown().await;
+            }
+        });
+    }
+}

@@ -1,0 +1,124 @@
+//! The agent's gRPC action space against a real adaspace server (embedded in-process):
+//! every `nearest` answer must be the K nearest points of the server's own action set
+//! (`GetActionSet`) by brute force, before and after an adaptation swaps the set.
+
+use adaspace_agent::action_space::{ActionSpaceClient, ActionSpaceError};
+use adaspace_agent::grpc_space::{EmbeddedServer, GrpcActionSpace, SessionConfig};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// Unit-cube distance, the server's metric.
+fn unit_dist(a: &[f64], b: &[f64], low: &[f64], high: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .zip(low.iter().zip(high))
+        .map(|((a, b), (l, h))| ((a - b) / (h - l)).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Checks `nearest` against brute force over `set` for `queries` random proto-actions.
+fn check_against_brute_force(
+    space: &mut GrpcActionSpace,
+    set: &[Vec<f64>],
+    low: &[f64],
+    high: &[f64],
+    k: usize,
+    rng: &mut StdRng,
+) {
+    for _ in 0..200 {
+        let proto: Vec<f32> =
+            low.iter().zip(high).map(|(&l, &h)| rng.random_range(l..h) as f32).collect();
+        let p64: Vec<f64> = proto.iter().map(|&v| f64::from(v)).collect();
+        let got = space.nearest(&proto, k).unwrap();
+        assert_eq!(got.len(), k.min(set.len()));
+        let mut all: Vec<f64> = set.iter().map(|q| unit_dist(q, &p64, low, high)).collect();
+        all.sort_by(f64::total_cmp);
+        let mut seen = Vec::new();
+        for (i, a) in got.iter().enumerate() {
+            // Each answer is a point of the set (f32 on the wire, f64 in GetActionSet)...
+            let member = set
+                .iter()
+                .position(|q| q.iter().zip(a).all(|(q, a)| (*q as f32) == *a))
+                .unwrap_or_else(|| panic!("{a:?} is not in the action set"));
+            assert!(!seen.contains(&member), "{a:?} returned twice");
+            seen.push(member);
+            // ...and the i-th answer is as far as the i-th nearest by brute force, so the
+            // list is the K nearest in order (ties may swap equidistant points).
+            let d = unit_dist(&set[member], &p64, low, high);
+            assert!((d - all[i]).abs() < 1e-6, "answer {i} for {proto:?}: {d} vs {}", all[i]);
+        }
+    }
+}
+
+#[test]
+fn embedded_server_answers_the_k_nearest_of_its_action_set() {
+    let mut rng = StdRng::seed_from_u64(11);
+    for (low, high, size, k) in [
+        (vec![-10.0], vec![10.0], 255, 25),
+        (vec![-10.0, -5.0], vec![10.0, 5.0], 255, 20),
+        (vec![-3.0], vec![3.0], 15, 30), // K above the set size: everything, nearest first
+    ] {
+        let mut space = GrpcActionSpace::embedded(&SessionConfig::uniform(&low, &high, size))
+            .expect("embedded server");
+        assert!(space.embedded_addr().unwrap().ip().is_loopback());
+        let (set, version) = space.action_set().unwrap();
+        assert_eq!(version, 1);
+        assert_eq!(set.len(), space.len());
+        check_against_brute_force(&mut space, &set, &low, &high, k, &mut rng);
+        assert_eq!(space.version(), 1);
+    }
+}
+
+#[test]
+fn version_and_answers_follow_an_adaptation() {
+    let (low, high) = (vec![-10.0], vec![10.0]);
+    let mut cfg = SessionConfig::uniform(&low, &high, 63);
+    cfg.policy = adaspace::proto::v1::AdaptationPolicy {
+        mode: adaspace::proto::v1::adaptation_policy::Mode::Manual as i32,
+        ..Default::default()
+    };
+    let mut space = GrpcActionSpace::embedded(&cfg).unwrap();
+    let mut rng = StdRng::seed_from_u64(5);
+    // Proto-actions crowded around 3 N: the adapted set must move points there.
+    for _ in 0..2000 {
+        space.nearest(&[3.0 + rng.random_range(-0.5f32..0.5)], 1).unwrap();
+    }
+    let report = space.adapt_now().unwrap();
+    assert!(report.swapped, "{report:?}");
+    assert_eq!(space.version(), report.version_after);
+    let (set, version) = space.action_set().unwrap();
+    assert_eq!(version, report.version_after);
+    assert_eq!(set.len(), space.len());
+    check_against_brute_force(&mut space, &set, &low, &high, 6, &mut rng);
+}
+
+#[test]
+fn connects_to_a_running_server_by_url() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let server = rt.block_on(EmbeddedServer::start()).unwrap();
+    let (low, high) = (vec![0.0], vec![1.0]);
+    {
+        let mut space =
+            GrpcActionSpace::connect(&server.url(), &SessionConfig::uniform(&low, &high, 7))
+                .unwrap();
+        // A 7-point tree holds i/8 for i = 1..7: 0.5 is nearest 0.51, then 0.625, then 0.375.
+        let got = space.nearest(&[0.51], 3).unwrap();
+        assert_eq!(got, vec![vec![0.5], vec![0.625], vec![0.375]]);
+        assert_eq!(
+            space.nearest(&[0.5, 0.5], 1),
+            Err(ActionSpaceError::Dim { expected: 1, got: 2 })
+        );
+        assert_eq!(space.nearest(&[0.5], 0), Err(ActionSpaceError::ZeroK));
+    }
+    rt.block_on(server.shutdown());
+}
+
+#[test]
+fn unreachable_server_is_a_service_error() {
+    // Port 1 on loopback: nothing listens there in a test environment.
+    let err =
+        GrpcActionSpace::connect("http://127.0.0.1:1", &SessionConfig::uniform(&[0.0], &[1.0], 7))
+            .unwrap_err();
+    assert!(matches!(err, ActionSpaceError::Service(_)), "{err:?}");
+}
