@@ -126,10 +126,12 @@ struct TrainArgs {
     /// Episodes per periodic evaluation.
     #[arg(long, default_value_t = 5)]
     periodic_eval_episodes: usize,
-    /// Soft target-update rate τ.
-    #[arg(long, default_value_t = DdpgConfig::default().tau)]
+    /// Soft target-update rate τ (thesis 0.001: the targets then trail the networks by
+    /// ~1000 updates, and cart-pole had not balanced after 37k steps; see README).
+    #[arg(long, default_value_t = 0.005)]
     tau: f64,
-    #[arg(long, default_value_t = DdpgConfig::default().actor_lr)]
+    /// Actor learning rate (thesis 1e-4).
+    #[arg(long, default_value_t = 1e-3)]
     actor_lr: f64,
     #[arg(long, default_value_t = DdpgConfig::default().critic_lr)]
     critic_lr: f64,
