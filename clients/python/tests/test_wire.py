@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from google.protobuf.message import DecodeError
 
 from adaspace import _wire
 from adaspace._proto import action_space_pb2 as pb
@@ -90,9 +91,10 @@ def unpacked(msg):
     out += b"\x2a" + varint(len(packed)) + packed
     for a in acts[half:]:
         out += b"\x2d" + a.tobytes()
-    for key in msg.keys[: len(msg.keys) // 2]:
-        out += b"\x30" + varint(key)
-    rest = b"".join(varint(v) for v in msg.keys[len(msg.keys) // 2 :])
+    keys = np.array(msg.keys, dtype="<u8")
+    for key in keys[: keys.size // 2]:
+        out += b"\x31" + key.tobytes()
+    rest = keys[keys.size // 2 :].tobytes()
     out += b"\x32" + varint(len(rest)) + rest
     out += b"\x39" + b"\x00" * 8  # unknown fixed64
     for d in np.array(msg.distances, dtype="<f4"):
@@ -111,6 +113,17 @@ def test_unpacked_and_split_encodings(seed):
         check_same(parse(data), msg)
 
 
+def test_varint_keys_are_unknown_fields_as_in_protobuf():
+    # What a server from before fixed64 sends: protobuf keeps a wrong-wire-type field as
+    # unknown, so both parsers must return no keys (the client then reports the
+    # mismatch) rather than the fast path decoding what the generated one drops.
+    old = b"\x08\x05\x18\x02" + b"".join(b"\x30" + varint(v) for v in [(3 << 58) | 5, 2**64 - 1])
+    assert len(pb.NearestActionsResponse.FromString(old).keys) == 0
+    for parse in PARSERS:
+        raw = parse(old)
+        assert raw.request_id == 5 and raw.k == 2 and raw.keys.size == 0
+
+
 def test_error_response():
     msg = pb.NearestActionsResponse(request_id=9, error=pb.RpcStatus(code=3, message="k must be >= 1"))
     empty_error = pb.NearestActionsResponse(request_id=1, error=pb.RpcStatus())
@@ -120,18 +133,36 @@ def test_error_response():
         assert parse(empty_error.SerializeToString()).error == (0, "")
 
 
-@pytest.mark.parametrize("data", [b"\x08", b"\x2a\x05\x00\x00", b"\x32\x02\x80", b"\x0b", b"\x08" + b"\xff" * 11])
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"\x08",
+        b"\x2a\x05\x00\x00",
+        b"\x32\x02\x80",
+        b"\x32\x04" + b"\x00" * 4,  # packed fixed64 not a multiple of 8 bytes
+        b"\x31" + b"\x00" * 7,  # truncated fixed64
+        b"\x0b",
+        b"\x08" + b"\xff" * 11,
+    ],
+)
 def test_malformed_bytes_raise(data):
+    with pytest.raises(DecodeError):  # the generated parser agrees they are malformed
+        pb.NearestActionsResponse.FromString(data)
     with pytest.raises(_wire.WireError):
         _wire.parse_raw(data)
 
 
-def test_large_responses_take_the_raw_path():
+def test_large_responses_take_the_raw_path(monkeypatch):
     rng = np.random.default_rng(7)
     msg = random_response(rng)
     while msg.ByteSize() < _wire.SMALL_RESPONSE_BYTES:
         msg.actions.extend(rng.normal(size=500).astype(np.float32).tolist())
         msg.keys.extend(rng.integers(0, 2**64 - 1, size=500, dtype=np.uint64).tolist())
+
+    def generated(buf):
+        raise AssertionError("a large response went to the generated parser")
+
+    monkeypatch.setattr(_wire, "parse_generated", generated)
     check_same(_wire.parse_response(msg.SerializeToString()), msg)
 
 

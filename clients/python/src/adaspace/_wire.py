@@ -2,9 +2,9 @@
 
 Why: with the generated classes, turning a response's repeated fields into numpy arrays
 goes through one Python object per element; for a batch of 256 x K=25 that is ~0.7 ms,
-several times the round trip itself. Packed floats map straight onto
-`np.frombuffer`, and packed varints decode vectorised, so this module reads responses
-from the raw bytes (and writes requests straight from a float32 buffer).
+several times the round trip itself. Packed floats and packed fixed64 keys map straight
+onto `np.frombuffer`, so this module reads responses from the raw bytes (and writes
+requests straight from a float32 buffer).
 
 Small responses still go through the generated parser, which is faster there.
 `parse_raw` is a complete decoder for `adaspace.v1.NearestActionsResponse` per the protobuf
@@ -157,36 +157,6 @@ def _read_varint(buf: bytes, pos: int, end: int) -> Tuple[int, int]:
             raise WireError("varint longer than 10 bytes")
 
 
-def _packed_varints(buf: bytes, start: int, end: int) -> np.ndarray:
-    b = np.frombuffer(buf, dtype=np.uint8, count=end - start, offset=start)
-    if b.size == 0:
-        return _EMPTY_U64
-    if b[-1] & 0x80:
-        raise WireError("truncated packed varint")
-    high = b >= 0x80
-    if not high.any():
-        return b.astype(np.uint64)
-    ends = np.flatnonzero(~high)
-    starts = np.empty_like(ends)
-    starts[0] = 0
-    starts[1:] = ends[:-1] + 1
-    lengths = ends - starts + 1
-    longest = int(lengths.max())
-    if longest > 10:
-        raise WireError("varint longer than 10 bytes")
-    # One pass per byte position (at most 10) over the V varints, rather than per-byte
-    # index arithmetic over all bytes: measured ~3x faster for 9-byte keys.
-    out = (b[starts] & 0x7F).astype(np.uint64)
-    last = b.size - 1
-    for j in range(1, longest):
-        idx = np.minimum(starts + j, last)
-        part = (b[idx] & 0x7F).astype(np.uint64)
-        part[lengths <= j] = 0
-        # Bits beyond 64 are dropped (uint64 shifts wrap), as protobuf does for uint64.
-        out |= part << np.uint64(7 * j)
-    return out
-
-
 def _skip(buf: bytes, pos: int, end: int, wire_type: int) -> int:
     if wire_type == 0:
         return _read_varint(buf, pos, end)[1]
@@ -213,14 +183,15 @@ def _concat(chunks: List[np.ndarray], empty: np.ndarray) -> np.ndarray:
 
 
 # Below this size the generated (upb, C) parser plus per-element conversion is faster
-# than the fixed numpy overhead of parse_raw (measured crossover ~3.5 KB, i.e. about
-# 8 proto-actions x K=25); above it parse_raw wins by 3-4x at B=256, K=25.
-SMALL_RESPONSE_BYTES = 4096
+# than the fixed numpy overhead of parse_raw. With fixed64 keys the crossover measured
+# between 170 and 410 bytes (one 1-D proto-action at K=10 vs K=25), down from ~3.5 KB
+# when keys were varints; at B=256, K=25 parse_raw wins by ~60x.
+SMALL_RESPONSE_BYTES = 256
 
 
 def _schema_matches() -> bool:
     """Whether the generated NearestActionsResponse still has the field numbers and
-    types parse_raw hard-codes. If the proto changes (say keys become fixed64), the
+    types parse_raw hard-codes. If the proto changes (say keys go back to varints), the
     fast path switches itself off instead of misreading bytes; update parse_raw then."""
     from google.protobuf.descriptor import FieldDescriptor as F
 
@@ -230,7 +201,7 @@ def _schema_matches() -> bool:
         "k": (3, F.TYPE_UINT32),
         "k_truncated": (4, F.TYPE_BOOL),
         "actions": (5, F.TYPE_FLOAT),
-        "keys": (6, F.TYPE_UINT64),
+        "keys": (6, F.TYPE_FIXED64),
         "distances": (7, F.TYPE_FLOAT),
         "error": (8, F.TYPE_MESSAGE),
     }
@@ -300,13 +271,15 @@ def parse_raw(buf: bytes) -> RawNearest:
             pos += 4
         elif field == 6 and wire_type == 2:
             n, pos = _read_varint(buf, pos, end)
-            if pos + n > end:
+            if pos + n > end or n % 8:
                 raise WireError("bad packed keys")
-            keys.append(_packed_varints(buf, pos, pos + n))
+            keys.append(np.frombuffer(buf, dtype="<u8", count=n // 8, offset=pos).astype(np.uint64))
             pos += n
-        elif field == 6 and wire_type == 0:
-            value, pos = _read_varint(buf, pos, end)
-            keys.append(np.array([value], dtype=np.uint64))
+        elif field == 6 and wire_type == 1:
+            if pos + 8 > end:
+                raise WireError("truncated key")
+            keys.append(np.frombuffer(buf, dtype="<u8", count=1, offset=pos).astype(np.uint64))
+            pos += 8
         elif field == 8 and wire_type == 2:
             n, pos = _read_varint(buf, pos, end)
             if pos + n > end:
@@ -319,6 +292,8 @@ def parse_raw(buf: bytes) -> RawNearest:
             error = (status.code, status.message)
             pos += n
         else:
+            # Including keys as varints (wire type 0, what servers before fixed64 sent):
+            # protobuf keeps a field of the wrong wire type as unknown, so must this.
             pos = _skip(buf, pos, end, wire_type)
     return RawNearest(
         request_id=request_id,
