@@ -42,6 +42,11 @@ fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
     let cfg = adaspace::config::Config::from_args(args)?;
     adaspace::telemetry::init_tracing(cfg.log_format);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    runtime.block_on(adaspace::server::serve(cfg, adaspace::server::shutdown_signal()))?;
+    // The signal handlers go in before `serve` prints its listening line (see
+    // `shutdown_signal`), inside the runtime they need.
+    runtime.block_on(async {
+        let shutdown = adaspace::server::shutdown_signal();
+        adaspace::server::serve(cfg, shutdown).await
+    })?;
     Ok(())
 }

@@ -836,7 +836,7 @@ async fn bad_inputs_get_exact_statuses_and_change_nothing() {
             "response over message limit",
             query(&s.id, vec![0.1; 128], 21),
             Code::InvalidArgument,
-            "the response would take up to 29632 bytes, above the message limit of 16384 bytes (--max-message-bytes): send fewer proto-actions or a smaller k".into(),
+            "the response would take up to 26944 bytes, above the message limit of 16384 bytes (--max-message-bytes): send fewer proto-actions or a smaller k".into(),
         ),
         (
             "unknown session",

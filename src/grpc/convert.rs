@@ -201,8 +201,8 @@ pub fn query(
     }
     let k = (req.k as usize).min(set.len());
     // An answer tonic could not encode would end the stream; refuse it in band instead.
-    // Per neighbour: n packed floats, a key varint of at most 10 bytes, a float.
-    let bytes = (rows * k) as u64 * (4 * n as u64 + 14) + 64;
+    // Per neighbour: n packed floats, a fixed64 key, a float; 64 bytes of framing.
+    let bytes = (rows * k) as u64 * (4 * n as u64 + 12) + 64;
     if bytes > limits.max_message_bytes as u64 {
         return Err(SessionError::ResponseTooLarge { bytes, max: limits.max_message_bytes });
     }

@@ -47,6 +47,8 @@ fn dist2(a: &[f64], b: &[f64]) -> f64 {
 trait KdIndex: Send + Sync {
     /// The `k` nearest by kiddo's metric, unsorted ties not yet resolved.
     fn nearest_n(&self, q: &[f64], k: usize, out: &mut Vec<u32>);
+    /// Squared distance to the nearest point (ties do not matter for a distance).
+    fn nearest_dist2(&self, q: &[f64]) -> f64;
     /// Every point with squared distance `<= radius2`.
     fn within(&self, q: &[f64], radius2: f64, out: &mut Vec<u32>);
 }
@@ -59,8 +61,20 @@ impl<const K: usize> KdIndex for Kd<K> {
         let k = NonZeroUsize::new(k).expect("k >= 1");
         out.clear();
         out.extend(
-            self.0.query(q).nearest_n::<SquaredEuclidean<f64>>(k).execute().iter().map(|r| r.item),
+            // Unsorted: the caller sorts by (d², index) anyway, so kiddo need not.
+            self.0
+                .query(q)
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .unsorted()
+                .execute()
+                .iter()
+                .map(|r| r.item),
         );
+    }
+
+    fn nearest_dist2(&self, q: &[f64]) -> f64 {
+        let q: &[f64; K] = q.try_into().expect("query has the index's dims");
+        self.0.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().distance
     }
 
     fn within(&self, q: &[f64], radius2: f64, out: &mut Vec<u32>) {
@@ -334,6 +348,22 @@ impl PointSet {
         }
     }
 
+    /// Squared distance from `q` (unit-cube coordinates) to its exact nearest point.
+    pub fn nearest_dist2(&self, q: &[f64]) -> f64 {
+        match &self.index {
+            Index::Kd(kd) => kd.nearest_dist2(q),
+            Index::Scan => {
+                (0..self.len()).map(|i| dist2(self.unit_point(i), q)).fold(f64::INFINITY, f64::min)
+            }
+            Index::Line => {
+                let right = self.unit.partition_point(|&p| p < q[0]);
+                let d = |i: usize| (self.unit[i] - q[0]) * (self.unit[i] - q[0]);
+                let left = right.checked_sub(1).map_or(f64::INFINITY, d);
+                self.unit.get(right).map_or(left, |_| left.min(d(right)))
+            }
+        }
+    }
+
     /// Mean `EF(distance)` from each sample (unit-cube, packed rows) to its exact nearest
     /// point: the error an agent acting through K-NN experiences.
     pub fn mean_error(&self, samples: &[f64], error_fn: ErrorFn) -> f64 {
@@ -341,10 +371,9 @@ impl PointSet {
         if count == 0 {
             return 0.0;
         }
-        let mut scratch = Scratch::default();
         let total: f64 = samples
             .chunks_exact(self.dims)
-            .map(|x| error_fn.of_squared(self.nearest(x, 1, &mut scratch)[0].dist2))
+            .map(|x| error_fn.of_squared(self.nearest_dist2(x)))
             .sum();
         total / count as f64
     }
@@ -386,6 +415,19 @@ mod tests {
                     let want = brute_force_nearest(set.unit_points(), dims, &q, k.min(set.len()));
                     assert_eq!(got, want, "dims {dims} size {size} q {q:?} k {k}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn nearest_distance_agrees_with_the_oracle_on_every_index() {
+        for (dims, size) in [(1, 255), (2, 21), (3, 585)] {
+            let set = tree_set(dims, size);
+            for i in 0..200 {
+                let q: Vec<f64> =
+                    (0..dims).map(|j| ((i * 37 + j * 11) % 101) as f64 / 100.0).collect();
+                let want = brute_force_nearest(set.unit_points(), dims, &q, 1)[0].dist2;
+                assert!((set.nearest_dist2(&q) - want).abs() <= 1e-15, "dims {dims} q {q:?}");
             }
         }
     }
