@@ -78,10 +78,13 @@ fn update_large(c: &mut Criterion) {
     for k in [62_500usize, 250_000, 1_000_000] {
         let samples = peaked_samples(k, 7);
         let cfg = TreeConfig { dims: 3, size: k, error_fn: ErrorFn::Square, max_depth: 24 };
-        // Bring the tree to k points first, as a running session would be.
+        // Bring the tree to k points first, as a running session would be: the first
+        // updates prune much of the uniform start, so it takes a few to fill up.
         let mut tree = Tree::new(cfg, &limits).unwrap();
-        tree.feed(&samples);
-        tree.update();
+        for _ in 0..6 {
+            tree.feed(&samples);
+            tree.update();
+        }
         tree.feed(&samples);
         let fed = tree;
         if k == 1_000_000 {
