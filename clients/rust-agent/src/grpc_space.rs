@@ -73,6 +73,13 @@ pub fn policy_off() -> pb::AdaptationPolicy {
     pb::AdaptationPolicy { mode: pb::adaptation_policy::Mode::Off as i32, ..Default::default() }
 }
 
+/// Adaptation only on an explicit [`GrpcActionSpace::adapt_now`]: the caller decides
+/// exactly when the set changes (the experiment adapts every N proto-actions itself, so
+/// the adaptation step indices are known exactly, not inferred from version bumps).
+pub fn policy_manual() -> pb::AdaptationPolicy {
+    pb::AdaptationPolicy { mode: pb::adaptation_policy::Mode::Manual as i32, ..Default::default() }
+}
+
 /// Adapt every `every` recorded proto-actions, after `warmup` ignored ones.
 pub fn policy_auto(every: u64, warmup: u64) -> pb::AdaptationPolicy {
     pb::AdaptationPolicy {

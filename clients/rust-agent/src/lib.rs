@@ -5,12 +5,14 @@
 //! - [`action_space`]: the K-nearest-actions seam to the adaspace server, and a local grid;
 //! - [`grpc_space`]: that seam over the adaspace server's gRPC API (remote or embedded);
 //! - [`ddpg`], [`replay`], [`noise`]: the DDPG learner on candle;
-//! - [`agent`]: the Wolpertinger agent, its training loop and evaluation.
+//! - [`agent`]: the Wolpertinger agent, its training loop and evaluation;
+//! - [`experiment`]: the thesis's uniform-vs-adaptive evaluation (5.2.1), tables and figures.
 
 pub mod action_space;
 pub mod agent;
 pub mod ddpg;
 pub mod env;
+pub mod experiment;
 pub mod grpc_space;
 pub mod noise;
 pub mod replay;

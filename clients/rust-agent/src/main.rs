@@ -13,6 +13,7 @@ use adaspace_agent::action_space::{ActionSpaceClient, UniformGrid};
 use adaspace_agent::agent::{evaluate, train, ActionScale, EvalRecord, TrainConfig, Wolpertinger};
 use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
 use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
+use adaspace_agent::experiment::{results_csv_header, run_experiment, ExperimentConfig};
 use adaspace_agent::grpc_space::{GrpcActionSpace, SessionConfig};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 
@@ -39,6 +40,100 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained agent (no exploration noise).
     Evaluate(EvaluateArgs),
+    /// The thesis's experiment (5.2.1): train on a uniform set, evaluate the same agent
+    /// on the uniform set and on a set adapting during evaluation; tables and figures.
+    Experiment(ExperimentArgs),
+}
+
+#[derive(Debug, Args)]
+struct ExperimentArgs {
+    /// Which simulator.
+    #[arg(long, value_enum)]
+    env: EnvName,
+    /// Set sizes (session sizes; the server's initial set is the largest full tree that fits).
+    #[arg(long, value_delimiter = ',', default_value = "31,63")]
+    sizes: Vec<u64>,
+    /// K as fractions of the set size.
+    #[arg(long, value_delimiter = ',', default_value = "0.1,0.2")]
+    k_ratios: Vec<f64>,
+    /// Training seeds per (size, K ratio): 0, 1, ...
+    #[arg(long, default_value_t = 2)]
+    seeds: u64,
+    /// Training steps per agent (small by default: an under-trained agent; raise for a
+    /// well-trained one).
+    #[arg(long, default_value_t = 3_000)]
+    train_steps: usize,
+    #[arg(long, default_value_t = 1_000)]
+    warmup: usize,
+    /// One network update every this many training steps.
+    #[arg(long, default_value_t = 2)]
+    train_every: usize,
+    /// Environment steps of each evaluation (uniform and adaptive alike).
+    #[arg(long, default_value_t = 2_000)]
+    eval_steps: usize,
+    /// Proto-actions between adaptations during the adaptive evaluation.
+    #[arg(long, default_value_t = 250)]
+    adapt_every: usize,
+    #[arg(long, default_value_t = 0.005)]
+    tau: f64,
+    #[arg(long, default_value_t = 1e-3)]
+    actor_lr: f64,
+    /// No termination at the track's ends (cartpole, cartpole2d).
+    #[arg(long)]
+    unbounded_track: bool,
+    /// Termination angle in radians (default 0.2).
+    #[arg(long)]
+    angle_limit: Option<f64>,
+    /// Episode step limit; 0 for none (default: 500 for the cart-poles, 1000 for pendulum).
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// A running adaspace server; default: an embedded one per run.
+    #[arg(long)]
+    server: Option<String>,
+    #[arg(long, default_value = "runs/experiment")]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
+    let cfg = ExperimentConfig {
+        env: args.env.into(),
+        env_options: EnvOptions {
+            reward: RewardKind::Precision,
+            unbounded_track: args.unbounded_track,
+            angle_limit: args.angle_limit,
+            max_steps: args.max_steps,
+        },
+        sizes: args.sizes.clone(),
+        k_ratios: args.k_ratios.clone(),
+        seeds: args.seeds,
+        ddpg: DdpgConfig { tau: args.tau, actor_lr: args.actor_lr, ..DdpgConfig::default() },
+        train_steps: args.train_steps,
+        warmup_steps: args.warmup,
+        train_every: args.train_every,
+        batch_size: 64,
+        eval_steps: args.eval_steps,
+        adapt_every: args.adapt_every,
+        server: args.server.clone(),
+        out: args.out.clone(),
+        progress: !args.quiet,
+    };
+    let out = run_experiment(&cfg)?;
+    println!("{}", results_csv_header());
+    for c in &out.cells {
+        let cols: Vec<String> = c
+            .values
+            .iter()
+            .map(|(_, m, ci)| {
+                format!("{m:.4}±{}", ci.map_or("n/a".to_owned(), |v| format!("{v:.4}")))
+            })
+            .collect();
+        println!("size {} (K = {}): {}", c.points, c.k, cols.join(" "));
+    }
+    println!("results in {}", args.out.display());
+    Ok(())
 }
 
 /// The discrete action set and how the agent uses it.
@@ -413,5 +508,6 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(args) => run_simulate(args),
         Command::Train(args) => run_train(args),
         Command::Evaluate(args) => run_evaluate(args),
+        Command::Experiment(args) => run_experiment_cmd(args),
     }
 }

@@ -1,0 +1,845 @@
+//! The thesis's experiment (5.2.1): does adapting the action set during evaluation make
+//! the *same* trained agent more precise than the uniform set of the same size?
+//!
+//! Per (size, K ratio, seed): train a Wolpertinger agent on a uniform adaspace session
+//! (adaptation off) with the ordinary [`train`] loop, then evaluate those networks twice
+//! for the same number of environment steps from the same episode seeds, without
+//! exploration noise and with the precision reward:
+//!
+//! - (a) on the uniform set it was trained on;
+//! - (b) on a fresh session of the same size in manual mode, calling
+//!   [`GrpcActionSpace::adapt_now`] every `adapt_every` proto-actions. Adapting from the
+//!   client (not the server's auto mode) makes the adaptation step indices exact.
+//!
+//! Until the first adaptation both runs see identical sets, so they are identical step
+//! for step; the comparison is only meaningful after it, which is why the ratios are
+//! defined on steps from the first adaptation on:
+//!
+//! - *average* ratio: adaptive mean / uniform mean over steps `a₁..T`;
+//! - *best* ratio: the best of the per-window ratios over the windows between
+//!   consecutive adaptations (`[aᵢ, aᵢ₊₁)`, last one to `T`), best meaning highest for
+//!   reward and lowest for |θ| (the thesis reported both).
+//!
+//! Aggregates over seeds carry a 95% confidence interval from Student's t (none with
+//! one seed: one run says nothing about its spread).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use serde_json::{json, Value};
+
+use crate::action_space::ActionSpaceClient;
+use crate::agent::{train, ActionScale, AgentError, TrainConfig, Wolpertinger};
+use crate::ddpg::{Ddpg, DdpgConfig};
+use crate::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
+use crate::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
+
+/// Everything one experiment run needs.
+#[derive(Debug, Clone)]
+pub struct ExperimentConfig {
+    pub env: EnvKind,
+    /// The reward is forced to precision: the experiment measures precision.
+    pub env_options: EnvOptions,
+    pub sizes: Vec<u64>,
+    pub k_ratios: Vec<f64>,
+    pub seeds: u64,
+    pub ddpg: DdpgConfig,
+    pub train_steps: usize,
+    pub warmup_steps: usize,
+    pub train_every: usize,
+    pub batch_size: usize,
+    /// Environment steps of each evaluation (episodes restart within the budget).
+    pub eval_steps: usize,
+    /// Proto-actions between adaptations in the adaptive evaluation.
+    pub adapt_every: usize,
+    /// A running server; `None` starts one in-process.
+    pub server: Option<String>,
+    pub out: PathBuf,
+    pub progress: bool,
+}
+
+/// Seeds of evaluation episodes: far from training's so no start state is shared.
+const EVAL_SEED: u64 = 2_000_000;
+
+/// One evaluation episode (possibly cut by the step budget).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeStat {
+    pub start_step: usize,
+    pub length: usize,
+    pub total_return: f64,
+    pub mean_tilt: f64,
+}
+
+/// One `adapt_now` call during an evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adaptation {
+    /// Steps taken before it (the first step on the new set).
+    pub step: usize,
+    pub swapped: bool,
+    pub points_after: u64,
+}
+
+/// Per-step record of one evaluation.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EvalTrace {
+    pub rewards: Vec<f64>,
+    pub tilts: Vec<f64>,
+    pub episodes: Vec<EpisodeStat>,
+    pub adaptations: Vec<Adaptation>,
+}
+
+/// Run `steps` noise-free steps; adapt before step `t` whenever `t` is a positive
+/// multiple of `adapt_every` (if given).
+pub fn evaluate_trace(
+    agent: &mut Wolpertinger<GrpcActionSpace>,
+    env: &mut dyn Env,
+    steps: usize,
+    seed: u64,
+    adapt_every: Option<usize>,
+) -> Result<EvalTrace, AgentError> {
+    let mut trace = EvalTrace::default();
+    let mut episode = 0u64;
+    let mut obs: Vec<f32> = env.reset(Some(seed)).iter().map(|&v| v as f32).collect();
+    let (mut start, mut ret, mut tilt) = (0usize, 0.0, 0.0);
+    for t in 0..steps {
+        if let Some(n) = adapt_every.filter(|&n| n > 0) {
+            if t > 0 && t.is_multiple_of(n) {
+                let report = agent.space.adapt_now()?;
+                trace.adaptations.push(Adaptation {
+                    step: t,
+                    swapped: report.swapped,
+                    points_after: report.size_after,
+                });
+            }
+        }
+        let d = agent.act(&obs, None)?;
+        let step = env.step(&d.action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>())?;
+        trace.rewards.push(step.reward);
+        trace.tilts.push(env.tilt());
+        ret += step.reward;
+        tilt += env.tilt();
+        obs = step.obs.iter().map(|&v| v as f32).collect();
+        if step.terminated || step.truncated || t + 1 == steps {
+            let length = t + 1 - start;
+            trace.episodes.push(EpisodeStat {
+                start_step: start,
+                length,
+                total_return: ret,
+                mean_tilt: tilt / length as f64,
+            });
+            episode += 1;
+            obs = env.reset(Some(seed + episode)).iter().map(|&v| v as f32).collect();
+            (start, ret, tilt) = (t + 1, 0.0, 0.0);
+        }
+    }
+    Ok(trace)
+}
+
+fn mean(xs: &[f64]) -> f64 {
+    if xs.is_empty() {
+        f64::NAN
+    } else {
+        xs.iter().sum::<f64>() / xs.len() as f64
+    }
+}
+
+/// Adaptive/uniform ratios of one seed, for one per-step series.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ratios {
+    /// Over all steps from the first adaptation on.
+    pub average: f64,
+    /// Best over the windows between adaptations.
+    pub best: f64,
+}
+
+/// Ratios of `adaptive` to `uniform` (equal-length per-step series) from the first of
+/// `adapt_steps` on; `higher_is_better` picks what "best" means. NaN without adaptations.
+pub fn ratios(
+    uniform: &[f64],
+    adaptive: &[f64],
+    adapt_steps: &[usize],
+    higher_is_better: bool,
+) -> Ratios {
+    let t = uniform.len().min(adaptive.len());
+    let Some(&first) = adapt_steps.first().filter(|&&s| s < t) else {
+        return Ratios { average: f64::NAN, best: f64::NAN };
+    };
+    let average = mean(&adaptive[first..t]) / mean(&uniform[first..t]);
+    let mut bounds: Vec<usize> = adapt_steps.iter().copied().filter(|&s| s < t).collect();
+    bounds.push(t);
+    let mut best = f64::NAN;
+    for w in bounds.windows(2) {
+        let r = mean(&adaptive[w[0]..w[1]]) / mean(&uniform[w[0]..w[1]]);
+        if !r.is_finite() {
+            continue;
+        }
+        if best.is_nan() || (higher_is_better && r > best) || (!higher_is_better && r < best) {
+            best = r;
+        }
+    }
+    Ratios { average, best }
+}
+
+/// Two-sided 95% quantile of Student's t with `df` degrees of freedom.
+pub fn t_quantile_975(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => TABLE[df - 1],
+        // Beyond the table the quantile is within 2% of these.
+        31..=60 => 2.021,
+        61..=120 => 2.000,
+        _ => 1.960,
+    }
+}
+
+/// Mean and 95% CI half-width (`None` below two finite values) of `xs`, NaNs dropped.
+pub fn mean_ci(xs: &[f64]) -> (f64, Option<f64>) {
+    let v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+    let m = mean(&v);
+    if v.len() < 2 {
+        return (m, None);
+    }
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
+    (m, Some(t_quantile_975(v.len() - 1) * (var / v.len() as f64).sqrt()))
+}
+
+/// One (size, K ratio, seed) run.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub size: u64,
+    pub points: usize,
+    pub k_ratio: f64,
+    pub k: usize,
+    pub seed: u64,
+    pub train_seconds: f64,
+    pub uniform: EvalTrace,
+    pub adaptive: EvalTrace,
+    pub reward: Ratios,
+    pub tilt: Ratios,
+}
+
+impl RunResult {
+    fn adapt_steps(&self) -> Vec<usize> {
+        self.adaptive.adaptations.iter().map(|a| a.step).collect()
+    }
+}
+
+/// Opens a session on `server`, or on a fresh embedded one.
+fn open_space(server: Option<&str>, cfg: &SessionConfig) -> anyhow::Result<GrpcActionSpace> {
+    Ok(match server {
+        Some(url) => GrpcActionSpace::connect(url, cfg)?,
+        None => GrpcActionSpace::embedded(cfg)?,
+    })
+}
+
+fn run_one(
+    cfg: &ExperimentConfig,
+    opts: &EnvOptions,
+    size: u64,
+    k_ratio: f64,
+    seed: u64,
+) -> anyhow::Result<RunResult> {
+    let mut env = make_env(cfg.env, opts);
+    let uniform = SessionConfig::uniform(env.action_low(), env.action_high(), size);
+    let space = open_space(cfg.server.as_deref(), &uniform)?;
+    let points = space.len();
+    let k = ((k_ratio * points as f64).floor() as usize).clamp(1, points.max(1));
+    let ddpg = Ddpg::new(
+        env.state_dim(),
+        env.action_dim(),
+        cfg.ddpg.clone(),
+        &mut StdRng::seed_from_u64(seed),
+    )?;
+    let scale = ActionScale::new(env.action_low(), env.action_high());
+    let mut agent = Wolpertinger::new(ddpg, space, scale, k);
+    let tc = TrainConfig {
+        batch_size: cfg.batch_size,
+        warmup_steps: cfg.warmup_steps,
+        train_every: cfg.train_every,
+        max_steps: cfg.train_steps,
+        seed,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let summary = train(&mut agent, env.as_mut(), &tc, None)?;
+    // Evaluation must not feed the uniform session's buffer (it never adapts anyway).
+    agent.space.record = false;
+    let eval_seed = EVAL_SEED + 1_000 * seed;
+    let uniform_trace = evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, None)?;
+
+    // Same server as the uniform session (an embedded one lives in the training space,
+    // which therefore must outlive this client: swapped back and dropped last).
+    let url = match (&cfg.server, agent.space.embedded_addr()) {
+        (Some(url), _) => url.clone(),
+        (None, Some(addr)) => format!("http://{addr}"),
+        (None, None) => anyhow::bail!("no server to open the adaptive session on"),
+    };
+    let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
+    let adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
+    let trained_space = std::mem::replace(&mut agent.space, adaptive_space);
+    agent.space.record = true;
+    let adaptive_trace =
+        evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, Some(cfg.adapt_every));
+    let adaptive_space = std::mem::replace(&mut agent.space, trained_space);
+    drop(adaptive_space);
+    let adaptive_trace = adaptive_trace?;
+    let steps: Vec<usize> = adaptive_trace.adaptations.iter().map(|a| a.step).collect();
+    Ok(RunResult {
+        size,
+        points,
+        k_ratio,
+        k,
+        seed,
+        train_seconds: summary.seconds,
+        reward: ratios(&uniform_trace.rewards, &adaptive_trace.rewards, &steps, true),
+        tilt: ratios(&uniform_trace.tilts, &adaptive_trace.tilts, &steps, false),
+        uniform: uniform_trace,
+        adaptive: adaptive_trace,
+    })
+}
+
+/// One row of the results table: a (size, K ratio) cell over seeds.
+#[derive(Debug, Clone)]
+pub struct CellSummary {
+    pub size: u64,
+    pub points: usize,
+    pub k_ratio: f64,
+    pub k: usize,
+    pub seeds: usize,
+    /// (name, mean, CI half-width) in [`CellSummary::METRICS`] order.
+    pub values: Vec<(&'static str, f64, Option<f64>)>,
+}
+
+impl CellSummary {
+    pub const METRICS: [&'static str; 8] = [
+        "uniform_reward",
+        "adaptive_reward",
+        "uniform_abs_theta",
+        "adaptive_abs_theta",
+        "reward_ratio_avg",
+        "reward_ratio_best",
+        "abs_theta_ratio_avg",
+        "abs_theta_ratio_best",
+    ];
+
+    fn from_runs(runs: &[&RunResult]) -> Self {
+        let col = |f: &dyn Fn(&RunResult) -> f64| runs.iter().map(|r| f(r)).collect::<Vec<_>>();
+        let series: [Vec<f64>; 8] = [
+            col(&|r| mean(&r.uniform.rewards)),
+            col(&|r| mean(&r.adaptive.rewards)),
+            col(&|r| mean(&r.uniform.tilts)),
+            col(&|r| mean(&r.adaptive.tilts)),
+            col(&|r| r.reward.average),
+            col(&|r| r.reward.best),
+            col(&|r| r.tilt.average),
+            col(&|r| r.tilt.best),
+        ];
+        let first = runs[0];
+        Self {
+            size: first.size,
+            points: first.points,
+            k_ratio: first.k_ratio,
+            k: first.k,
+            seeds: runs.len(),
+            values: Self::METRICS
+                .iter()
+                .zip(series.iter())
+                .map(|(name, xs)| {
+                    let (m, ci) = mean_ci(xs);
+                    (*name, m, ci)
+                })
+                .collect(),
+        }
+    }
+
+    pub fn get(&self, name: &str) -> Option<(f64, Option<f64>)> {
+        self.values.iter().find(|v| v.0 == name).map(|v| (v.1, v.2))
+    }
+}
+
+/// Header of `results.csv`.
+pub fn results_csv_header() -> String {
+    let mut h = String::from("env,size,points,k_ratio,k,seeds");
+    for m in CellSummary::METRICS {
+        h.push_str(&format!(",{m},{m}_ci95"));
+    }
+    h
+}
+
+fn num(x: f64) -> Value {
+    serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
+}
+
+/// What an experiment produced.
+#[derive(Debug)]
+pub struct ExperimentOutput {
+    pub runs: Vec<RunResult>,
+    pub cells: Vec<CellSummary>,
+}
+
+/// Runs the whole grid and writes `results.csv`, `results.json`, `runs.csv`,
+/// `episodes.csv` and the figures to `cfg.out`.
+pub fn run_experiment(cfg: &ExperimentConfig) -> anyhow::Result<ExperimentOutput> {
+    let opts = EnvOptions { reward: RewardKind::Precision, ..cfg.env_options.clone() };
+    std::fs::create_dir_all(cfg.out.join("figures"))
+        .with_context(|| format!("creating {}", cfg.out.display()))?;
+    let total = cfg.sizes.len() * cfg.k_ratios.len() * cfg.seeds as usize;
+    let bar = if cfg.progress {
+        let bar = ProgressBar::new(total as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut runs = Vec::with_capacity(total);
+    for &size in &cfg.sizes {
+        for &k_ratio in &cfg.k_ratios {
+            for seed in 0..cfg.seeds {
+                bar.set_message(format!("size {size} K ratio {k_ratio} seed {seed}"));
+                let run = run_one(cfg, &opts, size, k_ratio, seed)
+                    .with_context(|| format!("size {size}, K ratio {k_ratio}, seed {seed}"))?;
+                // A hidden bar drops println; --quiet still reports each run.
+                let line = format!(
+                    "size {size} K ratio {k_ratio} seed {seed}: mean |theta| uniform {:.5} adaptive {:.5}, ratio after first adaptation {:.3}",
+                    mean(&run.uniform.tilts),
+                    mean(&run.adaptive.tilts),
+                    run.tilt.average
+                );
+                if cfg.progress {
+                    bar.println(line);
+                } else {
+                    eprintln!("{line}");
+                }
+                reward_figure(&cfg.out.join("figures"), &run)?;
+                runs.push(run);
+                bar.inc(1);
+            }
+        }
+    }
+    bar.finish_and_clear();
+    let mut cells = Vec::new();
+    for &size in &cfg.sizes {
+        for &k_ratio in &cfg.k_ratios {
+            let cell: Vec<&RunResult> =
+                runs.iter().filter(|r| r.size == size && r.k_ratio == k_ratio).collect();
+            if !cell.is_empty() {
+                cells.push(CellSummary::from_runs(&cell));
+            }
+        }
+    }
+    write_outputs(cfg, &opts, &runs, &cells)?;
+    ratio_figure(&cfg.out.join("figures").join("ratio_vs_size.png"), &cells)?;
+    ratio_figure(&cfg.out.join("figures").join("ratio_vs_size.svg"), &cells)?;
+    Ok(ExperimentOutput { runs, cells })
+}
+
+fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
+    Ok(BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?))
+}
+
+fn write_outputs(
+    cfg: &ExperimentConfig,
+    opts: &EnvOptions,
+    runs: &[RunResult],
+    cells: &[CellSummary],
+) -> anyhow::Result<()> {
+    let env_name = make_env(cfg.env, opts).name();
+    let mut csv = create(&cfg.out.join("results.csv"))?;
+    writeln!(csv, "{}", results_csv_header())?;
+    for c in cells {
+        write!(csv, "{env_name},{},{},{},{},{}", c.size, c.points, c.k_ratio, c.k, c.seeds)?;
+        for (_, m, ci) in &c.values {
+            let ci = ci.map_or("n/a".to_owned(), |v| v.to_string());
+            write!(csv, ",{m},{ci}")?;
+        }
+        writeln!(csv)?;
+    }
+    csv.flush()?;
+
+    let mut rcsv = create(&cfg.out.join("runs.csv"))?;
+    writeln!(
+        rcsv,
+        "size,points,k_ratio,k,seed,train_seconds,uniform_reward,adaptive_reward,uniform_abs_theta,adaptive_abs_theta,reward_ratio_avg,reward_ratio_best,abs_theta_ratio_avg,abs_theta_ratio_best,adaptation_steps"
+    )?;
+    let mut ecsv = create(&cfg.out.join("episodes.csv"))?;
+    writeln!(ecsv, "size,k_ratio,seed,set,episode,start_step,length,return,mean_abs_theta")?;
+    for r in runs {
+        let steps: Vec<String> = r.adapt_steps().iter().map(usize::to_string).collect();
+        writeln!(
+            rcsv,
+            "{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{}",
+            r.size,
+            r.points,
+            r.k_ratio,
+            r.k,
+            r.seed,
+            r.train_seconds,
+            mean(&r.uniform.rewards),
+            mean(&r.adaptive.rewards),
+            mean(&r.uniform.tilts),
+            mean(&r.adaptive.tilts),
+            r.reward.average,
+            r.reward.best,
+            r.tilt.average,
+            r.tilt.best,
+            steps.join(";")
+        )?;
+        for (set, trace) in [("uniform", &r.uniform), ("adaptive", &r.adaptive)] {
+            for (i, e) in trace.episodes.iter().enumerate() {
+                writeln!(
+                    ecsv,
+                    "{},{},{},{set},{i},{},{},{},{}",
+                    r.size, r.k_ratio, r.seed, e.start_step, e.length, e.total_return, e.mean_tilt
+                )?;
+            }
+        }
+    }
+    rcsv.flush()?;
+    ecsv.flush()?;
+
+    let rows: Vec<Value> = cells
+        .iter()
+        .map(|c| {
+            let mut row = serde_json::Map::new();
+            row.insert("size".into(), json!(c.size));
+            row.insert("points".into(), json!(c.points));
+            row.insert("k_ratio".into(), num(c.k_ratio));
+            row.insert("k".into(), json!(c.k));
+            row.insert("seeds".into(), json!(c.seeds));
+            for (name, m, ci) in &c.values {
+                // `null` CI: fewer than two seeds (n/a).
+                row.insert((*name).into(), json!({ "mean": num(*m), "ci95": ci.map(num) }));
+            }
+            Value::Object(row)
+        })
+        .collect();
+    let run_rows: Vec<Value> = runs
+        .iter()
+        .map(|r| {
+            json!({
+                "size": r.size, "points": r.points, "k_ratio": num(r.k_ratio), "k": r.k,
+                "seed": r.seed, "train_seconds": num(r.train_seconds),
+                "uniform": { "mean_reward": num(mean(&r.uniform.rewards)),
+                             "mean_abs_theta": num(mean(&r.uniform.tilts)),
+                             "episodes": r.uniform.episodes.len() },
+                "adaptive": { "mean_reward": num(mean(&r.adaptive.rewards)),
+                              "mean_abs_theta": num(mean(&r.adaptive.tilts)),
+                              "episodes": r.adaptive.episodes.len(),
+                              "adaptation_steps": r.adapt_steps(),
+                              "adaptations_swapped": r.adaptive.adaptations.iter().map(|a| a.swapped).collect::<Vec<_>>() },
+                "reward_ratio": { "avg": num(r.reward.average), "best": num(r.reward.best) },
+                "abs_theta_ratio": { "avg": num(r.tilt.average), "best": num(r.tilt.best) },
+            })
+        })
+        .collect();
+    let doc = json!({
+        "env": env_name,
+        "reward": "precision",
+        "config": {
+            "sizes": cfg.sizes, "k_ratios": cfg.k_ratios, "seeds": cfg.seeds,
+            "train_steps": cfg.train_steps, "warmup_steps": cfg.warmup_steps,
+            "train_every": cfg.train_every, "eval_steps": cfg.eval_steps,
+            "adapt_every": cfg.adapt_every,
+        },
+        "rows": rows,
+        "runs": run_rows,
+    });
+    let mut js = create(&cfg.out.join("results.json"))?;
+    serde_json::to_writer_pretty(&mut js, &doc)?;
+    writeln!(js)?;
+    js.flush()?;
+    Ok(())
+}
+
+type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+const UNIFORM_COLOR: RGBColor = RGBColor(31, 119, 180);
+const ADAPTIVE_COLOR: RGBColor = RGBColor(214, 39, 40);
+
+/// `figures/reward_s{size}_k{ratio}_seed{seed}.png`: episode returns (x = the step the
+/// episode ended at, so both runs share an axis) and running mean |θ| per step, with the
+/// adaptations as vertical lines.
+fn reward_figure(dir: &Path, run: &RunResult) -> anyhow::Result<()> {
+    let path = dir.join(format!("reward_s{}_k{}_seed{}.png", run.size, run.k_ratio, run.seed));
+    let root = BitMapBackend::new(&path, (1000, 700)).into_drawing_area();
+    let e = |err: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {}: {err}", path.display());
+    root.fill(&WHITE).map_err(e)?;
+    let (top, bottom) = root.split_vertically(350);
+    episode_panel(&top, run).map_err(e)?;
+    tilt_panel(&bottom, run).map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+fn episode_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    run: &RunResult,
+) -> DrawResult<DB> {
+    let steps = run.uniform.rewards.len().max(1) as f64;
+    let series = |t: &EvalTrace| -> Vec<(f64, f64)> {
+        t.episodes.iter().map(|e| ((e.start_step + e.length) as f64, e.total_return)).collect()
+    };
+    let (u, a) = (series(&run.uniform), series(&run.adaptive));
+    let top = u.iter().chain(&a).map(|p| p.1).fold(1.0, f64::max) * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!(
+                "reward per episode: size {} (K = {}), seed {}; dashed: adaptations",
+                run.points, run.k, run.seed
+            ),
+            ("sans-serif", 20),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..steps, 0.0..top)?;
+    chart
+        .configure_mesh()
+        .x_desc("evaluation step (episode end)")
+        .y_desc("episode return")
+        .draw()?;
+    for a in &run.adaptive.adaptations {
+        let x = a.step as f64;
+        chart.draw_series(DashedLineSeries::new(
+            [(x, 0.0), (x, top)],
+            4,
+            4,
+            ShapeStyle::from(&BLACK.mix(0.4)).stroke_width(1),
+        ))?;
+    }
+    for (data, color, name) in [(&u, UNIFORM_COLOR, "uniform"), (&a, ADAPTIVE_COLOR, "adaptive")] {
+        chart
+            .draw_series(LineSeries::new(data.iter().copied(), color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+        chart.draw_series(data.iter().map(|&p| Circle::new(p, 4, color.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+/// Trailing mean of `xs` over `window` steps.
+fn running_mean(xs: &[f64], window: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(xs.len());
+    let mut sum = 0.0;
+    for (i, &x) in xs.iter().enumerate() {
+        sum += x;
+        if i >= window {
+            sum -= xs[i - window];
+        }
+        out.push(sum / (i + 1).min(window) as f64);
+    }
+    out
+}
+
+fn tilt_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    run: &RunResult,
+) -> DrawResult<DB> {
+    let window = 50;
+    let u = running_mean(&run.uniform.tilts, window);
+    let a = running_mean(&run.adaptive.tilts, window);
+    let steps = u.len().max(1) as f64;
+    let top = u.iter().chain(&a).copied().fold(1e-6, f64::max) * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("running mean |θ| over {window} steps"), ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..steps, 0.0..top)?;
+    chart.configure_mesh().x_desc("evaluation step").y_desc("|θ| (rad)").draw()?;
+    for ad in &run.adaptive.adaptations {
+        let x = ad.step as f64;
+        chart.draw_series(DashedLineSeries::new(
+            [(x, 0.0), (x, top)],
+            4,
+            4,
+            ShapeStyle::from(&BLACK.mix(0.4)).stroke_width(1),
+        ))?;
+    }
+    for (data, color, name) in [(&u, UNIFORM_COLOR, "uniform"), (&a, ADAPTIVE_COLOR, "adaptive")] {
+        chart
+            .draw_series(LineSeries::new(
+                data.iter().enumerate().map(|(i, &v)| (i as f64, v)),
+                color.stroke_width(2),
+            ))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+/// `ratio_vs_size.{png,svg}`: mean |θ| and reward ratios (average after the first
+/// adaptation) against the set size, one line per K ratio, 95% CI bars, 1 dashed.
+fn ratio_figure(path: &Path, cells: &[CellSummary]) -> anyhow::Result<()> {
+    let size = (1200, 500);
+    let svg = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    let res = if svg {
+        draw_ratios(SVGBackend::new(path, size).into_drawing_area(), cells)
+    } else {
+        draw_ratios(BitMapBackend::new(path, size).into_drawing_area(), cells)
+    };
+    res.map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))
+}
+
+fn draw_ratios<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    cells: &[CellSummary],
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let (left, right) = root.split_horizontally(600);
+    ratio_panel(
+        &left,
+        cells,
+        "abs_theta_ratio_avg",
+        "mean |θ| adaptive / uniform (lower is better)",
+    )
+    .map_err(e)?;
+    ratio_panel(
+        &right,
+        cells,
+        "reward_ratio_avg",
+        "mean reward adaptive / uniform (higher is better)",
+    )
+    .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+fn ratio_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    cells: &[CellSummary],
+    metric: &str,
+    title: &str,
+) -> DrawResult<DB> {
+    let mut k_ratios: Vec<f64> = cells.iter().map(|c| c.k_ratio).collect();
+    k_ratios.sort_by(f64::total_cmp);
+    k_ratios.dedup();
+    let sizes: Vec<f64> = cells.iter().map(|c| c.points as f64).collect();
+    let lo_x = sizes.iter().copied().fold(f64::INFINITY, f64::min).max(1.0) / 1.3;
+    let hi_x = sizes.iter().copied().fold(1.0, f64::max) * 1.3;
+    let vals: Vec<(f64, f64, f64, f64)> = cells
+        .iter()
+        .filter_map(|c| {
+            let (m, ci) = c.get(metric)?;
+            m.is_finite().then(|| (c.k_ratio, c.points as f64, m, ci.unwrap_or(0.0)))
+        })
+        .collect();
+    let lo_y = vals.iter().map(|v| v.2 - v.3).fold(1.0, f64::min);
+    let hi_y = vals.iter().map(|v| v.2 + v.3).fold(1.0, f64::max);
+    let pad = ((hi_y - lo_y) * 0.1).max(0.02);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d((lo_x..hi_x).log_scale(), (lo_y - pad)..(hi_y + pad))?;
+    chart.configure_mesh().x_desc("set size (points, log scale)").y_desc("ratio").draw()?;
+    chart.draw_series(DashedLineSeries::new(
+        [(lo_x, 1.0), (hi_x, 1.0)],
+        6,
+        4,
+        ShapeStyle::from(&BLACK.mix(0.6)).stroke_width(1),
+    ))?;
+    for (i, &kr) in k_ratios.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let mut pts: Vec<(f64, f64, f64)> =
+            vals.iter().filter(|v| v.0 == kr).map(|v| (v.1, v.2, v.3)).collect();
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        chart
+            .draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))?
+            .label(format!("K = {:.0}% of the set", kr * 100.0))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+        // CI bars drawn as paths: plotters' ErrorBar needs a feature the workspace lacks.
+        chart.draw_series(pts.iter().filter(|p| p.2 > 0.0).map(|p| {
+            PathElement::new([(p.0, p.1 - p.2), (p.0, p.1 + p.2)], color.stroke_width(2))
+        }))?;
+        for cap in [-1.0, 1.0] {
+            chart.draw_series(pts.iter().filter(|p| p.2 > 0.0).map(|p| {
+                let y = p.1 + cap * p.2;
+                PathElement::new([(p.0 / 1.03, y), (p.0 * 1.03, y)], color.stroke_width(2))
+            }))?;
+        }
+        chart.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 4, color.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn t_quantiles_match_the_table_values() {
+        assert_eq!(t_quantile_975(1), 12.706);
+        assert_eq!(t_quantile_975(2), 4.303);
+        assert_eq!(t_quantile_975(10), 2.228);
+        assert!(t_quantile_975(0).is_nan());
+        assert_eq!(t_quantile_975(1000), 1.960);
+    }
+
+    #[test]
+    fn mean_ci_uses_the_t_interval_and_none_for_one_value() {
+        let (m, ci) = mean_ci(&[1.0, 3.0]);
+        assert_eq!(m, 2.0);
+        // s = √2, n = 2: 12.706 · √2/√2.
+        assert!((ci.unwrap() - 12.706).abs() < 1e-9);
+        assert_eq!(mean_ci(&[5.0]), (5.0, None));
+        let (m, ci) = mean_ci(&[4.0, f64::NAN]);
+        assert_eq!((m, ci), (4.0, None));
+    }
+
+    #[test]
+    fn ratios_start_at_the_first_adaptation_and_pick_the_best_window() {
+        let uniform = [1.0, 1.0, 2.0, 2.0, 2.0, 2.0];
+        let adaptive = [9.0, 9.0, 1.0, 1.0, 3.0, 3.0];
+        // Windows [2, 4) and [4, 6): ratios 0.5 and 1.5; overall 8/8.
+        let up = ratios(&uniform, &adaptive, &[2, 4], true);
+        assert_eq!(up, Ratios { average: 1.0, best: 1.5 });
+        let down = ratios(&uniform, &adaptive, &[2, 4], false);
+        assert_eq!(down.best, 0.5);
+        assert!(ratios(&uniform, &adaptive, &[], true).average.is_nan());
+    }
+
+    #[test]
+    fn running_mean_is_trailing() {
+        assert_eq!(running_mean(&[2.0, 4.0, 6.0, 8.0], 2), vec![2.0, 3.0, 5.0, 7.0]);
+    }
+}
