@@ -746,14 +746,22 @@ fn ratio_panel<DB: DrawingBackend>(
     let mut k_ratios: Vec<f64> = cells.iter().map(|c| c.k_ratio).collect();
     k_ratios.sort_by(f64::total_cmp);
     k_ratios.dedup();
-    let sizes: Vec<f64> = cells.iter().map(|c| c.points as f64).collect();
-    let lo_x = sizes.iter().copied().fold(f64::INFINITY, f64::min).max(1.0) / 1.3;
-    let hi_x = sizes.iter().copied().fold(1.0, f64::max) * 1.3;
+    // x is log2(points) on a linear axis: plotters' log axis labels only powers of ten,
+    // which a 15..511 grid mostly lacks. K ratios are dodged so their CI bars stay apart.
+    let nk = k_ratios.len().max(1) as f64;
+    let dodge = |kr: f64| {
+        let i = k_ratios.iter().position(|&k| k == kr).unwrap_or(0) as f64;
+        (i - (nk - 1.0) / 2.0) * 0.06
+    };
+    let xs: Vec<f64> = cells.iter().map(|c| (c.points.max(1) as f64).log2()).collect();
+    let lo_x = xs.iter().copied().fold(f64::INFINITY, f64::min) - 0.5;
+    let hi_x = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max) + 0.5;
     let vals: Vec<(f64, f64, f64, f64)> = cells
         .iter()
         .filter_map(|c| {
             let (m, ci) = c.get(metric)?;
-            m.is_finite().then(|| (c.k_ratio, c.points as f64, m, ci.unwrap_or(0.0)))
+            let x = (c.points.max(1) as f64).log2() + dodge(c.k_ratio);
+            m.is_finite().then(|| (c.k_ratio, x, m, ci.unwrap_or(0.0)))
         })
         .collect();
     let lo_y = vals.iter().map(|v| v.2 - v.3).fold(1.0, f64::min);
@@ -764,8 +772,13 @@ fn ratio_panel<DB: DrawingBackend>(
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(60)
-        .build_cartesian_2d((lo_x..hi_x).log_scale(), (lo_y - pad)..(hi_y + pad))?;
-    chart.configure_mesh().x_desc("set size (points, log scale)").y_desc("ratio").draw()?;
+        .build_cartesian_2d(lo_x..hi_x, (lo_y - pad)..(hi_y + pad))?;
+    chart
+        .configure_mesh()
+        .x_desc("set size (points, log scale)")
+        .y_desc("ratio")
+        .x_label_formatter(&|x| format!("{:.0}", x.exp2()))
+        .draw()?;
     chart.draw_series(DashedLineSeries::new(
         [(lo_x, 1.0), (hi_x, 1.0)],
         6,
@@ -788,7 +801,7 @@ fn ratio_panel<DB: DrawingBackend>(
         for cap in [-1.0, 1.0] {
             chart.draw_series(pts.iter().filter(|p| p.2 > 0.0).map(|p| {
                 let y = p.1 + cap * p.2;
-                PathElement::new([(p.0 / 1.03, y), (p.0 * 1.03, y)], color.stroke_width(2))
+                PathElement::new([(p.0 - 0.04, y), (p.0 + 0.04, y)], color.stroke_width(2))
             }))?;
         }
         chart.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 4, color.filled())))?;
