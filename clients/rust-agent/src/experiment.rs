@@ -612,6 +612,7 @@ fn episode_panel<DB: DrawingBackend>(
     chart
         .configure_mesh()
         .x_desc("evaluation step (episode end)")
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("episode return")
         .draw()?;
     for a in &run.adaptive.adaptations {
@@ -668,7 +669,12 @@ fn tilt_panel<DB: DrawingBackend>(
         .x_label_area_size(35)
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..steps, 0.0..top)?;
-    chart.configure_mesh().x_desc("evaluation step").y_desc("|θ| (rad)").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("evaluation step")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_desc("|θ| (rad)")
+        .draw()?;
     for ad in &run.adaptive.adaptations {
         let x = ad.step as f64;
         chart.draw_series(DashedLineSeries::new(
