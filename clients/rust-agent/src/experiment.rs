@@ -84,6 +84,11 @@ pub struct Adaptation {
     pub step: usize,
     pub swapped: bool,
     pub points_after: u64,
+    /// Proto-actions the adaptation ran on, and their mean error to the set before and
+    /// after: tells an adaptation that fit the buffer from one that changed nothing.
+    pub samples: u64,
+    pub error_before: f64,
+    pub error_after: f64,
 }
 
 /// Per-step record of one evaluation.
@@ -116,6 +121,9 @@ pub fn evaluate_trace(
                     step: t,
                     swapped: report.swapped,
                     points_after: report.size_after,
+                    samples: report.samples,
+                    error_before: report.mean_error_before,
+                    error_after: report.mean_error_after,
                 });
             }
         }
@@ -542,7 +550,11 @@ fn write_outputs(
                               "mean_abs_theta": num(mean(&r.adaptive.tilts)),
                               "episodes": r.adaptive.episodes.len(),
                               "adaptation_steps": r.adapt_steps(),
-                              "adaptations_swapped": r.adaptive.adaptations.iter().map(|a| a.swapped).collect::<Vec<_>>() },
+                              "adaptations": r.adaptive.adaptations.iter().map(|a| json!({
+                                  "step": a.step, "swapped": a.swapped, "points_after": a.points_after,
+                                  "samples": a.samples, "error_before": num(a.error_before),
+                                  "error_after": num(a.error_after),
+                              })).collect::<Vec<_>>() },
                 "reward_ratio": { "avg": num(r.reward.average), "best": num(r.reward.best) },
                 "abs_theta_ratio": { "avg": num(r.tilt.average), "best": num(r.tilt.best) },
             })
