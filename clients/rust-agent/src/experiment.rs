@@ -400,6 +400,22 @@ pub struct ExperimentOutput {
 /// Runs the whole grid and writes `results.csv`, `results.json`, `runs.csv`,
 /// `episodes.csv` and the figures to `cfg.out`.
 pub fn run_experiment(cfg: &ExperimentConfig) -> anyhow::Result<ExperimentOutput> {
+    // Checked up front: an empty grid would only fail at the figures, after all the work.
+    anyhow::ensure!(
+        !cfg.sizes.is_empty() && !cfg.k_ratios.is_empty() && cfg.seeds > 0,
+        "need at least one size, one K ratio and one seed"
+    );
+    anyhow::ensure!(
+        cfg.k_ratios.iter().all(|&r| r > 0.0 && r <= 1.0),
+        "K ratios must be in (0, 1]: {:?}",
+        cfg.k_ratios
+    );
+    anyhow::ensure!(
+        cfg.adapt_every > 0 && cfg.eval_steps > cfg.adapt_every,
+        "the evaluation ({} steps) must be longer than --adapt-every ({}), or nothing adapts",
+        cfg.eval_steps,
+        cfg.adapt_every
+    );
     let opts = EnvOptions { reward: RewardKind::Precision, ..cfg.env_options.clone() };
     std::fs::create_dir_all(cfg.out.join("figures"))
         .with_context(|| format!("creating {}", cfg.out.display()))?;

@@ -103,3 +103,16 @@ fn two_seeds_give_confidence_intervals() {
     let csv = std::fs::read_to_string(dir.path().join("results.csv")).unwrap();
     assert!(!csv.contains("n/a"), "{csv}");
 }
+
+#[test]
+fn rejects_a_grid_that_cannot_adapt_or_is_empty() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(dir.path().to_path_buf(), 1);
+    cfg.adapt_every = cfg.eval_steps;
+    assert!(run_experiment(&cfg).is_err());
+    let mut cfg = tiny(dir.path().to_path_buf(), 0);
+    assert!(run_experiment(&cfg).is_err());
+    cfg.seeds = 1;
+    cfg.k_ratios = vec![0.0];
+    assert!(run_experiment(&cfg).is_err());
+}
