@@ -55,6 +55,11 @@ pub struct ExperimentConfig {
     pub warmup_steps: usize,
     pub train_every: usize,
     pub batch_size: usize,
+    /// Greedy evaluation of 3 episodes every this many training steps, keeping the best
+    /// networks for the experiment (as `train` does); 0 = evaluate the last networks.
+    /// DDPG's returns are not monotone in training time, so the best checkpoint is the
+    /// better-trained agent for the same budget.
+    pub train_eval_every: usize,
     /// Environment steps of each evaluation (episodes restart within the budget).
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
@@ -272,6 +277,7 @@ fn run_one(
     )?;
     let scale = ActionScale::new(env.action_low(), env.action_high());
     let mut agent = Wolpertinger::new(ddpg, space, scale, k);
+    let checkpoint_dir = tempfile::tempdir()?;
     let tc = TrainConfig {
         batch_size: cfg.batch_size,
         warmup_steps: cfg.warmup_steps,
@@ -279,9 +285,16 @@ fn run_one(
         max_steps: cfg.train_steps,
         seed,
         progress: false,
+        eval_every: cfg.train_eval_every,
+        eval_episodes: 3,
+        best_checkpoint: (cfg.train_eval_every > 0)
+            .then(|| checkpoint_dir.path().join("best.safetensors")),
         ..TrainConfig::default()
     };
     let summary = train(&mut agent, env.as_mut(), &tc, None)?;
+    if let (Some(_), Some(path)) = (summary.best_eval, &tc.best_checkpoint) {
+        agent.ddpg.load(path)?;
+    }
     // Evaluation must not feed the uniform session's buffer (it never adapts anyway).
     agent.space.record = false;
     let eval_seed = EVAL_SEED + 1_000 * seed;
@@ -582,7 +595,7 @@ fn write_outputs(
         "config": {
             "sizes": cfg.sizes, "k_ratios": cfg.k_ratios, "seeds": cfg.seeds,
             "train_steps": cfg.train_steps, "warmup_steps": cfg.warmup_steps,
-            "train_every": cfg.train_every, "eval_steps": cfg.eval_steps,
+            "train_every": cfg.train_every, "train_eval_every": cfg.train_eval_every, "eval_steps": cfg.eval_steps,
             "adapt_every": cfg.adapt_every,
         },
         "rows": rows,

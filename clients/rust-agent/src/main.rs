@@ -68,6 +68,10 @@ struct ExperimentArgs {
     /// One network update every this many training steps.
     #[arg(long, default_value_t = 2)]
     train_every: usize,
+    /// Greedy evaluation (3 episodes) every this many training steps, the best networks
+    /// kept for the experiment; 0 = use the networks as training left them.
+    #[arg(long, default_value_t = 0)]
+    train_eval_every: usize,
     /// Environment steps of each evaluation (uniform and adaptive alike).
     #[arg(long, default_value_t = 2_000)]
     eval_steps: usize,
@@ -114,6 +118,7 @@ fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
         warmup_steps: args.warmup,
         train_every: args.train_every,
         batch_size: 64,
+        train_eval_every: args.train_eval_every,
         eval_steps: args.eval_steps,
         adapt_every: args.adapt_every,
         server: args.server.clone(),

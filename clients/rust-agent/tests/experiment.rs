@@ -18,6 +18,7 @@ fn tiny(out: std::path::PathBuf, seeds: u64) -> ExperimentConfig {
         warmup_steps: 100,
         train_every: 2,
         batch_size: 32,
+        train_eval_every: 0,
         eval_steps: 200,
         adapt_every: 50,
         server: None,
@@ -93,7 +94,9 @@ fn tiny_experiment_writes_tables_and_figures() {
 fn two_seeds_give_confidence_intervals() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = tiny(dir.path().to_path_buf(), 2);
-    cfg.train_steps = 150;
+    cfg.train_steps = 250;
+    // Also the best-checkpoint path: a greedy evaluation after 100 training steps.
+    cfg.train_eval_every = 100;
     cfg.eval_steps = 100;
     let out = run_experiment(&cfg).unwrap();
     assert_eq!(out.runs.len(), 2);
