@@ -29,6 +29,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use rand::rngs::StdRng;
@@ -656,15 +657,7 @@ fn episode_panel<DB: DrawingBackend>(
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("episode return")
         .draw()?;
-    for a in &run.adaptive.adaptations {
-        let x = a.step as f64;
-        chart.draw_series(DashedLineSeries::new(
-            [(x, 0.0), (x, top)],
-            4,
-            4,
-            ShapeStyle::from(&BLACK.mix(0.4)).stroke_width(1),
-        ))?;
-    }
+    adaptation_markers(&mut chart, run, top)?;
     for (data, color, name) in [(&u, UNIFORM_COLOR, "uniform"), (&a, ADAPTIVE_COLOR, "adaptive")] {
         chart
             .draw_series(LineSeries::new(data.iter().copied(), color.stroke_width(2)))?
@@ -678,6 +671,24 @@ fn episode_panel<DB: DrawingBackend>(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
+    Ok(())
+}
+
+/// A dashed vertical line at each adaptation of the run's adaptive evaluation.
+fn adaptation_markers<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    run: &RunResult,
+    top: f64,
+) -> DrawResult<DB> {
+    for a in &run.adaptive.adaptations {
+        let x = a.step as f64;
+        chart.draw_series(DashedLineSeries::new(
+            [(x, 0.0), (x, top)],
+            4,
+            4,
+            ShapeStyle::from(&BLACK.mix(0.4)).stroke_width(1),
+        ))?;
+    }
     Ok(())
 }
 
@@ -716,15 +727,7 @@ fn tilt_panel<DB: DrawingBackend>(
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("|θ| (rad)")
         .draw()?;
-    for ad in &run.adaptive.adaptations {
-        let x = ad.step as f64;
-        chart.draw_series(DashedLineSeries::new(
-            [(x, 0.0), (x, top)],
-            4,
-            4,
-            ShapeStyle::from(&BLACK.mix(0.4)).stroke_width(1),
-        ))?;
-    }
+    adaptation_markers(&mut chart, run, top)?;
     for (data, color, name) in [(&u, UNIFORM_COLOR, "uniform"), (&a, ADAPTIVE_COLOR, "adaptive")] {
         chart
             .draw_series(LineSeries::new(
