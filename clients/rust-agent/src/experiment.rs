@@ -27,7 +27,6 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
@@ -36,11 +35,34 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use serde_json::{json, Value};
 
-use crate::action_space::ActionSpaceClient;
+use crate::action_space::{ActionSpaceClient, ActionSpaceError};
 use crate::agent::{train, ActionScale, AgentError, TrainConfig, Wolpertinger};
-use crate::ddpg::{Ddpg, DdpgConfig};
+use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
 use crate::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
+
+/// Why an experiment stopped. A failed run names its grid cell.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    #[error("{0}")]
+    Config(String),
+    #[error("{path}: {source}")]
+    Create { path: PathBuf, source: std::io::Error },
+    #[error("writing results: {0}")]
+    Write(#[from] std::io::Error),
+    #[error("writing results.json: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("drawing {path}: {reason}")]
+    Draw { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    #[error(transparent)]
+    Networks(#[from] DdpgError),
+    #[error(transparent)]
+    ActionSpace(#[from] ActionSpaceError),
+    #[error("size {size}, K ratio {k_ratio}, seed {seed}: {source}")]
+    Run { size: u64, k_ratio: f64, seed: u64, source: Box<ExperimentError> },
+}
 
 /// Everything one experiment run needs.
 #[derive(Debug, Clone)]
@@ -251,7 +273,10 @@ impl RunResult {
 }
 
 /// Opens a session on `server`, or on a fresh embedded one.
-fn open_space(server: Option<&str>, cfg: &SessionConfig) -> anyhow::Result<GrpcActionSpace> {
+fn open_space(
+    server: Option<&str>,
+    cfg: &SessionConfig,
+) -> Result<GrpcActionSpace, ExperimentError> {
     Ok(match server {
         Some(url) => GrpcActionSpace::connect(url, cfg)?,
         None => GrpcActionSpace::embedded(cfg)?,
@@ -264,7 +289,7 @@ fn run_one(
     size: u64,
     k_ratio: f64,
     seed: u64,
-) -> anyhow::Result<RunResult> {
+) -> Result<RunResult, ExperimentError> {
     let mut env = make_env(cfg.env, opts);
     let uniform = SessionConfig::uniform(env.action_low(), env.action_high(), size);
     let space = open_space(cfg.server.as_deref(), &uniform)?;
@@ -306,7 +331,9 @@ fn run_one(
     let url = match (&cfg.server, agent.space.embedded_addr()) {
         (Some(url), _) => url.clone(),
         (None, Some(addr)) => format!("http://{addr}"),
-        (None, None) => anyhow::bail!("no server to open the adaptive session on"),
+        (None, None) => {
+            return Err(ExperimentError::Config("no server to open the adaptive session on".into()))
+        }
     };
     let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
     let adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
@@ -413,26 +440,28 @@ pub struct ExperimentOutput {
 
 /// Runs the whole grid and writes `results.csv`, `results.json`, `runs.csv`,
 /// `episodes.csv` and the figures to `cfg.out`.
-pub fn run_experiment(cfg: &ExperimentConfig) -> anyhow::Result<ExperimentOutput> {
+pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, ExperimentError> {
     // Checked up front: an empty grid would only fail at the figures, after all the work.
-    anyhow::ensure!(
-        !cfg.sizes.is_empty() && !cfg.k_ratios.is_empty() && cfg.seeds > 0,
-        "need at least one size, one K ratio and one seed"
-    );
-    anyhow::ensure!(
-        cfg.k_ratios.iter().all(|&r| r > 0.0 && r <= 1.0),
-        "K ratios must be in (0, 1]: {:?}",
-        cfg.k_ratios
-    );
-    anyhow::ensure!(
-        cfg.adapt_every > 0 && cfg.eval_steps > cfg.adapt_every,
-        "the evaluation ({} steps) must be longer than --adapt-every ({}), or nothing adapts",
-        cfg.eval_steps,
-        cfg.adapt_every
-    );
+    if cfg.sizes.is_empty() || cfg.k_ratios.is_empty() || cfg.seeds == 0 {
+        return Err(ExperimentError::Config(
+            "need at least one size, one K ratio and one seed".into(),
+        ));
+    }
+    if !(cfg.k_ratios.iter().all(|&r| r > 0.0 && r <= 1.0)) {
+        return Err(ExperimentError::Config(format!(
+            "K ratios must be in (0, 1]: {:?}",
+            cfg.k_ratios
+        )));
+    }
+    if !(cfg.adapt_every > 0 && cfg.eval_steps > cfg.adapt_every) {
+        return Err(ExperimentError::Config(format!(
+            "the evaluation ({} steps) must be longer than --adapt-every ({}), or nothing adapts",
+            cfg.eval_steps, cfg.adapt_every
+        )));
+    }
     let opts = EnvOptions { reward: RewardKind::Precision, ..cfg.env_options.clone() };
     std::fs::create_dir_all(cfg.out.join("figures"))
-        .with_context(|| format!("creating {}", cfg.out.display()))?;
+        .map_err(|source| ExperimentError::Create { path: cfg.out.clone(), source })?;
     let total = cfg.sizes.len() * cfg.k_ratios.len() * cfg.seeds as usize;
     let bar = if cfg.progress {
         let bar = ProgressBar::new(total as u64);
@@ -450,8 +479,9 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> anyhow::Result<ExperimentOutput
         for &k_ratio in &cfg.k_ratios {
             for seed in 0..cfg.seeds {
                 bar.set_message(format!("size {size} K ratio {k_ratio} seed {seed}"));
-                let run = run_one(cfg, &opts, size, k_ratio, seed)
-                    .with_context(|| format!("size {size}, K ratio {k_ratio}, seed {seed}"))?;
+                let run = run_one(cfg, &opts, size, k_ratio, seed).map_err(|e| {
+                    ExperimentError::Run { size, k_ratio, seed, source: Box::new(e) }
+                })?;
                 // A hidden bar drops println; --quiet still reports each run.
                 let line = format!(
                     "size {size} K ratio {k_ratio} seed {seed}: mean |theta| uniform {:.5} adaptive {:.5}, ratio after first adaptation {:.3}",
@@ -487,8 +517,10 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> anyhow::Result<ExperimentOutput
     Ok(ExperimentOutput { runs, cells })
 }
 
-fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
-    Ok(BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?))
+fn create(path: &Path) -> Result<BufWriter<File>, ExperimentError> {
+    let file = File::create(path)
+        .map_err(|source| ExperimentError::Create { path: path.to_path_buf(), source })?;
+    Ok(BufWriter::new(file))
 }
 
 fn write_outputs(
@@ -496,7 +528,7 @@ fn write_outputs(
     opts: &EnvOptions,
     runs: &[RunResult],
     cells: &[CellSummary],
-) -> anyhow::Result<()> {
+) -> Result<(), ExperimentError> {
     let env_name = make_env(cfg.env, opts).name();
     let mut csv = create(&cfg.out.join("results.csv"))?;
     writeln!(csv, "{}", results_csv_header())?;
@@ -617,10 +649,13 @@ const ADAPTIVE_COLOR: RGBColor = RGBColor(214, 39, 40);
 /// `figures/reward_s{size}_k{ratio}_seed{seed}.png`: episode returns (x = the step the
 /// episode ended at, so both runs share an axis) and running mean |θ| per step, with the
 /// adaptations as vertical lines.
-fn reward_figure(dir: &Path, run: &RunResult) -> anyhow::Result<()> {
+fn reward_figure(dir: &Path, run: &RunResult) -> Result<(), ExperimentError> {
     let path = dir.join(format!("reward_s{}_k{}_seed{}.png", run.size, run.k_ratio, run.seed));
     let root = BitMapBackend::new(&path, (1000, 700)).into_drawing_area();
-    let e = |err: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {}: {err}", path.display());
+    let e = |err: DrawingAreaErrorKind<_>| ExperimentError::Draw {
+        path: path.clone(),
+        reason: err.to_string(),
+    };
     root.fill(&WHITE).map_err(e)?;
     let (top, bottom) = root.split_vertically(350);
     episode_panel(&top, run).map_err(e)?;
@@ -748,7 +783,7 @@ fn tilt_panel<DB: DrawingBackend>(
 
 /// `ratio_vs_size.{png,svg}`: mean |θ| and reward ratios (average after the first
 /// adaptation) against the set size, one line per K ratio, 95% CI bars, 1 dashed.
-fn ratio_figure(path: &Path, cells: &[CellSummary]) -> anyhow::Result<()> {
+fn ratio_figure(path: &Path, cells: &[CellSummary]) -> Result<(), ExperimentError> {
     let size = (1200, 500);
     let svg = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
     let res = if svg {
@@ -756,7 +791,7 @@ fn ratio_figure(path: &Path, cells: &[CellSummary]) -> anyhow::Result<()> {
     } else {
         draw_ratios(BitMapBackend::new(path, size).into_drawing_area(), cells)
     };
-    res.map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))
+    res.map_err(|reason| ExperimentError::Draw { path: path.to_path_buf(), reason })
 }
 
 fn draw_ratios<DB: DrawingBackend>(
