@@ -254,8 +254,10 @@ impl TrainSummary {
     }
 }
 
-fn to_f32(v: &[f64]) -> Vec<f32> {
-    v.iter().map(|&x| x as f32).collect()
+/// The network input for state `state` of `env`: each component over its typical
+/// magnitude ([`Env::observation_scale`]).
+pub fn observe(env: &dyn Env, state: &[f64]) -> Vec<f32> {
+    state.iter().zip(env.observation_scale()).map(|(&x, &s)| (x / s) as f32).collect()
 }
 
 /// Train `agent` on `env`, writing one CSV row per episode to `metrics` (if any).
@@ -296,7 +298,8 @@ pub fn train<C: ActionSpaceClient>(
         seconds: 0.0,
         solved_at: None,
     };
-    let mut obs = to_f32(&env.reset(Some(cfg.seed)));
+    let state = env.reset(Some(cfg.seed));
+    let mut obs = observe(env, &state);
     noise.reset();
     let (mut ep_len, mut ep_return, mut ep_tilt, mut ep_loss, mut ep_updates) =
         (0usize, 0.0, 0.0, 0.0, 0usize);
@@ -316,7 +319,7 @@ pub fn train<C: ActionSpaceClient>(
             agent.act(&obs, Some(&n))?.action
         };
         let step = env.step(&action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>())?;
-        let next_obs = to_f32(&step.obs);
+        let next_obs = observe(env, &step.obs);
         replay.push(
             &obs,
             &agent.scale.to_unit(&action),
@@ -410,7 +413,8 @@ pub fn train<C: ActionSpaceClient>(
                     break;
                 }
             }
-            obs = to_f32(&env.reset(None));
+            let state = env.reset(None);
+            obs = observe(env, &state);
             noise.reset();
             (ep_len, ep_return, ep_tilt, ep_loss, ep_updates) = (0, 0.0, 0.0, 0.0, 0);
         }
@@ -456,7 +460,8 @@ pub fn evaluate<C: ActionSpaceClient>(
 ) -> Result<EvalSummary, AgentError> {
     let mut out = EvalSummary { returns: Vec::new(), mean_tilts: Vec::new(), lengths: Vec::new() };
     for e in 0..episodes {
-        let mut obs = to_f32(&env.reset(Some(seed + e as u64)));
+        let state = env.reset(Some(seed + e as u64));
+        let mut obs = observe(env, &state);
         let (mut ret, mut tilt, mut len) = (0.0, 0.0, 0usize);
         loop {
             let d = agent.act(&obs, None)?;
@@ -464,7 +469,7 @@ pub fn evaluate<C: ActionSpaceClient>(
             ret += step.reward;
             tilt += env.tilt();
             len += 1;
-            obs = to_f32(&step.obs);
+            obs = observe(env, &step.obs);
             if step.terminated || step.truncated {
                 break;
             }

@@ -13,11 +13,12 @@
 //! gradient is scaled by `(1 − p)/2` when it points up and by `(p + 1)/2` when it points
 //! down, so it fades at a bound and reverses beyond it, without tanh's vanishing slopes.
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::backprop::GradStore;
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Tensor, Var};
 use rand::rngs::StdRng;
 use rand::Rng;
 
@@ -179,19 +180,69 @@ fn vars_of(layers: [(&'static str, &Dense); 3]) -> Vec<Var> {
     layers.iter().flat_map(|(_, d)| d.vars()).cloned().collect()
 }
 
-/// `target ← (1 − τ)·target + τ·source`, layer by layer.
+/// `target ← (1 − τ)·target + τ·source`, layer by layer, in place.
 fn soft_update(
     target: [(&'static str, &Dense); 3],
     source: [(&'static str, &Dense); 3],
     tau: f64,
 ) -> Result<()> {
+    let op = SoftUpdate { tau: tau as f32 };
     for ((_, t), (_, s)) in target.iter().zip(source.iter()) {
         for (tv, sv) in t.vars().into_iter().zip(s.vars()) {
-            let next = ((tv.as_tensor() * (1.0 - tau))? + (sv.as_tensor() * tau)?)?;
-            tv.set(&next)?;
+            tv.as_tensor().inplace_op2(sv.as_tensor(), &op)?;
         }
     }
     Ok(())
+}
+
+/// The contiguous `f32` elements a layout describes, or an error naming the op.
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        _ => candle_core::bail!("{op}: needs a contiguous f32 tensor"),
+    }
+}
+
+fn f32_slice_mut<'a>(
+    s: &'a mut CpuStorage,
+    l: &Layout,
+    op: &str,
+) -> candle_core::Result<&'a mut [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&mut v[a..b]),
+        _ => candle_core::bail!("{op}: needs a contiguous f32 tensor"),
+    }
+}
+
+/// Polyak averaging as an in-place candle op: the tensor-op version built three
+/// temporaries per parameter tensor (and page-faulted them in) on every update.
+struct SoftUpdate {
+    tau: f32,
+}
+
+impl InplaceOp2 for SoftUpdate {
+    fn name(&self) -> &'static str {
+        "soft-update"
+    }
+
+    fn cpu_fwd(
+        &self,
+        target: &mut CpuStorage,
+        tl: &Layout,
+        source: &CpuStorage,
+        sl: &Layout,
+    ) -> candle_core::Result<()> {
+        let t = f32_slice_mut(target, tl, self.name())?;
+        let s = f32_slice(source, sl, self.name())?;
+        if t.len() != s.len() {
+            candle_core::bail!("soft-update: {} target vs {} source elements", t.len(), s.len());
+        }
+        let keep = 1.0 - self.tau;
+        for (t, s) in t.iter_mut().zip(s) {
+            *t = keep * *t + self.tau * s;
+        }
+        Ok(())
+    }
 }
 
 /// Adam (Kingma & Ba, 2015; β = 0.9, 0.999, ε = 1e-8), fused into one pass per
@@ -199,8 +250,8 @@ fn soft_update(
 ///
 /// candle's optimisers build every intermediate (moments, bias corrections, square roots)
 /// as a fresh tensor; on these 120k-parameter layers that costs more than the forward and
-/// backward passes together, mostly in allocation. Here the moments live in `Vec`s and the
-/// new parameters are written back with one `Var::set`.
+/// backward passes together, mostly in allocation. Here the moments live in `Vec`s and an
+/// in-place op updates each parameter tensor's storage in one pass.
 #[derive(Debug)]
 struct Adam {
     lr: f64,
@@ -243,15 +294,59 @@ impl Adam {
             let Some(g) = grads.get(slot.var.as_tensor()) else {
                 continue;
             };
-            let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
-            let mut theta: Vec<f32> = slot.var.as_tensor().flatten_all()?.to_vec1()?;
-            for (((th, m), v), g) in theta.iter_mut().zip(&mut slot.m).zip(&mut slot.v).zip(&g) {
-                *m = b1 * *m + (1.0 - b1) * g;
-                *v = b2 * *v + (1.0 - b2) * g * g;
-                *th -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
-            }
-            let t = Tensor::from_vec(theta, slot.var.shape(), slot.var.device())?;
-            slot.var.set(&t)?;
+            let kernel = AdamKernel {
+                moments: RefCell::new((&mut slot.m, &mut slot.v)),
+                b1,
+                b2,
+                step,
+                inv_sqrt_bc2,
+                eps,
+            };
+            slot.var.as_tensor().inplace_op2(&g.contiguous()?, &kernel)?;
+        }
+        Ok(())
+    }
+}
+
+/// One Adam step over one parameter tensor, in place on its storage. The moments sit
+/// behind a `RefCell` because candle hands in-place ops `&self`.
+struct AdamKernel<'a> {
+    moments: RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
+    b1: f32,
+    b2: f32,
+    step: f32,
+    inv_sqrt_bc2: f32,
+    eps: f32,
+}
+
+impl InplaceOp2 for AdamKernel<'_> {
+    fn name(&self) -> &'static str {
+        "adam"
+    }
+
+    fn cpu_fwd(
+        &self,
+        theta: &mut CpuStorage,
+        tl: &Layout,
+        grad: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<()> {
+        let theta = f32_slice_mut(theta, tl, self.name())?;
+        let g = f32_slice(grad, gl, self.name())?;
+        let mut moments = self.moments.borrow_mut();
+        let (m, v) = &mut *moments;
+        let n = theta.len();
+        if g.len() != n || m.len() != n || v.len() != n {
+            candle_core::bail!("adam: {n} parameters but {} gradients", g.len());
+        }
+        let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
+        let (b1, b2) = (self.b1, self.b2);
+        // Indexed over equal-length slices so the loop vectorises (sqrt and divide
+        // included); a zip of four iterators did not.
+        for i in 0..n {
+            m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+            v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+            theta[i] -= self.step * m[i] / (v[i].sqrt() * self.inv_sqrt_bc2 + self.eps);
         }
         Ok(())
     }
@@ -396,6 +491,25 @@ impl Ddpg {
         Ok(g2.matmul(&w2a.t()?)?)
     }
 
+    /// Take over `other`'s weights (all four networks; same shapes), as a checkpoint
+    /// round trip would, without the file. The optimisers' moments are not copied.
+    pub fn copy_from(&mut self, other: &Ddpg) -> Result<()> {
+        let pairs = [
+            (self.actor.layers(), other.actor.layers()),
+            (self.critic.layers(), other.critic.layers()),
+            (self.actor_target.layers(), other.actor_target.layers()),
+            (self.critic_target.layers(), other.critic_target.layers()),
+        ];
+        for (mine, theirs) in pairs {
+            for ((_, d), (_, o)) in mine.iter().zip(theirs.iter()) {
+                for (v, ov) in d.vars().into_iter().zip(o.vars()) {
+                    v.set(ov.as_tensor())?;
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Save the actor and critic (and their targets) to a safetensors file.
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
@@ -492,6 +606,17 @@ mod tests {
         assert_eq!(a.proto_action(&obs).unwrap(), c.proto_action(&obs).unwrap());
         let acts = [-1.0, 0.0, 1.0];
         assert_eq!(a.q_values(&obs, &acts).unwrap(), c.q_values(&obs, &acts).unwrap());
+        let mut d = Ddpg::new(
+            4,
+            1,
+            DdpgConfig { hidden1: 16, hidden2: 8, ..DdpgConfig::default() },
+            &mut StdRng::seed_from_u64(3),
+        )
+        .unwrap();
+        assert_ne!(a.proto_action(&obs).unwrap(), d.proto_action(&obs).unwrap());
+        d.copy_from(&a).unwrap();
+        assert_eq!(a.proto_action(&obs).unwrap(), d.proto_action(&obs).unwrap());
+        assert_eq!(a.q_values(&obs, &acts).unwrap(), d.q_values(&obs, &acts).unwrap());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -36,7 +36,7 @@ use rand::SeedableRng;
 use serde_json::{json, Value};
 
 use crate::action_space::{ActionSpaceClient, ActionSpaceError};
-use crate::agent::{train, ActionScale, AgentError, TrainConfig, Wolpertinger};
+use crate::agent::{observe, train, ActionScale, AgentError, TrainConfig, Wolpertinger};
 use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
 use crate::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
@@ -83,6 +83,14 @@ pub struct ExperimentConfig {
     /// DDPG's returns are not monotone in training time, so the best checkpoint is the
     /// better-trained agent for the same budget.
     pub train_eval_every: usize,
+    /// Train each seed's agent once, on a uniform set of this size (K = ⌊0.1 × size⌋),
+    /// and evaluate that one agent over the whole grid; `None` trains one agent per
+    /// (size, K ratio, seed) on the set it is evaluated on. One agent per seed makes the
+    /// cells of a seed differ only in the evaluation set, so sizes compare paired.
+    pub train_size: Option<u64>,
+    /// Trained agents (checkpoints from `train`) to evaluate instead of training: the
+    /// i-th is seed i, and `seeds` must equal their number.
+    pub checkpoints: Vec<PathBuf>,
     /// Environment steps of each evaluation (episodes restart within the budget).
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
@@ -92,6 +100,9 @@ pub struct ExperimentConfig {
     pub out: PathBuf,
     pub progress: bool,
 }
+
+/// K ratio of the shared training run ([`ExperimentConfig::train_size`]).
+pub const SHARED_TRAIN_K_RATIO: f64 = 0.1;
 
 /// Seeds of evaluation episodes: far from training's so no start state is shared.
 const EVAL_SEED: u64 = 2_000_000;
@@ -126,6 +137,9 @@ pub struct EvalTrace {
     pub tilts: Vec<f64>,
     pub episodes: Vec<EpisodeStat>,
     pub adaptations: Vec<Adaptation>,
+    /// Every proto-action sent (box units, packed row-major): the distribution the
+    /// adaptive set follows.
+    pub protos: Vec<f32>,
 }
 
 /// Run `steps` noise-free steps; adapt before step `t` whenever `t` is a positive
@@ -139,7 +153,8 @@ pub fn evaluate_trace(
 ) -> Result<EvalTrace, AgentError> {
     let mut trace = EvalTrace::default();
     let mut episode = 0u64;
-    let mut obs: Vec<f32> = env.reset(Some(seed)).iter().map(|&v| v as f32).collect();
+    let state = env.reset(Some(seed));
+    let mut obs = observe(env, &state);
     let (mut start, mut ret, mut tilt) = (0usize, 0.0, 0.0);
     for t in 0..steps {
         if let Some(n) = adapt_every.filter(|&n| n > 0) {
@@ -156,12 +171,13 @@ pub fn evaluate_trace(
             }
         }
         let d = agent.act(&obs, None)?;
+        trace.protos.extend_from_slice(&d.proto);
         let step = env.step(&d.action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>())?;
         trace.rewards.push(step.reward);
         trace.tilts.push(env.tilt());
         ret += step.reward;
         tilt += env.tilt();
-        obs = step.obs.iter().map(|&v| v as f32).collect();
+        obs = observe(env, &step.obs);
         if step.terminated || step.truncated || t + 1 == steps {
             let length = t + 1 - start;
             trace.episodes.push(EpisodeStat {
@@ -171,7 +187,8 @@ pub fn evaluate_trace(
                 mean_tilt: tilt / length as f64,
             });
             episode += 1;
-            obs = env.reset(Some(seed + episode)).iter().map(|&v| v as f32).collect();
+            let state = env.reset(Some(seed + episode));
+            obs = observe(env, &state);
             (start, ret, tilt) = (t + 1, 0.0, 0.0);
         }
     }
@@ -262,6 +279,11 @@ pub struct RunResult {
     pub train_seconds: f64,
     pub uniform: EvalTrace,
     pub adaptive: EvalTrace,
+    /// The adaptive set when its evaluation ended.
+    pub final_set: Vec<Vec<f64>>,
+    /// The environment's action box.
+    pub low: Vec<f64>,
+    pub high: Vec<f64>,
     pub reward: Ratios,
     pub tilt: Ratios,
 }
@@ -283,18 +305,26 @@ fn open_space(
     })
 }
 
-fn run_one(
+/// Networks after training, and how long training took.
+struct Trained {
+    ddpg: Ddpg,
+    seconds: f64,
+}
+
+/// Train one agent with the ordinary loop on a uniform session of `size` points and
+/// ⌊`k_ratio` × points⌋ neighbours (adaptation off); the best periodic evaluation's
+/// networks if `train_eval_every` is set.
+fn train_agent(
     cfg: &ExperimentConfig,
     opts: &EnvOptions,
     size: u64,
     k_ratio: f64,
     seed: u64,
-) -> Result<RunResult, ExperimentError> {
+) -> Result<Trained, ExperimentError> {
     let mut env = make_env(cfg.env, opts);
     let uniform = SessionConfig::uniform(env.action_low(), env.action_high(), size);
     let space = open_space(cfg.server.as_deref(), &uniform)?;
-    let points = space.len();
-    let k = ((k_ratio * points as f64).floor() as usize).clamp(1, points.max(1));
+    let k = neighbours(k_ratio, space.len());
     let ddpg = Ddpg::new(
         env.state_dim(),
         env.action_dim(),
@@ -321,12 +351,44 @@ fn run_one(
     if let (Some(_), Some(path)) = (summary.best_eval, &tc.best_checkpoint) {
         agent.ddpg.load(path)?;
     }
+    Ok(Trained { ddpg: agent.ddpg, seconds: summary.seconds })
+}
+
+/// K for a ratio of a set of `points`: at least 1, at most the set.
+fn neighbours(k_ratio: f64, points: usize) -> usize {
+    ((k_ratio * points as f64).floor() as usize).clamp(1, points.max(1))
+}
+
+/// Evaluate `trained` on the uniform set of `size` points and on a set of the same size
+/// adapting every `adapt_every` proto-actions.
+fn evaluate_pair(
+    cfg: &ExperimentConfig,
+    opts: &EnvOptions,
+    trained: &Trained,
+    size: u64,
+    k_ratio: f64,
+    seed: u64,
+) -> Result<RunResult, ExperimentError> {
+    let mut env = make_env(cfg.env, opts);
+    let uniform = SessionConfig::uniform(env.action_low(), env.action_high(), size);
+    let mut space = open_space(cfg.server.as_deref(), &uniform)?;
     // Evaluation must not feed the uniform session's buffer (it never adapts anyway).
-    agent.space.record = false;
+    space.record = false;
+    let points = space.len();
+    let k = neighbours(k_ratio, points);
+    let mut ddpg = Ddpg::new(
+        env.state_dim(),
+        env.action_dim(),
+        cfg.ddpg.clone(),
+        &mut StdRng::seed_from_u64(seed),
+    )?;
+    ddpg.copy_from(&trained.ddpg)?;
+    let scale = ActionScale::new(env.action_low(), env.action_high());
+    let mut agent = Wolpertinger::new(ddpg, space, scale, k);
     let eval_seed = EVAL_SEED + 1_000 * seed;
     let uniform_trace = evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, None)?;
 
-    // Same server as the uniform session (an embedded one lives in the training space,
+    // Same server as the uniform session (an embedded one lives in the uniform space,
     // which therefore must outlive this client: swapped back and dropped last).
     let url = match (&cfg.server, agent.space.embedded_addr()) {
         (Some(url), _) => url.clone(),
@@ -337,13 +399,15 @@ fn run_one(
     };
     let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
     let adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
-    let trained_space = std::mem::replace(&mut agent.space, adaptive_space);
+    let uniform_space = std::mem::replace(&mut agent.space, adaptive_space);
     agent.space.record = true;
     let adaptive_trace =
         evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, Some(cfg.adapt_every));
-    let adaptive_space = std::mem::replace(&mut agent.space, trained_space);
+    let final_set = agent.space.action_set().map(|(points, _)| points);
+    let adaptive_space = std::mem::replace(&mut agent.space, uniform_space);
     drop(adaptive_space);
     let adaptive_trace = adaptive_trace?;
+    let final_set = final_set?;
     let steps: Vec<usize> = adaptive_trace.adaptations.iter().map(|a| a.step).collect();
     Ok(RunResult {
         size,
@@ -351,11 +415,14 @@ fn run_one(
         k_ratio,
         k,
         seed,
-        train_seconds: summary.seconds,
+        train_seconds: trained.seconds,
         reward: ratios(&uniform_trace.rewards, &adaptive_trace.rewards, &steps, true),
         tilt: ratios(&uniform_trace.tilts, &adaptive_trace.tilts, &steps, false),
         uniform: uniform_trace,
         adaptive: adaptive_trace,
+        final_set,
+        low: env.action_low().to_vec(),
+        high: env.action_high().to_vec(),
     })
 }
 
@@ -418,6 +485,67 @@ impl CellSummary {
     }
 }
 
+/// The thesis's size claim, per K ratio: adaptive at `size` against uniform at the
+/// smallest grid size with at least 8× the points.
+#[derive(Debug, Clone)]
+pub struct SizeComparison {
+    pub k_ratio: f64,
+    pub size: u64,
+    pub points: usize,
+    pub larger_size: u64,
+    pub larger_points: usize,
+    /// Per seed: adaptive mean |θ| at `size` over uniform mean |θ| at `larger_size`,
+    /// both over the steps from the adaptive run's first adaptation on; mean and 95% CI.
+    pub ratio: f64,
+    pub ratio_ci95: Option<f64>,
+    pub seeds: usize,
+}
+
+/// Every (K ratio, size) of `runs` that has an 8×-larger uniform cell with the same seeds.
+pub fn size_comparisons(runs: &[RunResult]) -> Vec<SizeComparison> {
+    let mut out = Vec::new();
+    let mut keys: Vec<(f64, u64, usize)> =
+        runs.iter().map(|r| (r.k_ratio, r.size, r.points)).collect();
+    keys.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2)));
+    keys.dedup();
+    for &(k_ratio, size, points) in &keys {
+        let Some(&(_, larger_size, larger_points)) =
+            keys.iter().find(|c| c.0 == k_ratio && c.2 >= 8 * points)
+        else {
+            continue;
+        };
+        let per_seed: Vec<f64> = runs
+            .iter()
+            .filter(|r| r.k_ratio == k_ratio && r.size == size)
+            .filter_map(|small| {
+                let big = runs.iter().find(|r| {
+                    r.k_ratio == k_ratio && r.size == larger_size && r.seed == small.seed
+                })?;
+                let first = *small.adapt_steps().first()?;
+                let t = small.adaptive.tilts.len().min(big.uniform.tilts.len());
+                (first < t).then(|| {
+                    mean(&small.adaptive.tilts[first..t]) / mean(&big.uniform.tilts[first..t])
+                })
+            })
+            .collect();
+        if per_seed.is_empty() {
+            continue;
+        }
+        let (ratio, ratio_ci95) = mean_ci(&per_seed);
+        out.push(SizeComparison {
+            k_ratio,
+            size,
+            points,
+            larger_size,
+            larger_points,
+            ratio,
+            ratio_ci95,
+            seeds: per_seed.len(),
+        });
+    }
+    out
+}
+
 /// Header of `results.csv`.
 pub fn results_csv_header() -> String {
     let mut h = String::from("env,size,points,k_ratio,k,seeds");
@@ -447,6 +575,13 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
             "need at least one size, one K ratio and one seed".into(),
         ));
     }
+    if !cfg.checkpoints.is_empty() && cfg.checkpoints.len() as u64 != cfg.seeds {
+        return Err(ExperimentError::Config(format!(
+            "{} checkpoints for {} seeds: each checkpoint is one seed",
+            cfg.checkpoints.len(),
+            cfg.seeds
+        )));
+    }
     if !(cfg.k_ratios.iter().all(|&r| r > 0.0 && r <= 1.0)) {
         return Err(ExperimentError::Config(format!(
             "K ratios must be in (0, 1]: {:?}",
@@ -475,12 +610,58 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
         ProgressBar::hidden()
     };
     let mut runs = Vec::with_capacity(total);
-    for &size in &cfg.sizes {
-        for &k_ratio in &cfg.k_ratios {
-            for seed in 0..cfg.seeds {
+    let agents_dir = cfg.out.join("agents");
+    for seed in 0..cfg.seeds {
+        // With a shared training size, this seed's one agent (saved for later use).
+        let shared =
+            match (cfg.checkpoints.get(seed as usize), cfg.train_size) {
+                (Some(path), _) => {
+                    let env = make_env(cfg.env, &opts);
+                    let mut ddpg = Ddpg::new(
+                        env.state_dim(),
+                        env.action_dim(),
+                        cfg.ddpg.clone(),
+                        &mut StdRng::seed_from_u64(seed),
+                    )?;
+                    ddpg.load(path)?;
+                    Some(Trained { ddpg, seconds: 0.0 })
+                }
+                (None, Some(size)) => {
+                    bar.set_message(format!("training seed {seed} on {size} points"));
+                    let trained = train_agent(cfg, &opts, size, SHARED_TRAIN_K_RATIO, seed)
+                        .map_err(|e| ExperimentError::Run {
+                            size,
+                            k_ratio: SHARED_TRAIN_K_RATIO,
+                            seed,
+                            source: Box::new(e),
+                        })?;
+                    std::fs::create_dir_all(&agents_dir).map_err(|source| {
+                        ExperimentError::Create { path: agents_dir.clone(), source }
+                    })?;
+                    trained.ddpg.save(&agents_dir.join(format!("seed{seed}.safetensors")))?;
+                    Some(trained)
+                }
+                (None, None) => None,
+            };
+        for &size in &cfg.sizes {
+            for &k_ratio in &cfg.k_ratios {
                 bar.set_message(format!("size {size} K ratio {k_ratio} seed {seed}"));
-                let run = run_one(cfg, &opts, size, k_ratio, seed).map_err(|e| {
-                    ExperimentError::Run { size, k_ratio, seed, source: Box::new(e) }
+                let run = (|| {
+                    let own;
+                    let trained = match &shared {
+                        Some(t) => t,
+                        None => {
+                            own = train_agent(cfg, &opts, size, k_ratio, seed)?;
+                            &own
+                        }
+                    };
+                    evaluate_pair(cfg, &opts, trained, size, k_ratio, seed)
+                })()
+                .map_err(|e| ExperimentError::Run {
+                    size,
+                    k_ratio,
+                    seed,
+                    source: Box::new(e),
                 })?;
                 // A hidden bar drops println; --quiet still reports each run.
                 let line = format!(
@@ -495,6 +676,7 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
                     eprintln!("{line}");
                 }
                 reward_figure(&cfg.out.join("figures"), &run)?;
+                distribution_figure(&cfg.out.join("figures"), &run)?;
                 runs.push(run);
                 bar.inc(1);
             }
@@ -622,6 +804,31 @@ fn write_outputs(
             })
         })
         .collect();
+    let comparisons = size_comparisons(runs);
+    let mut ccsv = create(&cfg.out.join("size_comparison.csv"))?;
+    writeln!(
+        ccsv,
+        "k_ratio,size,points,larger_size,larger_points,seeds,abs_theta_ratio,abs_theta_ratio_ci95"
+    )?;
+    for c in &comparisons {
+        let ci = c.ratio_ci95.map_or("n/a".to_owned(), |v| v.to_string());
+        writeln!(
+            ccsv,
+            "{},{},{},{},{},{},{},{ci}",
+            c.k_ratio, c.size, c.points, c.larger_size, c.larger_points, c.seeds, c.ratio
+        )?;
+    }
+    ccsv.flush()?;
+    let comparison_rows: Vec<Value> = comparisons
+        .iter()
+        .map(|c| {
+            json!({
+                "k_ratio": num(c.k_ratio), "size": c.size, "points": c.points,
+                "larger_size": c.larger_size, "larger_points": c.larger_points, "seeds": c.seeds,
+                "abs_theta_ratio": { "mean": num(c.ratio), "ci95": c.ratio_ci95.map(num) },
+            })
+        })
+        .collect();
     let doc = json!({
         "env": env_name,
         "reward": "precision",
@@ -629,9 +836,11 @@ fn write_outputs(
             "sizes": cfg.sizes, "k_ratios": cfg.k_ratios, "seeds": cfg.seeds,
             "train_steps": cfg.train_steps, "warmup_steps": cfg.warmup_steps,
             "train_every": cfg.train_every, "train_eval_every": cfg.train_eval_every, "eval_steps": cfg.eval_steps,
-            "adapt_every": cfg.adapt_every,
+            "adapt_every": cfg.adapt_every, "train_size": cfg.train_size,
         },
         "rows": rows,
+        // Adaptive at `size` vs uniform at ≥ 8× the points (the thesis's "83% smaller").
+        "size_comparison": comparison_rows,
         "runs": run_rows,
     });
     let mut js = create(&cfg.out.join("results.json"))?;
@@ -778,6 +987,137 @@ fn tilt_panel<DB: DrawingBackend>(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
+    Ok(())
+}
+
+/// Counts of `xs` in `bins` equal bins over `[lo, hi]` (the top edge in the last bin).
+fn histogram(xs: impl Iterator<Item = f64>, lo: f64, hi: f64, bins: usize) -> Vec<f64> {
+    let mut counts = vec![0.0; bins];
+    for x in xs {
+        let i = (((x - lo) / (hi - lo)) * bins as f64).floor();
+        if i.is_finite() {
+            counts[(i.max(0.0) as usize).min(bins - 1)] += 1.0;
+        }
+    }
+    counts
+}
+
+/// `figures/distribution_s{size}_k{ratio}_seed{seed}.png`: where the adaptive set ended
+/// up against where the agent acted. 1-D: histograms of the final discrete actions and
+/// of the proto-actions over the same bins; 2-D: both as a scatter. Other dimensions
+/// have no figure.
+fn distribution_figure(dir: &Path, run: &RunResult) -> Result<(), ExperimentError> {
+    let dims = run.low.len();
+    if !(1..=2).contains(&dims) || run.final_set.is_empty() {
+        return Ok(());
+    }
+    let path =
+        dir.join(format!("distribution_s{}_k{}_seed{}.png", run.size, run.k_ratio, run.seed));
+    let root = BitMapBackend::new(&path, (1000, 700)).into_drawing_area();
+    let e = |err: DrawingAreaErrorKind<_>| ExperimentError::Draw {
+        path: path.clone(),
+        reason: err.to_string(),
+    };
+    root.fill(&WHITE).map_err(e)?;
+    if dims == 1 {
+        let (top, bottom) = root.split_vertically(350);
+        let (lo, hi) = (run.low[0], run.high[0]);
+        let bins = 40;
+        let set = histogram(run.final_set.iter().map(|p| p[0]), lo, hi, bins);
+        let protos = histogram(run.adaptive.protos.iter().map(|&p| f64::from(p)), lo, hi, bins);
+        let uniform_per_bin = run.points as f64 / bins as f64;
+        let title = format!(
+            "final adaptive set: {} discrete actions in {bins} bins (dashed: the uniform set)",
+            run.final_set.len()
+        );
+        histogram_panel(
+            &top,
+            &set,
+            lo,
+            hi,
+            &title,
+            "discrete actions",
+            ADAPTIVE_COLOR,
+            Some(uniform_per_bin),
+        )
+        .map_err(e)?;
+        let title = format!(
+            "proto-actions of the adaptive evaluation ({} steps)",
+            run.adaptive.protos.len()
+        );
+        histogram_panel(&bottom, &protos, lo, hi, &title, "proto-actions", UNIFORM_COLOR, None)
+            .map_err(e)?;
+    } else {
+        scatter_panel(&root, run).map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn histogram_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    counts: &[f64],
+    lo: f64,
+    hi: f64,
+    title: &str,
+    y_desc: &str,
+    color: RGBColor,
+    reference: Option<f64>,
+) -> DrawResult<DB> {
+    let top = counts.iter().copied().chain(reference).fold(1.0, f64::max) * 1.1;
+    let width = (hi - lo) / counts.len() as f64;
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(lo..hi, 0.0..top)?;
+    chart.configure_mesh().x_desc("action").y_desc(y_desc).draw()?;
+    chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
+        let x0 = lo + i as f64 * width;
+        Rectangle::new([(x0, 0.0), (x0 + width * 0.9, c)], color.filled())
+    }))?;
+    if let Some(r) = reference {
+        chart.draw_series(DashedLineSeries::new(
+            [(lo, r), (hi, r)],
+            6,
+            4,
+            ShapeStyle::from(&BLACK.mix(0.6)).stroke_width(1),
+        ))?;
+    }
+    Ok(())
+}
+
+fn scatter_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    run: &RunResult,
+) -> DrawResult<DB> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!(
+                "final adaptive set ({} points, red) and proto-actions (grey)",
+                run.final_set.len()
+            ),
+            ("sans-serif", 20),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(run.low[0]..run.high[0], run.low[1]..run.high[1])?;
+    chart.configure_mesh().x_desc("action 1").y_desc("action 2").draw()?;
+    // At most ~5 000 proto-actions drawn: more only turns the cloud solid.
+    let stride = (run.adaptive.protos.len() / 2 / 5_000).max(1);
+    chart.draw_series(
+        run.adaptive
+            .protos
+            .chunks_exact(2)
+            .step_by(stride)
+            .map(|p| Circle::new((f64::from(p[0]), f64::from(p[1])), 1, BLACK.mix(0.25).filled())),
+    )?;
+    chart.draw_series(
+        run.final_set.iter().map(|p| Circle::new((p[0], p[1]), 3, ADAPTIVE_COLOR.filled())),
+    )?;
     Ok(())
 }
 

@@ -72,6 +72,14 @@ struct ExperimentArgs {
     /// kept for the experiment; 0 = use the networks as training left them.
     #[arg(long, default_value_t = 0)]
     train_eval_every: usize,
+    /// Train one agent per seed on a uniform set of this size (K = 10%) and evaluate it
+    /// over the whole grid, instead of one agent per (size, K ratio, seed).
+    #[arg(long)]
+    train_size: Option<u64>,
+    /// Evaluate these trained agents (`train` checkpoints, comma-separated; one per seed)
+    /// instead of training; --seeds defaults to their number.
+    #[arg(long, value_delimiter = ',')]
+    checkpoints: Vec<PathBuf>,
     /// Environment steps of each evaluation (uniform and adaptive alike).
     #[arg(long, default_value_t = 2_000)]
     eval_steps: usize,
@@ -112,13 +120,15 @@ fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
         },
         sizes: args.sizes.clone(),
         k_ratios: args.k_ratios.clone(),
-        seeds: args.seeds,
+        seeds: if args.checkpoints.is_empty() { args.seeds } else { args.checkpoints.len() as u64 },
         ddpg: DdpgConfig { tau: args.tau, actor_lr: args.actor_lr, ..DdpgConfig::default() },
         train_steps: args.train_steps,
         warmup_steps: args.warmup,
         train_every: args.train_every,
         batch_size: 64,
         train_eval_every: args.train_eval_every,
+        train_size: args.train_size,
+        checkpoints: args.checkpoints.clone(),
         eval_steps: args.eval_steps,
         adapt_every: args.adapt_every,
         server: args.server.clone(),

@@ -19,6 +19,8 @@ fn tiny(out: std::path::PathBuf, seeds: u64) -> ExperimentConfig {
         train_every: 2,
         batch_size: 32,
         train_eval_every: 0,
+        train_size: None,
+        checkpoints: Vec::new(),
         eval_steps: 200,
         adapt_every: 50,
         server: None,
@@ -82,7 +84,9 @@ fn tiny_experiment_writes_tables_and_figures() {
         assert_eq!(steps, 200, "{set}");
     }
 
-    for name in ["reward_s15_k0.2_seed0.png", "ratio_vs_size.png"] {
+    for name in
+        ["reward_s15_k0.2_seed0.png", "distribution_s15_k0.2_seed0.png", "ratio_vs_size.png"]
+    {
         let bytes = std::fs::read(dir.path().join("figures").join(name)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG"), "{name}");
     }
@@ -105,6 +109,50 @@ fn two_seeds_give_confidence_intervals() {
     assert!(ci.is_some_and(f64::is_finite));
     let csv = std::fs::read_to_string(dir.path().join("results.csv")).unwrap();
     assert!(!csv.contains("n/a"), "{csv}");
+}
+
+#[test]
+fn a_shared_agent_per_seed_is_saved_and_compared_with_an_eightfold_uniform_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(dir.path().to_path_buf(), 2);
+    cfg.sizes = vec![15, 127];
+    cfg.train_size = Some(31);
+    cfg.train_steps = 250;
+    cfg.eval_steps = 100;
+    let out = run_experiment(&cfg).unwrap();
+    assert_eq!(out.runs.len(), 4);
+    for seed in 0..2 {
+        assert!(dir.path().join(format!("agents/seed{seed}.safetensors")).exists());
+        // One agent per seed: its cells share the training run.
+        let secs: Vec<f64> =
+            out.runs.iter().filter(|r| r.seed == seed).map(|r| r.train_seconds).collect();
+        assert!(secs.windows(2).all(|w| w[0] == w[1]), "{secs:?}");
+    }
+    // 127 points ≥ 8 × 15: one comparison row, over both seeds.
+    let csv = std::fs::read_to_string(dir.path().join("size_comparison.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 2, "{csv}");
+    let row: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(&row[..6], &["0.2", "15", "15", "127", "127", "2"]);
+    assert!(row[6].parse::<f64>().unwrap() > 0.0);
+    // The final adaptive set and every proto-action are kept per run.
+    let r = &out.runs[0];
+    assert!(!r.final_set.is_empty() && r.final_set.len() <= r.points);
+    assert_eq!(r.adaptive.protos.len(), 100);
+
+    // The saved agents evaluate again as checkpoints, identically: same networks, same
+    // episode seeds, same sets.
+    let again = tempfile::tempdir().unwrap();
+    let mut cfg2 = tiny(again.path().to_path_buf(), 2);
+    cfg2.sizes = vec![15, 127];
+    cfg2.eval_steps = 100;
+    cfg2.checkpoints =
+        (0..2).map(|s| dir.path().join(format!("agents/seed{s}.safetensors"))).collect();
+    let out2 = run_experiment(&cfg2).unwrap();
+    for (a, b) in out.runs.iter().zip(&out2.runs) {
+        assert_eq!((a.size, a.seed), (b.size, b.seed));
+        assert_eq!(a.uniform.tilts, b.uniform.tilts);
+    }
 }
 
 #[test]

@@ -172,6 +172,10 @@ impl Env for CartPole {
         self.cfg.max_steps
     }
 
+    fn observation_scale(&self) -> &'static [f64] {
+        &[2.4, 2.0, 0.2, 2.0]
+    }
+
     fn tilt(&self) -> f64 {
         self.state[2].abs()
     }

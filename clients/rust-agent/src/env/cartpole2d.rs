@@ -302,6 +302,10 @@ impl Env for CartPole2d {
         self.cfg.max_steps
     }
 
+    fn observation_scale(&self) -> &'static [f64] {
+        &[2.4, 2.0, 2.4, 2.0, 0.2, 2.0, 0.2, 2.0]
+    }
+
     fn tilt(&self) -> f64 {
         tilt(self.state[4], self.state[6])
     }

@@ -117,6 +117,11 @@ pub trait Env: Send + fmt::Debug {
     fn state(&self) -> Vec<f64>;
     /// The episode step limit (truncation), if any.
     fn max_steps(&self) -> Option<u32>;
+    /// A typical magnitude of each state component while balancing, in the order of
+    /// [`Env::state`]. The agent divides observations by it so every network input is
+    /// O(1): raw, the angle (±0.2 rad) is an order of magnitude smaller than the rest,
+    /// and the first layer learns it last.
+    fn observation_scale(&self) -> &'static [f64];
     /// The pole's current tilt from vertical in radians, `≥ 0` (the thesis's precision
     /// measure; for the 2-D cart-pole the angle between the pole and the vertical).
     fn tilt(&self) -> f64;

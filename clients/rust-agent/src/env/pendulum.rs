@@ -363,6 +363,10 @@ impl Env for InvertedPendulum {
         self.cfg.max_steps
     }
 
+    fn observation_scale(&self) -> &'static [f64] {
+        &[1.0, 0.2, 2.0, 2.0]
+    }
+
     fn tilt(&self) -> f64 {
         self.state[1].abs()
     }
