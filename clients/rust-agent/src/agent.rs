@@ -152,6 +152,19 @@ pub struct TrainConfig {
     pub progress: bool,
 }
 
+/// The default exploration noise scale: OU with σ = 0.2 × 0.3 = 0.06, a stationary
+/// std of ~0.11 of the half-range (±1.1 N on cart-pole). At the full σ = 0.2 (±3.7 N) the
+/// noise pushes the cart off the track within ~100 steps, and 1 of 3 seeds balanced
+/// within 300 s; at 0.3 all of seeds 0-5 did (README).
+pub const DEFAULT_NOISE_SCALE: f64 = 0.3;
+
+/// The default update schedule: one DDPG update (batch 64) every 4 environment steps.
+/// Measured on cart-pole (README): seed 3 had not balanced after 28 000 steps with an
+/// update every step, nor after 38 000 with one every 2; with one every 4 it balanced at
+/// 11 000, and 10 of seeds 0-10 balanced in 5 000-55 000 steps. One update costs ~5 ms
+/// of CPU, so this is also what reaches the ≥ 500 steps/s target.
+pub const DEFAULT_TRAIN_EVERY: usize = 4;
+
 /// Seeds of the periodic evaluations' episodes (distinct from the final evaluation's).
 pub const PERIODIC_EVAL_SEED: u64 = 500_000;
 
@@ -162,7 +175,7 @@ impl Default for TrainConfig {
             batch_size: 64,
             replay_capacity: 100_000,
             warmup_steps: 1_000,
-            train_every: 1,
+            train_every: DEFAULT_TRAIN_EVERY,
             max_steps: 100_000,
             solved_return: None,
             solved_window: 10,
@@ -170,8 +183,8 @@ impl Default for TrainConfig {
             eval_episodes: 5,
             eval_solved_return: None,
             best_checkpoint: None,
-            noise_start: 1.0,
-            noise_end: 1.0,
+            noise_start: DEFAULT_NOISE_SCALE,
+            noise_end: DEFAULT_NOISE_SCALE,
             noise_decay_steps: 1,
             seed: 0,
             progress: true,
@@ -402,10 +415,16 @@ pub fn train<C: ActionSpaceClient>(
                         agent.ddpg.save(path)?;
                     }
                 }
-                bar.println(format!(
-                    "evaluation at {} steps: mean return {:.1}",
-                    record.total_steps, record.mean_return
-                ));
+                let line = format!(
+                    "evaluation at {} steps ({:.1} s): mean return {:.1}, mean length {:.0}",
+                    record.total_steps, record.seconds, record.mean_return, record.mean_length
+                );
+                // A hidden bar drops println; without a bar the log still shows progress.
+                if cfg.progress {
+                    bar.println(line);
+                } else {
+                    eprintln!("{line}");
+                }
                 let solved = cfg.eval_solved_return.is_some_and(|t| record.mean_return >= t);
                 summary.evaluations.push(record);
                 if solved && summary.solved_at.is_none() {
@@ -571,6 +590,7 @@ mod tests {
         let cfg = TrainConfig {
             warmup_steps: 100,
             max_steps: 400,
+            train_every: 1,
             progress: false,
             ..TrainConfig::default()
         };

@@ -10,7 +10,10 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 
 use adaspace_agent::action_space::{ActionSpaceClient, UniformGrid};
-use adaspace_agent::agent::{evaluate, train, ActionScale, EvalRecord, TrainConfig, Wolpertinger};
+use adaspace_agent::agent::{
+    evaluate, train, ActionScale, EvalRecord, TrainConfig, Wolpertinger, DEFAULT_NOISE_SCALE,
+    DEFAULT_TRAIN_EVERY,
+};
 use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
 use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
 use adaspace_agent::experiment::{results_csv_header, run_experiment, ExperimentConfig};
@@ -66,7 +69,7 @@ struct ExperimentArgs {
     #[arg(long, default_value_t = 1_000)]
     warmup: usize,
     /// One network update every this many training steps.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = DEFAULT_TRAIN_EVERY)]
     train_every: usize,
     /// Greedy evaluation (3 episodes) every this many training steps, the best networks
     /// kept for the experiment; 0 = use the networks as training left them.
@@ -216,8 +219,8 @@ struct TrainArgs {
     /// Steps of random actions before learning starts.
     #[arg(long, default_value_t = 1_000)]
     warmup: usize,
-    /// One network update every this many environment steps.
-    #[arg(long, default_value_t = 1)]
+    /// One network update every this many environment steps (see README for why 4).
+    #[arg(long, default_value_t = DEFAULT_TRAIN_EVERY)]
     train_every: usize,
     #[arg(long, default_value_t = 64)]
     batch: usize,
@@ -247,11 +250,12 @@ struct TrainArgs {
     critic_lr: f64,
     #[arg(long, default_value_t = DdpgConfig::default().gamma)]
     gamma: f64,
-    /// Exploration noise scale at the end of the warm-up (1 = OU with σ 0.2).
-    #[arg(long, default_value_t = 1.0)]
+    /// Exploration noise scale at the end of the warm-up (1 = OU with σ 0.2; the
+    /// default 0.3 is σ 0.06, see README).
+    #[arg(long, default_value_t = DEFAULT_NOISE_SCALE)]
     noise_start: f64,
     /// Exploration noise scale after --noise-decay-steps.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = DEFAULT_NOISE_SCALE)]
     noise_end: f64,
     #[arg(long, default_value_t = 10_000)]
     noise_decay_steps: usize,
