@@ -82,12 +82,51 @@ pub struct Wolpertinger<C> {
     pub scale: ActionScale,
     /// Neighbours asked for per decision.
     pub k: usize,
+    /// Optionally more candidates than the K nearest: see [`RadiusNeighbours`].
+    pub radius: Option<RadiusNeighbours>,
     candidates: Vec<f32>,
+}
+
+/// Candidates by reach instead of count: the K nearest, plus every further point within
+/// `radius` of the proto-action, at most `max` in all.
+///
+/// On a set that has concentrated its points where the agent acts, the K nearest span
+/// a narrower range of actions than on the uniform set, and the critic loses the room to
+/// correct the actor (the thesis's "saturation", 4.2.2). With the radius the K nearest on
+/// the uniform set span, an adapted set offers the same reach, at a finer resolution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RadiusNeighbours {
+    /// Euclidean, in the unit cube (the server's metric).
+    pub radius: f64,
+    pub max: usize,
 }
 
 impl<C: ActionSpaceClient> Wolpertinger<C> {
     pub fn new(ddpg: Ddpg, space: C, scale: ActionScale, k: usize) -> Self {
-        Self { ddpg, space, scale, k: k.max(1), candidates: Vec::new() }
+        Self { ddpg, space, scale, k: k.max(1), radius: None, candidates: Vec::new() }
+    }
+
+    /// The candidates for `proto_box`: the K nearest, or by [`RadiusNeighbours`].
+    fn candidates_for(&mut self, proto_box: &[f32]) -> Result<Vec<Vec<f32>>, AgentError> {
+        let Some(r) = self.radius else {
+            return Ok(self.space.nearest(proto_box, self.k)?);
+        };
+        let mut near = self.space.nearest(proto_box, r.max.max(self.k))?;
+        let p = self.scale.to_unit(proto_box);
+        // [-1, 1] units are twice the unit cube's.
+        let limit = (2.0 * r.radius) as f32;
+        let keep = near
+            .iter()
+            .enumerate()
+            .take_while(|(i, a)| {
+                *i < self.k || {
+                    let u = self.scale.to_unit(a);
+                    u.iter().zip(&p).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt() <= limit
+                }
+            })
+            .count();
+        near.truncate(keep);
+        Ok(near)
     }
 
     /// Choose a discrete action for `obs`; `noise` (normalised units) is added to the
@@ -103,7 +142,7 @@ impl<C: ActionSpaceClient> Wolpertinger<C> {
             *p = p.clamp(-1.0, 1.0);
         }
         let proto_box = self.scale.to_box(&proto);
-        let near = self.space.nearest(&proto_box, self.k)?;
+        let near = self.candidates_for(&proto_box)?;
         let best = if near.len() == 1 {
             0
         } else {
@@ -581,6 +620,26 @@ mod tests {
         agent.k = 1;
         let d1 = agent.act(&obs, None).unwrap();
         assert_eq!(vec![d1.action.clone()], agent.space.nearest(&d1.proto, 1).unwrap());
+    }
+
+    #[test]
+    fn radius_neighbours_add_every_point_within_reach_after_the_k_nearest() {
+        let env = make_env(EnvKind::CartPole, &EnvOptions::default());
+        // 21 points over [-10, 10]: 1 N apart, 0.05 apart in the unit cube.
+        let mut agent = small_agent(env.as_ref(), 21, 2, 4);
+        let proto = [0.2f32];
+        assert_eq!(agent.candidates_for(&proto).unwrap().len(), 2);
+        // Within 0.1 of 0.51 (unit cube): 0.45, 0.5, 0.55, 0.6 → -1, 0, 1, 2 N.
+        agent.radius = Some(RadiusNeighbours { radius: 0.1, max: 10 });
+        let mut got: Vec<f32> =
+            agent.candidates_for(&proto).unwrap().iter().map(|a| a[0]).collect();
+        got.sort_by(f32::total_cmp);
+        assert_eq!(got, vec![-1.0, 0.0, 1.0, 2.0]);
+        // The cap holds, and the K nearest always stay.
+        agent.radius = Some(RadiusNeighbours { radius: 0.1, max: 3 });
+        assert_eq!(agent.candidates_for(&proto).unwrap().len(), 3);
+        agent.radius = Some(RadiusNeighbours { radius: 0.0, max: 10 });
+        assert_eq!(agent.candidates_for(&proto).unwrap().len(), 2);
     }
 
     #[test]

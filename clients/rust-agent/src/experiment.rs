@@ -36,7 +36,9 @@ use rand::SeedableRng;
 use serde_json::{json, Value};
 
 use crate::action_space::{ActionSpaceClient, ActionSpaceError};
-use crate::agent::{observe, train, ActionScale, AgentError, TrainConfig, Wolpertinger};
+use crate::agent::{
+    observe, train, ActionScale, AgentError, RadiusNeighbours, TrainConfig, Wolpertinger,
+};
 use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
 use crate::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
@@ -91,6 +93,9 @@ pub struct ExperimentConfig {
     /// Trained agents (checkpoints from `train`) to evaluate instead of training: the
     /// i-th is seed i, and `seeds` must equal their number.
     pub checkpoints: Vec<PathBuf>,
+    /// How the adaptive evaluation picks the critic's candidates: the K nearest (the
+    /// thesis), or by the reach the K nearest have on the uniform set.
+    pub adaptive_neighbours: NeighbourRule,
     /// Environment steps of each evaluation (episodes restart within the budget).
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
@@ -99,6 +104,18 @@ pub struct ExperimentConfig {
     pub server: Option<String>,
     pub out: PathBuf,
     pub progress: bool,
+}
+
+/// Which candidates the critic scores in the adaptive evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NeighbourRule {
+    /// The K nearest, as on the uniform set (the thesis).
+    #[default]
+    Nearest,
+    /// The K nearest plus every point within the distance the K-th nearest has on the
+    /// uniform set of the same size (from the box's centre), at most 4K in all
+    /// ([`RadiusNeighbours`]).
+    UniformReach,
 }
 
 /// K ratio of the shared training run ([`ExperimentConfig::train_size`]).
@@ -399,6 +416,9 @@ fn evaluate_pair(
     };
     let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
     let adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
+    if cfg.adaptive_neighbours == NeighbourRule::UniformReach {
+        agent.radius = Some(RadiusNeighbours { radius: uniform_reach(&mut agent, k)?, max: 4 * k });
+    }
     let uniform_space = std::mem::replace(&mut agent.space, adaptive_space);
     agent.space.record = true;
     let adaptive_trace =
@@ -424,6 +444,22 @@ fn evaluate_pair(
         low: env.action_low().to_vec(),
         high: env.action_high().to_vec(),
     })
+}
+
+/// Unit-cube distance from the box's centre to its K-th nearest point of `agent`'s set.
+fn uniform_reach(
+    agent: &mut Wolpertinger<GrpcActionSpace>,
+    k: usize,
+) -> Result<f64, ExperimentError> {
+    let centre = agent.scale.to_box(&vec![0.0; agent.ddpg.act_dim()]);
+    let near = agent.space.nearest(&centre, k)?;
+    let c = agent.scale.to_unit(&centre);
+    let far = near.last().map_or(0.0, |a| {
+        let u = agent.scale.to_unit(a);
+        u.iter().zip(&c).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>().sqrt()
+    });
+    // [-1, 1] units are twice the unit cube's.
+    Ok(far / 2.0)
 }
 
 /// One row of the results table: a (size, K ratio) cell over seeds.
@@ -837,6 +873,10 @@ fn write_outputs(
             "train_steps": cfg.train_steps, "warmup_steps": cfg.warmup_steps,
             "train_every": cfg.train_every, "train_eval_every": cfg.train_eval_every, "eval_steps": cfg.eval_steps,
             "adapt_every": cfg.adapt_every, "train_size": cfg.train_size,
+            "adaptive_neighbours": match cfg.adaptive_neighbours {
+                NeighbourRule::Nearest => "nearest",
+                NeighbourRule::UniformReach => "uniform-reach",
+            },
         },
         "rows": rows,
         // Adaptive at `size` vs uniform at ≥ 8× the points (the thesis's "83% smaller").

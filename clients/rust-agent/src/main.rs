@@ -16,7 +16,9 @@ use adaspace_agent::agent::{
 };
 use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
 use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
-use adaspace_agent::experiment::{results_csv_header, run_experiment, ExperimentConfig};
+use adaspace_agent::experiment::{
+    results_csv_header, run_experiment, ExperimentConfig, NeighbourRule,
+};
 use adaspace_agent::grpc_space::{GrpcActionSpace, SessionConfig};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 
@@ -83,6 +85,10 @@ struct ExperimentArgs {
     /// instead of training; --seeds defaults to their number.
     #[arg(long, value_delimiter = ',')]
     checkpoints: Vec<PathBuf>,
+    /// The adaptive evaluation's candidates: the K nearest (the thesis), or also every
+    /// point within the reach the K nearest have on the uniform set (at most 4K).
+    #[arg(long, value_enum, default_value = "nearest")]
+    adaptive_neighbours: NeighbourArg,
     /// Environment steps of each evaluation (uniform and adaptive alike).
     #[arg(long, default_value_t = 2_000)]
     eval_steps: usize,
@@ -131,6 +137,10 @@ fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
         batch_size: 64,
         train_eval_every: args.train_eval_every,
         train_size: args.train_size,
+        adaptive_neighbours: match args.adaptive_neighbours {
+            NeighbourArg::Nearest => NeighbourRule::Nearest,
+            NeighbourArg::UniformReach => NeighbourRule::UniformReach,
+        },
         checkpoints: args.checkpoints.clone(),
         eval_steps: args.eval_steps,
         adapt_every: args.adapt_every,
@@ -285,6 +295,12 @@ struct EvaluateArgs {
     episodes: usize,
     #[arg(long, default_value_t = 1_000_000)]
     seed: u64,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum NeighbourArg {
+    Nearest,
+    UniformReach,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -20,6 +20,7 @@ fn tiny(out: std::path::PathBuf, seeds: u64) -> ExperimentConfig {
         batch_size: 32,
         train_eval_every: 0,
         train_size: None,
+        adaptive_neighbours: Default::default(),
         checkpoints: Vec::new(),
         eval_steps: 200,
         adapt_every: 50,
@@ -153,6 +154,24 @@ fn a_shared_agent_per_seed_is_saved_and_compared_with_an_eightfold_uniform_set()
         assert_eq!((a.size, a.seed), (b.size, b.seed));
         assert_eq!(a.uniform.tilts, b.uniform.tilts);
     }
+}
+
+#[test]
+fn uniform_reach_gives_the_adaptive_critic_at_least_the_k_nearest() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(dir.path().to_path_buf(), 1);
+    cfg.adaptive_neighbours = adaspace_agent::experiment::NeighbourRule::UniformReach;
+    let out = run_experiment(&cfg).unwrap();
+    // Before the first adaptation both sets are the uniform one, where the reach adds
+    // nothing: in 1-D with K = 3, a proto-action between grid points has at most its 2
+    // nearest within the distance from a grid point to its 3rd nearest.
+    let r = &out.runs[0];
+    let first = r.adaptive.adaptations[0].step;
+    assert_eq!(r.uniform.tilts[..first], r.adaptive.tilts[..first]);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["config"]["adaptive_neighbours"], "uniform-reach");
 }
 
 #[test]
