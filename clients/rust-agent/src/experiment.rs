@@ -96,6 +96,9 @@ pub struct ExperimentConfig {
     /// How the adaptive evaluation picks the critic's candidates: the K nearest (the
     /// thesis), or by the reach the K nearest have on the uniform set.
     pub adaptive_neighbours: NeighbourRule,
+    /// Fraction of the adaptive session's samples drawn uniformly over the box
+    /// ([`GrpcActionSpace::set_coverage`]); 0 = only the agent's proto-actions (thesis).
+    pub coverage: f64,
     /// Environment steps of each evaluation (episodes restart within the budget).
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
@@ -415,7 +418,8 @@ fn evaluate_pair(
         }
     };
     let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
-    let adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
+    let mut adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
+    adaptive_space.set_coverage(cfg.coverage, env.action_low(), env.action_high(), seed);
     if cfg.adaptive_neighbours == NeighbourRule::UniformReach {
         agent.radius = Some(RadiusNeighbours { radius: uniform_reach(&mut agent, k)?, max: 4 * k });
     }
@@ -616,6 +620,12 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
             "{} checkpoints for {} seeds: each checkpoint is one seed",
             cfg.checkpoints.len(),
             cfg.seeds
+        )));
+    }
+    if !(0.0..=0.9).contains(&cfg.coverage) {
+        return Err(ExperimentError::Config(format!(
+            "coverage must be in [0, 0.9], got {}",
+            cfg.coverage
         )));
     }
     if !(cfg.k_ratios.iter().all(|&r| r > 0.0 && r <= 1.0)) {
@@ -873,6 +883,7 @@ fn write_outputs(
             "train_steps": cfg.train_steps, "warmup_steps": cfg.warmup_steps,
             "train_every": cfg.train_every, "train_eval_every": cfg.train_eval_every, "eval_steps": cfg.eval_steps,
             "adapt_every": cfg.adapt_every, "train_size": cfg.train_size,
+            "coverage": num(cfg.coverage),
             "adaptive_neighbours": match cfg.adaptive_neighbours {
                 NeighbourRule::Nearest => "nearest",
                 NeighbourRule::UniformReach => "uniform-reach",

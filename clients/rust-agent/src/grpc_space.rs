@@ -22,6 +22,8 @@ use adaspace::proto::v1::action_space_server::ActionSpaceServer;
 use adaspace::proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
 use adaspace::session::Registry;
 use adaspace::store::Store;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 use tokio::net::TcpListener;
 use tokio::runtime::Runtime;
 use tokio::sync::{mpsc, watch};
@@ -169,6 +171,7 @@ pub struct GrpcActionSpace {
     next_request: u64,
     /// Whether queries are recorded for adaptation (the server's `record` flag).
     pub record: bool,
+    coverage: Option<Coverage>,
     server: Option<EmbeddedServer>,
     runtime: Runtime,
 }
@@ -233,9 +236,26 @@ impl GrpcActionSpace {
             points: session.points as usize,
             next_request: 0,
             record: true,
+            coverage: None,
             server,
             runtime,
         })
+    }
+
+    /// Record uniformly drawn points of the box beside the agent's own proto-actions, so
+    /// that they make up `fraction` (in `[0, 1)`) of what the session adapts to: the set
+    /// then keeps points everywhere, and a proto-action the recent ones never visited
+    /// still finds actions near it (thesis 4.2.2: "there must always be discrete actions
+    /// close to any proto-action"). The points ride in the same request as a recorded
+    /// query (its answers for them are dropped), so they cost no round trip. Seeded:
+    /// runs repeat.
+    pub fn set_coverage(&mut self, fraction: f64, low: &[f64], high: &[f64], seed: u64) {
+        self.coverage = (fraction > 0.0).then(|| Coverage {
+            per_query: fraction.min(0.99) / (1.0 - fraction.min(0.99)),
+            low: low.to_vec(),
+            high: high.to_vec(),
+            rng: StdRng::seed_from_u64(seed),
+        });
     }
 
     pub fn session_id(&self) -> &str {
@@ -335,9 +355,13 @@ impl ActionSpaceClient for GrpcActionSpace {
         }
         self.next_request += 1;
         let id = self.next_request;
+        let mut rows = proto.to_vec();
+        if let (true, Some(c)) = (self.record, self.coverage.as_mut()) {
+            c.draw_into(&mut rows);
+        }
         let req = pb::NearestActionsRequest {
             session_id: self.session_id.clone(),
-            proto_actions: proto.to_vec(),
+            proto_actions: rows,
             k: u32::try_from((k as u64).min(self.size)).unwrap_or(u32::MAX),
             record: Some(self.record),
             request_id: id,
@@ -378,7 +402,9 @@ impl ActionSpaceClient for GrpcActionSpace {
             self.refresh()?;
             self.version = resp.version;
         }
-        Ok(resp.actions.chunks(self.dims).map(<[f32]>::to_vec).collect())
+        // Row 0 is the agent's; any further rows were coverage points.
+        let first = (resp.k as usize * self.dims).min(resp.actions.len());
+        Ok(resp.actions[..first].chunks(self.dims).map(<[f32]>::to_vec).collect())
     }
 
     fn version(&self) -> u64 {
@@ -387,6 +413,28 @@ impl ActionSpaceClient for GrpcActionSpace {
 
     fn len(&self) -> usize {
         self.points
+    }
+}
+
+/// Uniform points of the box recorded beside the agent's ([`GrpcActionSpace::set_coverage`]).
+#[derive(Debug)]
+struct Coverage {
+    /// Expected points per recorded query: `f / (1 − f)` makes them a fraction `f`.
+    per_query: f64,
+    low: Vec<f64>,
+    high: Vec<f64>,
+    rng: StdRng,
+}
+
+impl Coverage {
+    fn draw_into(&mut self, rows: &mut Vec<f32>) {
+        let whole = self.per_query.floor();
+        let extra = whole as usize + usize::from(self.rng.random::<f64>() < self.per_query - whole);
+        for _ in 0..extra {
+            for (l, h) in self.low.iter().zip(&self.high) {
+                rows.push(self.rng.random_range(*l..=*h) as f32);
+            }
+        }
     }
 }
 

@@ -89,6 +89,10 @@ struct ExperimentArgs {
     /// point within the reach the K nearest have on the uniform set (at most 4K).
     #[arg(long, value_enum, default_value = "nearest")]
     adaptive_neighbours: NeighbourArg,
+    /// Fraction (0-0.9) of the adaptive set's samples drawn uniformly over the box, so
+    /// it keeps points everywhere; 0 = only the agent's proto-actions (the thesis).
+    #[arg(long, default_value_t = 0.0)]
+    coverage: f64,
     /// Environment steps of each evaluation (uniform and adaptive alike).
     #[arg(long, default_value_t = 2_000)]
     eval_steps: usize,
@@ -137,6 +141,7 @@ fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
         batch_size: 64,
         train_eval_every: args.train_eval_every,
         train_size: args.train_size,
+        coverage: args.coverage,
         adaptive_neighbours: match args.adaptive_neighbours {
             NeighbourArg::Nearest => NeighbourRule::Nearest,
             NeighbourArg::UniformReach => NeighbourRule::UniformReach,

@@ -21,6 +21,7 @@ fn tiny(out: std::path::PathBuf, seeds: u64) -> ExperimentConfig {
         train_eval_every: 0,
         train_size: None,
         adaptive_neighbours: Default::default(),
+        coverage: 0.0,
         checkpoints: Vec::new(),
         eval_steps: 200,
         adapt_every: 50,
@@ -161,6 +162,7 @@ fn uniform_reach_gives_the_adaptive_critic_at_least_the_k_nearest() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = tiny(dir.path().to_path_buf(), 1);
     cfg.adaptive_neighbours = adaspace_agent::experiment::NeighbourRule::UniformReach;
+    cfg.coverage = 0.2;
     let out = run_experiment(&cfg).unwrap();
     // Before the first adaptation both sets are the uniform one, where the reach adds
     // nothing: in 1-D with K = 3, a proto-action between grid points has at most its 2
@@ -172,6 +174,10 @@ fn uniform_reach_gives_the_adaptive_critic_at_least_the_k_nearest() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap())
             .unwrap();
     assert_eq!(json["config"]["adaptive_neighbours"], "uniform-reach");
+    assert_eq!(json["config"]["coverage"], 0.2);
+    // 50 agent samples per adaptation, and with coverage 0.2 about 12 more.
+    let samples = json["runs"][0]["adaptive"]["adaptations"][0]["samples"].as_u64().unwrap();
+    assert!((55..=75).contains(&samples), "{samples}");
 }
 
 #[test]
@@ -182,6 +188,9 @@ fn rejects_a_grid_that_cannot_adapt_or_is_empty() {
     assert!(run_experiment(&cfg).is_err());
     let mut cfg = tiny(dir.path().to_path_buf(), 0);
     assert!(run_experiment(&cfg).is_err());
+    let mut bad = tiny(dir.path().to_path_buf(), 1);
+    bad.coverage = 0.95;
+    assert!(run_experiment(&bad).is_err());
     cfg.seeds = 1;
     cfg.k_ratios = vec![0.0];
     assert!(run_experiment(&cfg).is_err());

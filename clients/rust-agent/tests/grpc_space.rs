@@ -122,3 +122,43 @@ fn unreachable_server_is_a_service_error() {
             .unwrap_err();
     assert!(matches!(err, ActionSpaceError::Service(_)), "{err:?}");
 }
+
+#[test]
+fn coverage_points_are_recorded_beside_the_agents_and_keep_the_set_spread() {
+    let (low, high) = (vec![-10.0], vec![10.0]);
+    let mut cfg = SessionConfig::uniform(&low, &high, 31);
+    cfg.policy = adaspace::proto::v1::AdaptationPolicy {
+        mode: adaspace::proto::v1::adaptation_policy::Mode::Manual as i32,
+        ..Default::default()
+    };
+    let crowd = |space: &mut GrpcActionSpace, rng: &mut StdRng| {
+        for _ in 0..1000 {
+            let got = space.nearest(&[3.0 + rng.random_range(-0.1f32..0.1)], 2).unwrap();
+            // The answers are the agent's row's: near 3 N, whatever rode along.
+            assert_eq!(got.len(), 2);
+            assert!(got.iter().all(|a| (a[0] - 3.0).abs() < 2.0), "{got:?}");
+        }
+    };
+    // Points in the outer quarters of the box, [-10, -5) and (5, 10].
+    let outer = |set: &[Vec<f64>]| set.iter().filter(|p| p[0].abs() > 5.0).count();
+
+    let mut plain = GrpcActionSpace::embedded(&cfg).unwrap();
+    crowd(&mut plain, &mut StdRng::seed_from_u64(1));
+    let report = plain.adapt_now().unwrap();
+    assert_eq!(report.samples, 1000);
+    let plain_outer = outer(&plain.action_set().unwrap().0);
+
+    let mut covered = GrpcActionSpace::embedded(&cfg).unwrap();
+    // Half the samples uniform: exactly one coverage point per query.
+    covered.set_coverage(0.5, &low, &high, 7);
+    crowd(&mut covered, &mut StdRng::seed_from_u64(1));
+    let report = covered.adapt_now().unwrap();
+    assert_eq!(report.samples, 2000);
+    let covered_outer = outer(&covered.action_set().unwrap().0);
+    assert!(covered_outer > plain_outer, "{covered_outer} vs {plain_outer} outer points");
+
+    // Unrecorded queries carry no coverage points.
+    covered.record = false;
+    crowd(&mut covered, &mut StdRng::seed_from_u64(2));
+    assert_eq!(covered.adapt_now().unwrap().samples, 0);
+}
