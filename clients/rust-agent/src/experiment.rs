@@ -1009,7 +1009,10 @@ fn tilt_panel<DB: DrawingBackend>(
     let u = running_mean(&run.uniform.tilts, window);
     let a = running_mean(&run.adaptive.tilts, window);
     let steps = u.len().max(1) as f64;
-    let top = u.iter().chain(&a).copied().fold(1e-6, f64::max) * 1.1;
+    // Scaled to the full windows: the first few steps' means are the reset's tilt, which
+    // would flatten everything after them.
+    let full = |xs: &[f64]| xs.iter().skip(window).copied().fold(1e-6, f64::max);
+    let top = full(&u).max(full(&a)) * 1.1;
     let mut chart = ChartBuilder::on(area)
         .caption(format!("running mean |θ| over {window} steps"), ("sans-serif", 20))
         .margin(10)
