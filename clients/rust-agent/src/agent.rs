@@ -192,9 +192,9 @@ pub struct TrainConfig {
 }
 
 /// The default exploration noise scale: OU with σ = 0.2 × 0.3 = 0.06, a stationary
-/// std of ~0.11 of the half-range (±1.1 N on cart-pole). At the full σ = 0.2 (±3.7 N) the
-/// noise pushes the cart off the track within ~100 steps, and 1 of 3 seeds balanced
-/// within 300 s; at 0.3 all of seeds 0-5 did (README).
+/// std of ~0.11 of the half-range (±1.1 N on cart-pole) instead of ±3.7 N. Measured on
+/// cart-pole with the default schedule (README): seed 3 balanced after 11 000 steps at
+/// 0.3 and after 63 000 at full noise.
 pub const DEFAULT_NOISE_SCALE: f64 = 0.3;
 
 /// The default update schedule: one DDPG update (batch 64) every 4 environment steps.

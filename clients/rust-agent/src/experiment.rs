@@ -1,10 +1,11 @@
 //! The thesis's experiment (5.2.1): does adapting the action set during evaluation make
 //! the *same* trained agent more precise than the uniform set of the same size?
 //!
-//! Per (size, K ratio, seed): train a Wolpertinger agent on a uniform adaspace session
-//! (adaptation off) with the ordinary [`train`] loop, then evaluate those networks twice
-//! for the same number of environment steps from the same episode seeds, without
-//! exploration noise and with the precision reward:
+//! Per (size, K ratio, seed): take a Wolpertinger agent trained on a uniform adaspace
+//! session (adaptation off) with the ordinary [`train`] loop (one per cell, one per seed
+//! with [`ExperimentConfig::train_size`], or given as checkpoints), then evaluate those
+//! networks twice for the same number of environment steps from the same episode seeds,
+//! without exploration noise and with the precision reward:
 //!
 //! - (a) on the uniform set it was trained on;
 //! - (b) on a fresh session of the same size in manual mode, calling
