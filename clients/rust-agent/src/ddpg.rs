@@ -491,16 +491,20 @@ impl Ddpg {
         Ok(g2.matmul(&w2a.t()?)?)
     }
 
+    /// All four networks by checkpoint name, each as its named layers.
+    fn networks(&self) -> [(&'static str, [(&'static str, &Dense); 3]); 4] {
+        [
+            ("actor", self.actor.layers()),
+            ("critic", self.critic.layers()),
+            ("actor_target", self.actor_target.layers()),
+            ("critic_target", self.critic_target.layers()),
+        ]
+    }
+
     /// Take over `other`'s weights (all four networks; same shapes), as a checkpoint
     /// round trip would, without the file. The optimisers' moments are not copied.
     pub fn copy_from(&mut self, other: &Ddpg) -> Result<()> {
-        let pairs = [
-            (self.actor.layers(), other.actor.layers()),
-            (self.critic.layers(), other.critic.layers()),
-            (self.actor_target.layers(), other.actor_target.layers()),
-            (self.critic_target.layers(), other.critic_target.layers()),
-        ];
-        for (mine, theirs) in pairs {
+        for ((_, mine), (_, theirs)) in self.networks().into_iter().zip(other.networks()) {
             for ((_, d), (_, o)) in mine.iter().zip(theirs.iter()) {
                 for (v, ov) in d.vars().into_iter().zip(o.vars()) {
                     v.set(ov.as_tensor())?;
@@ -513,13 +517,7 @@ impl Ddpg {
     /// Save the actor and critic (and their targets) to a safetensors file.
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
-        let nets = [
-            ("actor", self.actor.layers()),
-            ("critic", self.critic.layers()),
-            ("actor_target", self.actor_target.layers()),
-            ("critic_target", self.critic_target.layers()),
-        ];
-        for (net, layers) in nets {
+        for (net, layers) in self.networks() {
             for (name, d) in layers {
                 tensors.insert(format!("{net}.{name}.weight"), d.w.as_tensor().clone());
                 tensors.insert(format!("{net}.{name}.bias"), d.b.as_tensor().clone());
@@ -532,13 +530,7 @@ impl Ddpg {
     /// Load weights saved by [`Ddpg::save`] into networks of the same shape.
     pub fn load(&mut self, path: &Path) -> Result<()> {
         let tensors = candle_core::safetensors::load(path, &self.dev)?;
-        let nets = [
-            ("actor", self.actor.layers()),
-            ("critic", self.critic.layers()),
-            ("actor_target", self.actor_target.layers()),
-            ("critic_target", self.critic_target.layers()),
-        ];
-        for (net, layers) in nets {
+        for (net, layers) in self.networks() {
             for (name, d) in layers {
                 for (var, kind) in [(&d.w, "weight"), (&d.b, "bias")] {
                     let key = format!("{net}.{name}.{kind}");
