@@ -56,6 +56,16 @@ impl ActionScale {
             .collect()
     }
 
+    /// Euclidean distance of two box points in the unit cube (the server's metric).
+    pub fn unit_cube_distance(&self, a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .zip(self.low.iter().zip(&self.high))
+            .map(|((a, b), (l, h))| ((a - b) / (h - l)).powi(2))
+            .sum::<f32>()
+            .sqrt()
+    }
+
     pub fn to_unit(&self, boxed: &[f32]) -> Vec<f32> {
         boxed
             .iter()
@@ -112,17 +122,12 @@ impl<C: ActionSpaceClient> Wolpertinger<C> {
             return Ok(self.space.nearest(proto_box, self.k)?);
         };
         let mut near = self.space.nearest(proto_box, r.max.max(self.k))?;
-        let p = self.scale.to_unit(proto_box);
-        // [-1, 1] units are twice the unit cube's.
-        let limit = (2.0 * r.radius) as f32;
+        let limit = r.radius as f32;
         let keep = near
             .iter()
             .enumerate()
             .take_while(|(i, a)| {
-                *i < self.k || {
-                    let u = self.scale.to_unit(a);
-                    u.iter().zip(&p).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt() <= limit
-                }
+                *i < self.k || self.scale.unit_cube_distance(a, proto_box) <= limit
             })
             .count();
         near.truncate(keep);
@@ -602,6 +607,9 @@ mod tests {
         let s = ActionScale::new(&[-10.0, 0.0], &[10.0, 4.0]);
         assert_eq!(s.to_box(&[-1.0, 1.0]), vec![-10.0, 4.0]);
         assert_eq!(s.to_unit(&[5.0, 1.0]), vec![0.5, -0.5]);
+        // Axes weigh by their range: 5 N of 20 and 1 of 4 are both a quarter.
+        let d = s.unit_cube_distance(&[5.0, 1.0], &[0.0, 2.0]);
+        assert!((d - (2.0f32 * 0.25 * 0.25).sqrt()).abs() < 1e-6, "{d}");
     }
 
     #[test]

@@ -458,13 +458,7 @@ fn uniform_reach(
 ) -> Result<f64, ExperimentError> {
     let centre = agent.scale.to_box(&vec![0.0; agent.ddpg.act_dim()]);
     let near = agent.space.nearest(&centre, k)?;
-    let c = agent.scale.to_unit(&centre);
-    let far = near.last().map_or(0.0, |a| {
-        let u = agent.scale.to_unit(a);
-        u.iter().zip(&c).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>().sqrt()
-    });
-    // [-1, 1] units are twice the unit cube's.
-    Ok(far / 2.0)
+    Ok(near.last().map_or(0.0, |a| f64::from(agent.scale.unit_cube_distance(a, &centre))))
 }
 
 /// One row of the results table: a (size, K ratio) cell over seeds.
@@ -935,18 +929,16 @@ fn episode_panel<DB: DrawingBackend>(
     };
     let (u, a) = (series(&run.uniform), series(&run.adaptive));
     let top = u.iter().chain(&a).map(|p| p.1).fold(1.0, f64::max) * 1.1;
-    let mut chart = ChartBuilder::on(area)
-        .caption(
-            format!(
-                "reward per episode: size {} (K = {}), seed {}; dashed: adaptations",
-                run.points, run.k, run.seed
-            ),
-            ("sans-serif", 20),
-        )
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..steps, 0.0..top)?;
+    let mut chart = chart_on(
+        area,
+        format!(
+            "reward per episode: size {} (K = {}), seed {}; dashed: adaptations",
+            run.points, run.k, run.seed
+        ),
+        20,
+        0.0..steps,
+        0.0..top,
+    )?;
     chart
         .configure_mesh()
         .x_desc("evaluation step (episode end)")
@@ -970,9 +962,29 @@ fn episode_panel<DB: DrawingBackend>(
     Ok(())
 }
 
+/// Every panel's chart: f64 on both axes.
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A chart on `area` with the experiment's figure style: a caption of `font` px and the
+/// same margins and label areas in every panel.
+fn chart_on<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    caption: impl AsRef<str>,
+    font: u32,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> Result<Chart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
+    ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", font))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, y)
+}
+
 /// A dashed vertical line at each adaptation of the run's adaptive evaluation.
 fn adaptation_markers<DB: DrawingBackend>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    chart: &mut Chart<'_, DB>,
     run: &RunResult,
     top: f64,
 ) -> DrawResult<DB> {
@@ -1014,12 +1026,8 @@ fn tilt_panel<DB: DrawingBackend>(
     // would flatten everything after them.
     let full = |xs: &[f64]| xs.iter().skip(window).copied().fold(1e-6, f64::max);
     let top = full(&u).max(full(&a)) * 1.1;
-    let mut chart = ChartBuilder::on(area)
-        .caption(format!("running mean |θ| over {window} steps"), ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..steps, 0.0..top)?;
+    let mut chart =
+        chart_on(area, format!("running mean |θ| over {window} steps"), 20, 0.0..steps, 0.0..top)?;
     chart
         .configure_mesh()
         .x_desc("evaluation step")
@@ -1122,12 +1130,7 @@ fn histogram_panel<DB: DrawingBackend>(
 ) -> DrawResult<DB> {
     let top = counts.iter().copied().chain(reference).fold(1.0, f64::max) * 1.1;
     let width = (hi - lo) / counts.len() as f64;
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(lo..hi, 0.0..top)?;
+    let mut chart = chart_on(area, title, 20, lo..hi, 0.0..top)?;
     chart.configure_mesh().x_desc("action").y_desc(y_desc).draw()?;
     chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
         let x0 = lo + i as f64 * width;
@@ -1148,18 +1151,16 @@ fn scatter_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     run: &RunResult,
 ) -> DrawResult<DB> {
-    let mut chart = ChartBuilder::on(area)
-        .caption(
-            format!(
-                "final adaptive set ({} points, red) and proto-actions (grey)",
-                run.final_set.len()
-            ),
-            ("sans-serif", 20),
-        )
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(run.low[0]..run.high[0], run.low[1]..run.high[1])?;
+    let mut chart = chart_on(
+        area,
+        format!(
+            "final adaptive set ({} points, red) and proto-actions (grey)",
+            run.final_set.len()
+        ),
+        20,
+        run.low[0]..run.high[0],
+        run.low[1]..run.high[1],
+    )?;
     chart.configure_mesh().x_desc("action 1").y_desc("action 2").draw()?;
     // At most ~5 000 proto-actions drawn: more only turns the cloud solid.
     let stride = (run.adaptive.protos.len() / 2 / 5_000).max(1);
@@ -1247,12 +1248,7 @@ fn ratio_panel<DB: DrawingBackend>(
     let lo_y = vals.iter().map(|v| v.2 - v.3).fold(1.0, f64::min);
     let hi_y = vals.iter().map(|v| v.2 + v.3).fold(1.0, f64::max);
     let pad = ((hi_y - lo_y) * 0.1).max(0.02);
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(lo_x..hi_x, (lo_y - pad)..(hi_y + pad))?;
+    let mut chart = chart_on(area, title, 18, lo_x..hi_x, (lo_y - pad)..(hi_y + pad))?;
     chart
         .configure_mesh()
         .x_desc("set size (points, log scale)")

@@ -190,7 +190,13 @@ fn rejects_a_grid_that_cannot_adapt_or_is_empty() {
     assert!(run_experiment(&cfg).is_err());
     let mut bad = tiny(dir.path().to_path_buf(), 1);
     bad.coverage = 0.95;
-    assert!(run_experiment(&bad).is_err());
+    let err = run_experiment(&bad).unwrap_err().to_string();
+    assert!(err.contains("coverage must be in [0, 0.9], got 0.95"), "{err}");
+    // Each checkpoint is one seed: two files for one seed is refused before any work.
+    let mut bad = tiny(dir.path().to_path_buf(), 1);
+    bad.checkpoints = vec!["a.safetensors".into(), "b.safetensors".into()];
+    let err = run_experiment(&bad).unwrap_err().to_string();
+    assert!(err.contains("2 checkpoints for 1 seeds"), "{err}");
     cfg.seeds = 1;
     cfg.k_ratios = vec![0.0];
     assert!(run_experiment(&cfg).is_err());
