@@ -8,22 +8,17 @@
 # which a container's port mapping cannot reach).
 
 FROM rust:1.89-slim-bookworm AS build
-# build.rs compiles the proto with protox (pure Rust): no protoc needed. The font
-# libraries are for plotters' `ttf` feature (the `adapt --plot` figures).
-RUN apt-get update \
- && apt-get install -y --no-install-recommends pkg-config libfontconfig1-dev libfreetype-dev \
- && rm -rf /var/lib/apt/lists/*
+# adaspace-proto's build script compiles the proto with protox (pure Rust): no protoc.
+# The server is built without the `plot` feature: it never draws, so plotters is not
+# linked and no system library is needed at build or run time.
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked --bin adaspace \
+RUN cargo build --release --locked --no-default-features --bin adaspace \
  && cp target/release/adaspace /adaspace \
  && strip /adaspace
 
 FROM debian:bookworm-slim
-RUN apt-get update \
- && apt-get install -y --no-install-recommends libfontconfig1 libfreetype6 \
- && rm -rf /var/lib/apt/lists/* \
- && useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin adaspace \
+RUN useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin adaspace \
  && mkdir -p /data \
  && chown adaspace:adaspace /data
 COPY --from=build /adaspace /usr/local/bin/adaspace

@@ -8,10 +8,11 @@ use std::{fs, path::PathBuf, time::Instant};
 use clap::Args;
 use serde::Serialize;
 
-use crate::{
-    plot,
-    samples::{self, SamplesError},
-    space::{self, Bounds, ErrorFn, Limits, PointSet, SpaceError, Tree, TreeConfig},
+#[cfg(feature = "plot")]
+use crate::plot;
+use adaspace_core::samples::{self, SamplesError};
+use adaspace_core::{
+    self as space, Bounds, ErrorFn, Limits, PointSet, SpaceError, Tree, TreeConfig,
 };
 
 /// Flags of `adaspace adapt`.
@@ -55,6 +56,19 @@ pub struct AdaptArgs {
     pub json: bool,
 }
 
+/// Refuses a figure this build cannot draw before any work is done, so a long run never
+/// ends in a backend error.
+fn check_plot_target(path: &std::path::Path) -> Result<(), AdaptCmdError> {
+    if !cfg!(feature = "plot") {
+        return Err(AdaptCmdError::NoPlotting { path: path.to_owned() });
+    }
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("svg" | "png") => Ok(()),
+        _ => Err(AdaptCmdError::PlotFormat { path: path.to_owned() }),
+    }
+}
+
 /// Why `adaspace adapt` failed.
 #[derive(Debug, thiserror::Error)]
 pub enum AdaptCmdError {
@@ -68,6 +82,10 @@ pub enum AdaptCmdError {
     Write { path: PathBuf, source: std::io::Error },
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
+    #[error("--plot {path}: this adaspace was built without the `plot` feature, so it draws no figures (build with default features)")]
+    NoPlotting { path: PathBuf },
+    #[error("--plot {path}: unsupported figure format; use a .svg or .png file name")]
+    PlotFormat { path: PathBuf },
 }
 
 #[derive(Serialize)]
@@ -108,6 +126,9 @@ fn load(path: &PathBuf, dims: usize, bounds: &Bounds) -> Result<Vec<f64>, AdaptC
 /// Runs the command, printing to stdout.
 pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
     let started = Instant::now();
+    if let Some(path) = &args.plot {
+        check_plot_target(path)?;
+    }
     let limits = Limits::default();
     let bounds = match (&args.low, &args.high) {
         (Some(l), Some(h)) => Bounds::new(l.clone(), h.clone(), &limits)?,
@@ -183,6 +204,7 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
         fs::write(path, samples::to_csv(&exported, args.dims))
             .map_err(|source| AdaptCmdError::Write { path: path.clone(), source })?;
     }
+    #[cfg(feature = "plot")]
     if let Some(path) = &args.plot {
         plot::adapt_figure(
             path,

@@ -5,7 +5,7 @@ use std::{fmt, net::SocketAddr, path::PathBuf, str::FromStr, time::Duration};
 
 use clap::{Args, ValueEnum};
 
-use crate::space::Limits;
+use adaspace_core::Limits;
 
 /// How log lines on stderr are formatted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -1,12 +1,9 @@
-//! adaspace: an adaptive discrete action space for reinforcement-learning agents.
+//! adaspace: the server and command line over the pure core (`adaspace-core`) and the
+//! generated API (`adaspace-proto`).
 //!
 //! Module map (see ARCHITECTURE.md for the invariants):
-//! - [`space`]: the pure core: bounds, error functions, the adaptive tree, the adapt
-//!   driver, point sets with exact K-NN, uniform baselines.
-//! - [`samples`]: CSV sample files for the `adapt` command.
 //! - [`adapt_cmd`]: `adaspace adapt`, offline adaptation of a sample file.
-//! - [`plot`]: figures for `adaspace adapt --plot`.
-//! - [`proto`]: generated protobuf/gRPC types.
+//! - [`plot`]: figures for `adaspace adapt --plot` (the default `plot` feature).
 //! - [`config`]: `adaspace serve` flags and `ADASPACE_*` variables, validated once.
 //! - [`telemetry`]: tracing subscriber, metric names, the Prometheus endpoint.
 //! - [`session`]: sessions (spec, current point set behind arc-swap, sample buffer,
@@ -21,11 +18,9 @@ pub mod adapt_cmd;
 pub mod config;
 pub mod grpc;
 pub mod loadtest;
+#[cfg(feature = "plot")]
 pub mod plot;
-pub mod proto;
-pub mod samples;
 pub mod server;
 pub mod session;
-pub mod space;
 pub mod store;
 pub mod telemetry;

@@ -32,7 +32,7 @@ use tonic::{
     Request, Status,
 };
 
-use crate::proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 
 /// `adaspace loadtest`: measure a running server.
 #[derive(Debug, Clone, Args)]

@@ -8,7 +8,7 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::space::{AdaptOutcome, PointSet};
+use adaspace_core::{AdaptOutcome, PointSet};
 
 /// Everything a figure shows; coordinates in the unit cube.
 #[derive(Debug)]
@@ -20,8 +20,24 @@ pub struct AdaptFigure<'a> {
     pub uniform_grid_mean_error: f64,
 }
 
+/// Registers the bundled DejaVu Sans as plotters' "sans-serif", once per process, so text
+/// renders without fontconfig or any font installed on the machine.
+pub fn register_bundled_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid TrueType font shipped by the `dejavu` crate; a failure
+        // here would mean a broken dependency, and text would then be skipped, not wrong.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
 /// Draws `fig` to `path` (`.svg`, otherwise PNG).
 pub fn adapt_figure(path: &Path, fig: &AdaptFigure<'_>) -> Result<(), String> {
+    register_bundled_font();
     let size = (1400, 600);
     let svg = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
     if svg {

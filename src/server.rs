@@ -21,11 +21,11 @@ use tonic_health::ServingStatus;
 use crate::{
     config::Config,
     grpc::{auth::BearerAuth, Service},
-    proto::{v1::action_space_server::ActionSpaceServer, FILE_DESCRIPTOR_SET},
     session::Registry,
     store::{Store, StoreError},
     telemetry::{self, TelemetryError},
 };
+use adaspace_proto::{v1::action_space_server::ActionSpaceServer, FILE_DESCRIPTOR_SET};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {

@@ -1,38 +1,58 @@
-//! Architecture invariants that the compiler cannot see, checked on the source tree:
-//! the domain core `src/space` knows nothing of tokio, tonic, prost or the file system.
+//! The crate graph is the architecture's guard: the compiler already refuses a module of
+//! `adaspace-core` that uses tokio, since the core does not depend on it. What the
+//! compiler cannot see is someone adding such a dependency to a manifest; this test asks
+//! cargo for each guarded crate's normal dependency closure and refuses the crates that
+//! would break the layering.
 
-use std::{fs, path::Path};
+use std::process::Command;
 
-fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
-    for entry in fs::read_dir(dir).expect("readable source dir") {
-        let path = entry.expect("dir entry").path();
-        if path.is_dir() {
-            rust_files(&path, out);
-        } else if path.extension().is_some_and(|e| e == "rs") {
-            out.push(path);
-        }
-    }
+/// The names in `cargo tree -p PACKAGE -e normal` (with `extra` arguments).
+fn normal_dependencies(package: &str, extra: &[&str]) -> Vec<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["tree", "--offline", "--locked", "-e", "normal", "--prefix", "none", "-p", package])
+        .args(extra)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo tree runs");
+    assert!(out.status.success(), "cargo tree failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .collect()
+}
+
+fn assert_none_of(package: &str, extra: &[&str], forbidden: &[&str]) {
+    let deps = normal_dependencies(package, extra);
+    assert!(deps.len() > 1, "cargo tree listed nothing for {package}: {deps:?}");
+    let hits: Vec<&String> =
+        deps.iter().filter(|d| forbidden.iter().any(|f| d.starts_with(f))).collect();
+    assert!(hits.is_empty(), "{package} {extra:?} must not depend on {hits:?}");
 }
 
 #[test]
-fn space_knows_nothing_of_transport_runtime_or_disk() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/space");
-    let mut files = Vec::new();
-    rust_files(&root, &mut files);
-    assert!(files.len() >= 5, "src/space should hold the core's modules");
-    let forbidden =
-        ["tokio", "tonic", "prost", "std::fs", "std::net", "crate::proto", "crate::grpc"];
-    let mut hits = Vec::new();
-    for file in &files {
-        let text = fs::read_to_string(file).expect("readable source");
-        for (i, line) in text.lines().enumerate() {
-            let code = line.split("//").next().unwrap_or("");
-            for word in forbidden {
-                if code.contains(word) {
-                    hits.push(format!("{}:{}: {}", file.display(), i + 1, line.trim()));
-                }
-            }
-        }
+fn the_core_knows_nothing_of_runtime_transport_plotting_or_cli() {
+    assert_none_of(
+        "adaspace-core",
+        &[],
+        &["tokio", "tonic", "prost", "hyper", "plotters", "clap", "tempfile"],
+    );
+}
+
+#[test]
+fn the_server_without_plot_links_no_plotting_or_font_library() {
+    assert_none_of(
+        "adaspace",
+        &["--no-default-features"],
+        &["plotters", "yeslogic-fontconfig", "freetype", "font-kit", "ab_glyph", "dejavu"],
+    );
+}
+
+#[test]
+fn no_build_of_the_workspace_needs_a_system_font_library() {
+    // The default features of every member: fontconfig and freetype need system
+    // libraries and pkg-config, which a bare machine does not have.
+    for package in ["adaspace", "adaspace-agent"] {
+        assert_none_of(package, &[], &["yeslogic-fontconfig", "freetype", "font-kit"]);
     }
-    assert!(hits.is_empty(), "src/space must stay pure:\n{}", hits.join("\n"));
 }

@@ -13,7 +13,7 @@ use std::{
     time::Duration,
 };
 
-use adaspace::proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use tokio::sync::mpsc;
 use tokio_stream::{wrappers::ReceiverStream, StreamExt};

@@ -6,10 +6,10 @@ use prost_types::Timestamp;
 
 use crate::{
     config::ServerLimits,
-    proto::v1 as pb,
     session::{AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError, SessionSpec},
-    space::{Bounds, ErrorFn, PointSet, SpaceError},
 };
+use adaspace_core::{Bounds, ErrorFn, PointSet, SpaceError};
+use adaspace_proto::v1 as pb;
 
 use pb::{adaptation_policy::Mode, error_function::Kind};
 
@@ -20,10 +20,9 @@ pub fn timestamp(ms: u64) -> Timestamp {
     Timestamp { seconds: (ms / 1000) as i64, nanos: ((ms % 1000) * 1_000_000) as i32 }
 }
 
-impl TryFrom<Option<&pb::ErrorFunction>> for ErrorFn {
-    type Error = SessionError;
-
-    fn try_from(ef: Option<&pb::ErrorFunction>) -> Result<Self, SessionError> {
+/// The request's error function; unset is the default (square).
+pub fn error_fn_from_proto(ef: Option<&pb::ErrorFunction>) -> Result<ErrorFn, SessionError> {
+    {
         let Some(ef) = ef else { return Ok(ErrorFn::default()) };
         match Kind::try_from(ef.kind) {
             Ok(Kind::Unspecified | Kind::Square) => Ok(ErrorFn::Square),
@@ -37,15 +36,15 @@ impl TryFrom<Option<&pb::ErrorFunction>> for ErrorFn {
     }
 }
 
-impl From<ErrorFn> for pb::ErrorFunction {
-    fn from(ef: ErrorFn) -> Self {
+pub fn error_fn_to_proto(ef: ErrorFn) -> pb::ErrorFunction {
+    {
         let (kind, power) = match ef {
             ErrorFn::Direct => (Kind::Direct, 0.0),
             ErrorFn::Square => (Kind::Square, 0.0),
             ErrorFn::Sqrt => (Kind::Sqrt, 0.0),
             ErrorFn::Power(p) => (Kind::Power, p),
         };
-        Self { kind: kind as i32, power }
+        pb::ErrorFunction { kind: kind as i32, power }
     }
 }
 
@@ -127,7 +126,7 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
     ) -> Result<Self, SessionError> {
         let bounds = Bounds::new(req.low.clone(), req.high.clone(), &limits.space)?;
         let size = usize::try_from(req.size).unwrap_or(usize::MAX);
-        let error_fn = ErrorFn::try_from(req.error_function.as_ref())?;
+        let error_fn = error_fn_from_proto(req.error_function.as_ref())?;
         let max_depth = if req.max_depth == 0 { limits.space.max_depth } else { req.max_depth };
         check_name(&req.name)?;
         let spec = SessionSpec { bounds, size, error_fn, max_depth, name: req.name.clone() };
@@ -224,7 +223,7 @@ impl From<&Session> for pb::Session {
                 low: spec.bounds.low().to_vec(),
                 high: spec.bounds.high().to_vec(),
                 size: spec.size as u64,
-                error_function: Some(spec.error_fn.into()),
+                error_function: Some(error_fn_to_proto(spec.error_fn)),
                 policy: Some(s.policy().into()),
                 name: spec.name.clone(),
                 max_depth: spec.max_depth,

@@ -24,11 +24,11 @@ use tokio_stream::{wrappers::BroadcastStream, Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
-    proto::v1::{self as pb, action_space_server::ActionSpace},
     session::{NewSession, Policy, Registry, Session, SessionError, SessionEvent},
-    space::Scratch,
     telemetry::metric,
 };
+use adaspace_core::Scratch;
+use adaspace_proto::v1::{self as pb, action_space_server::ActionSpace};
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 

@@ -8,7 +8,9 @@
 
 use tonic::{Code, Status};
 
-use crate::{proto::v1::RpcStatus, session::SessionError, space::SpaceError};
+use crate::session::SessionError;
+use adaspace_core::SpaceError;
+use adaspace_proto::v1::RpcStatus;
 
 pub fn code_of(e: &SessionError) -> Code {
     match e {

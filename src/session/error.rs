@@ -2,7 +2,8 @@
 //! Each variant names the field or the limit; `grpc::status` maps each to exactly one
 //! gRPC code. Nothing was changed when one of these is returned.
 
-use crate::{space::SpaceError, store::StoreError};
+use crate::store::StoreError;
+use adaspace_core::SpaceError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {

@@ -27,10 +27,8 @@ pub use error::SessionError;
 pub use registry::{NewSession, Registry};
 pub use worker::{decide_swap, AdaptReport, SwapDecision};
 
-use crate::{
-    space::{Bounds, ErrorFn, PointSet, TreeConfig},
-    store::Store,
-};
+use crate::store::Store;
+use adaspace_core::{Bounds, ErrorFn, PointSet, TreeConfig};
 
 /// When a session adapts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

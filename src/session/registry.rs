@@ -18,10 +18,10 @@ use super::{
 };
 use crate::{
     config::ServerLimits,
-    space::{adapt, PointSet, Tree},
     store::{SessionRecord, Store, StoreError},
     telemetry::metric,
 };
+use adaspace_core::{adapt, PointSet, Tree};
 
 /// A validated CreateSession request.
 #[derive(Debug, Clone)]
@@ -107,7 +107,7 @@ impl Registry {
         }
         let l = &self.limits.space;
         // Serde skipped the constructors' checks: run them again.
-        let bounds = crate::space::Bounds::new(
+        let bounds = adaspace_core::Bounds::new(
             rec.spec.bounds.low().to_vec(),
             rec.spec.bounds.high().to_vec(),
             l,

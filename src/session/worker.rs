@@ -14,11 +14,8 @@ use tokio::sync::{mpsc, oneshot};
 use tracing::Instrument;
 
 use super::{now_ms, PolicyMode, Session, SessionError, SessionEvent, SwapEvent};
-use crate::{
-    space::{adapt, AdaptOutcome, IterationReport, PointSet, Tree},
-    store::SessionRecord,
-    telemetry::metric,
-};
+use crate::{store::SessionRecord, telemetry::metric};
+use adaspace_core::{adapt, AdaptOutcome, IterationReport, PointSet, Tree};
 
 pub(crate) enum Command {
     Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
@@ -294,7 +291,7 @@ fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::space::StopReason;
+    use adaspace_core::StopReason;
 
     fn outcome(samples: usize, changed: bool, before: f64, after: f64) -> AdaptOutcome {
         AdaptOutcome {

@@ -20,10 +20,8 @@ use std::{
 
 use serde::{Deserialize, Serialize};
 
-use crate::{
-    session::{Counters, Policy, SessionSpec},
-    space::TreeSnapshot,
-};
+use crate::session::{Counters, Policy, SessionSpec};
+use adaspace_core::TreeSnapshot;
 
 const MAGIC: &[u8; 8] = b"ADASPACE";
 pub const FORMAT_VERSION: u32 = 1;
@@ -222,10 +220,8 @@ impl Store {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{
-        session::{Policy, PolicyMode},
-        space::{Bounds, ErrorFn, Limits, Tree, TreeConfig},
-    };
+    use crate::session::{Policy, PolicyMode};
+    use adaspace_core::{Bounds, ErrorFn, Limits, Tree, TreeConfig};
 
     fn record(id: &str) -> SessionRecord {
         let l = Limits::default();

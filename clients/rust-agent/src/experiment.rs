@@ -967,6 +967,20 @@ type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoor
 
 /// A chart on `area` with the experiment's figure style: a caption of `font` px and the
 /// same margins and label areas in every panel.
+/// Registers the bundled DejaVu Sans as plotters' "sans-serif", once per process, so
+/// figures render without fontconfig or any font installed on the machine.
+fn register_bundled_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // A broken bundled font would only drop the text, never fail a run.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
 fn chart_on<'a, DB: DrawingBackend>(
     area: &'a DrawingArea<DB, Shift>,
     caption: impl AsRef<str>,
@@ -974,6 +988,7 @@ fn chart_on<'a, DB: DrawingBackend>(
     x: std::ops::Range<f64>,
     y: std::ops::Range<f64>,
 ) -> Result<Chart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
+    register_bundled_font();
     ChartBuilder::on(area)
         .caption(caption, ("sans-serif", font))
         .margin(10)

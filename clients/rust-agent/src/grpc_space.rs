@@ -18,10 +18,10 @@ use std::time::Duration;
 
 use adaspace::config::ServerLimits;
 use adaspace::grpc::Service;
-use adaspace::proto::v1::action_space_server::ActionSpaceServer;
-use adaspace::proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
 use adaspace::session::Registry;
 use adaspace::store::Store;
+use adaspace_proto::v1::action_space_server::ActionSpaceServer;
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use tokio::net::TcpListener;

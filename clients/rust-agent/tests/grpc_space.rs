@@ -74,8 +74,8 @@ fn embedded_server_answers_the_k_nearest_of_its_action_set() {
 fn version_and_answers_follow_an_adaptation() {
     let (low, high) = (vec![-10.0], vec![10.0]);
     let mut cfg = SessionConfig::uniform(&low, &high, 63);
-    cfg.policy = adaspace::proto::v1::AdaptationPolicy {
-        mode: adaspace::proto::v1::adaptation_policy::Mode::Manual as i32,
+    cfg.policy = adaspace_proto::v1::AdaptationPolicy {
+        mode: adaspace_proto::v1::adaptation_policy::Mode::Manual as i32,
         ..Default::default()
     };
     let mut space = GrpcActionSpace::embedded(&cfg).unwrap();
@@ -127,8 +127,8 @@ fn unreachable_server_is_a_service_error() {
 fn coverage_points_are_recorded_beside_the_agents_and_keep_the_set_spread() {
     let (low, high) = (vec![-10.0], vec![10.0]);
     let mut cfg = SessionConfig::uniform(&low, &high, 31);
-    cfg.policy = adaspace::proto::v1::AdaptationPolicy {
-        mode: adaspace::proto::v1::adaptation_policy::Mode::Manual as i32,
+    cfg.policy = adaspace_proto::v1::AdaptationPolicy {
+        mode: adaspace_proto::v1::adaptation_policy::Mode::Manual as i32,
         ..Default::default()
     };
     let crowd = |space: &mut GrpcActionSpace, rng: &mut StdRng| {

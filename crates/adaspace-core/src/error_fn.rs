@@ -6,7 +6,7 @@ use std::{fmt, str::FromStr};
 
 use serde::{Deserialize, Serialize};
 
-use super::SpaceError;
+use crate::SpaceError;
 
 /// `EF(d)`: direct `d`, square `d²`, square root `√d`, or a general power `d^p`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -4,7 +4,7 @@
 
 use std::hint::black_box;
 
-use adaspace::space::{Bounds, ErrorFn, Limits, PointSet, Scratch, Tree, TreeConfig};
+use adaspace_core::{Bounds, ErrorFn, Limits, PointSet, Scratch, Tree, TreeConfig};
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Limits, SpaceError};
+use crate::{Limits, SpaceError};
 
 /// An axis-aligned box `low[j] < high[j]`, all finite.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,10 +1,10 @@
-//! The pure domain core: the action box and its normalization, error functions, the
-//! adaptive 2^n-ary tree, the adaptation driver, immutable point sets with exact K-NN,
-//! and uniform baselines.
+//! The pure domain core of adaspace: the action box and its normalization, error
+//! functions, the adaptive 2^n-ary tree, the adaptation driver, immutable point sets with
+//! exact K-NN, uniform baselines, and the strict CSV parser for sample files.
 //!
-//! This module knows nothing of tokio, tonic, prost or the file system; it is
-//! synchronous and deterministic (a test in `tests/architecture.rs` enforces the first
-//! part).
+//! This crate knows nothing of tokio, tonic, prost or the file system: its dependency
+//! list is the guard (kiddo, rustc-hash, serde, thiserror), so the compiler enforces it.
+//! Everything here is synchronous and deterministic.
 
 mod adapt;
 pub mod baseline;
@@ -12,13 +12,16 @@ mod bounds;
 mod error;
 mod error_fn;
 mod point_set;
+pub mod samples;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 mod tree;
 
 pub use adapt::{adapt, AdaptOutcome, IterationReport, StopReason};
 pub use bounds::Bounds;
 pub use error::SpaceError;
 pub use error_fn::ErrorFn;
-pub use point_set::{brute_force_nearest, Neighbour, PointSet, Scratch};
+pub use point_set::{Neighbour, PointSet, Scratch};
 pub use tree::{
     full_tree_size, initial_height, key_id, FeedReport, NodeRef, Tree, TreeConfig, TreeSnapshot,
     UpdateReport, ROOT,

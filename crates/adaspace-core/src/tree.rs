@@ -26,7 +26,7 @@
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 
-use super::{ErrorFn, Limits, SpaceError};
+use crate::{ErrorFn, Limits, SpaceError};
 
 /// Slot of the root; the root is never removed.
 pub const ROOT: u32 = 0;

@@ -6,9 +6,11 @@ use std::{env, fs, path::PathBuf};
 use prost::Message as _;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let proto = "proto/adaspace/v1/action_space.proto";
-    println!("cargo:rerun-if-changed=proto");
-    let fds = protox::compile([proto], ["proto"])?;
+    // The proto files stay at the repository root, where every client generates from.
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../proto");
+    let proto = format!("{root}/adaspace/v1/action_space.proto");
+    println!("cargo:rerun-if-changed={root}");
+    let fds = protox::compile([proto], [root])?;
     let out_dir = PathBuf::from(env::var("OUT_DIR")?);
     fs::write(out_dir.join("adaspace_descriptor.bin"), fds.encode_to_vec())?;
     tonic_prost_build::configure().build_client(true).build_server(true).compile_fds(fds)?;

@@ -7,7 +7,7 @@
 use rustc_hash::FxHashSet;
 use serde::Serialize;
 
-use super::{Bounds, Limits, PointSet, Tree};
+use crate::{Bounds, Limits, PointSet, Tree};
 
 /// Why the driver stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -4,8 +4,9 @@
 
 use std::collections::HashSet;
 
-use adaspace::space::{
-    adapt, brute_force_nearest, Bounds, ErrorFn, Limits, PointSet, Scratch, Tree, TreeConfig,
+use adaspace_core::{
+    adapt, testing::brute_force_nearest, Bounds, ErrorFn, Limits, PointSet, Scratch, Tree,
+    TreeConfig,
 };
 use proptest::prelude::*;
 

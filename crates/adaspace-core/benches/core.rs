@@ -5,15 +5,12 @@
 
 use std::hint::black_box;
 
-use adaspace::{
-    samples::parse_csv,
-    space::{adapt, ErrorFn, Limits, Tree, TreeConfig},
-};
+use adaspace_core::{adapt, samples::parse_csv, ErrorFn, Limits, Tree, TreeConfig};
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 
 fn bench_set(name: &str, dims: usize) -> Vec<f64> {
-    let path = format!("{}/benches/data/{name}/train.csv", env!("CARGO_MANIFEST_DIR"));
+    let path = format!("{}/../../benches/data/{name}/train.csv", env!("CARGO_MANIFEST_DIR"));
     parse_csv(&std::fs::read_to_string(path).expect("bench data"), dims).expect("valid csv")
 }
 

@@ -16,7 +16,7 @@ use std::num::NonZeroUsize;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
-use super::{key_id, Bounds, ErrorFn, Tree};
+use crate::{key_id, Bounds, ErrorFn, Tree};
 
 /// Below this many points a linear scan beats the k-d tree (measured in `benches/knn`).
 const SCAN_MAX_POINTS: usize = 48;
@@ -30,12 +30,12 @@ pub struct Neighbour {
 }
 
 #[inline]
-fn by_distance_then_index(a: &Neighbour, b: &Neighbour) -> std::cmp::Ordering {
+pub(crate) fn by_distance_then_index(a: &Neighbour, b: &Neighbour) -> std::cmp::Ordering {
     a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index))
 }
 
 #[inline]
-fn dist2(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn dist2(a: &[f64], b: &[f64]) -> f64 {
     let mut d2 = 0.0;
     for (x, y) in a.iter().zip(b) {
         let d = x - y;
@@ -379,23 +379,10 @@ impl PointSet {
     }
 }
 
-/// The brute-force oracle the index is tested against: sort every point by
-/// `(d², index)` and keep the first `k`.
-pub fn brute_force_nearest(unit: &[f64], dims: usize, q: &[f64], k: usize) -> Vec<Neighbour> {
-    let mut all: Vec<Neighbour> = unit
-        .chunks_exact(dims)
-        .enumerate()
-        .map(|(i, p)| Neighbour { index: i as u32, dist2: dist2(p, q) })
-        .collect();
-    all.sort_by(by_distance_then_index);
-    all.truncate(k);
-    all
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::space::{Limits, TreeConfig};
+    use crate::{Limits, TreeConfig};
 
     fn tree_set(dims: usize, size: usize) -> PointSet {
         let l = Limits::default();
@@ -412,7 +399,12 @@ mod tests {
             for q in [vec![0.5; dims], vec![0.25; dims], vec![0.0; dims], vec![0.3125; dims]] {
                 for k in [1, 2, 5, 9, 25] {
                     let got = set.nearest(&q, k, &mut s).to_vec();
-                    let want = brute_force_nearest(set.unit_points(), dims, &q, k.min(set.len()));
+                    let want = crate::testing::brute_force_nearest(
+                        set.unit_points(),
+                        dims,
+                        &q,
+                        k.min(set.len()),
+                    );
                     assert_eq!(got, want, "dims {dims} size {size} q {q:?} k {k}");
                 }
             }
@@ -426,7 +418,8 @@ mod tests {
             for i in 0..200 {
                 let q: Vec<f64> =
                     (0..dims).map(|j| ((i * 37 + j * 11) % 101) as f64 / 100.0).collect();
-                let want = brute_force_nearest(set.unit_points(), dims, &q, 1)[0].dist2;
+                let want =
+                    crate::testing::brute_force_nearest(set.unit_points(), dims, &q, 1)[0].dist2;
                 assert!((set.nearest_dist2(&q) - want).abs() <= 1e-15, "dims {dims} q {q:?}");
             }
         }

@@ -1,13 +1,7 @@
-//! Uniform baselines to compare an adapted set against: the initial full tree (what a
-//! session starts with) and a cell-centred uniform grid with as many points as fit in k.
+//! The uniform baseline to compare an adapted set against besides the initial tree: a
+//! cell-centred grid with as many points as fit in k.
 
-use super::{Bounds, Limits, PointSet, SpaceError, Tree, TreeConfig};
-
-/// The initial uniform tree for `cfg` as a point set.
-pub fn uniform_tree(cfg: TreeConfig, limits: &Limits) -> Result<PointSet, SpaceError> {
-    let tree = Tree::new(cfg, limits)?;
-    Ok(PointSet::from_tree(&tree, &Bounds::unit(cfg.dims, limits)?, 0))
-}
+use crate::{Bounds, Limits, PointSet, SpaceError};
 
 /// A cell-centred grid of `m^n <= k` points, `m = floor(k^(1/n))` per axis: point
 /// `(i + 0.5) / m` on each axis (thesis 2.2.2).
@@ -39,7 +33,7 @@ pub fn uniform_grid(dims: usize, k: usize, limits: &Limits) -> Result<PointSet, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::space::ErrorFn;
+    use crate::ErrorFn;
 
     #[test]
     fn grid_me_under_uniform_pdf_is_width_over_4k() {

@@ -1,5 +1,5 @@
 //! Generated protobuf and gRPC types for `adaspace.v1`, plus the descriptor set that
-//! server reflection serves. Generated at build time by `build.rs`; never edited by hand.
+//! server reflection serves. Generated at build time by this crate's `build.rs` from the repository's `proto/`; never edited by hand.
 
 #![allow(missing_docs, clippy::all, clippy::pedantic, missing_debug_implementations)]
 
