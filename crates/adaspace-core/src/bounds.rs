@@ -19,8 +19,9 @@ impl Bounds {
         if low.len() != high.len() {
             return Err(SpaceError::BoundsLength { low: low.len(), high: high.len() });
         }
-        if low.is_empty() || low.len() > limits.max_dims {
-            return Err(SpaceError::Dims { got: low.len(), max: limits.max_dims });
+        let max_dims = limits.max_dims.min(Limits::HARD_MAX_DIMS);
+        if low.is_empty() || low.len() > max_dims {
+            return Err(SpaceError::Dims { got: low.len(), max: max_dims });
         }
         for (axis, (&l, &h)) in low.iter().zip(&high).enumerate() {
             if !l.is_finite() {

@@ -26,6 +26,36 @@ pub enum SpaceError {
     NonFiniteValue { field: &'static str, index: usize, value: f64 },
     #[error("k must be >= 1, got 0")]
     ZeroK,
+    #[error("holdout_fraction must be in [0, {max}], got {got}")]
+    HoldoutFraction { got: f64, max: f64 },
+    /// The coverage floor's full tree (levels 0..=min_level) must fit in k.
+    #[error(
+        "min_level = {min_level} keeps the full tree of levels 0..={min_level}, {floor_size} points, which does not fit in size = {size}"
+    )]
+    MinLevelSize { min_level: u32, floor_size: u64, size: u64 },
+    #[error("min_level = {min_level} must not exceed max_depth = {max_depth}")]
+    MinLevelDepth { min_level: u32, max_depth: u32 },
+    #[error("unknown expansion {got:?}: expected demand or thesis")]
+    ExpansionName { got: String },
     #[error("snapshot is inconsistent: {reason}")]
-    Snapshot { reason: String },
+    Snapshot { reason: SnapshotReason },
+}
+
+/// What is wrong with a snapshot; `node` is the index in the snapshot's node list.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SnapshotReason {
+    #[error("{coords} coordinates for {nodes} nodes of {dims} dims")]
+    CoordsLength { coords: usize, nodes: usize, dims: usize },
+    #[error("{nodes} nodes for size {size}")]
+    NodeCount { nodes: usize, size: usize },
+    #[error("node {node} (level {level}) is off the lattice")]
+    OffLattice { node: usize, level: u8 },
+    #[error("the first node is not the root")]
+    FirstNotRoot,
+    #[error("node {node} is a second root")]
+    SecondRoot { node: usize },
+    #[error("node {node} comes before its parent")]
+    Orphan { node: usize },
+    #[error("node {node} is a duplicate")]
+    Duplicate { node: usize },
 }

@@ -1,6 +1,7 @@
 //! The pure domain core of adaspace: the action box and its normalization, error
-//! functions, the adaptive 2^n-ary tree, the adaptation driver, immutable point sets with
-//! exact K-NN, uniform baselines, and the strict CSV parser for sample files.
+//! functions, the adaptive 2^n-ary tree, the adaptation driver with held-out
+//! validation, immutable point sets with exact K-NN, uniform baselines, and the strict
+//! CSV parser for sample files. `docs/ALGORITHM.md` states the algorithm.
 //!
 //! This crate knows nothing of tokio, tonic, prost or the file system: its dependency
 //! list is the guard (kiddo, rustc-hash, serde, thiserror), so the compiler enforces it.
@@ -19,19 +20,20 @@ mod tree;
 
 pub use adapt::{adapt, AdaptOutcome, IterationReport, StopReason};
 pub use bounds::Bounds;
-pub use error::SpaceError;
+pub use error::{SnapshotReason, SpaceError};
 pub use error_fn::ErrorFn;
 pub use point_set::{Neighbour, PointSet, Scratch};
 pub use tree::{
-    full_tree_size, initial_height, key_id, FeedReport, NodeRef, Tree, TreeConfig, TreeSnapshot,
-    UpdateReport, ROOT,
+    full_tree_size, initial_height, key_id, Expansion, FeedReport, NodeRef, Tree, TreeConfig,
+    TreeSnapshot, UpdateReport, UpdateRules, ROOT,
 };
 
-/// Sizes the core accepts. Each is configuration (`adaspace serve` flags); these are the
-/// defaults.
+/// Sizes the core accepts. Each is configuration (`adaspace serve` flags, whose
+/// defaults these are: `serve` starts from `Limits::default()`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Limits {
-    /// Dimensions of an action box. 16 already means 65 536 children per expansion.
+    /// Dimensions of an action box, at most [`Limits::HARD_MAX_DIMS`]. 16 already means
+    /// 65 536 children per expansion.
     pub max_dims: usize,
     /// Points (k) per tree.
     pub max_size: u64,
@@ -43,10 +45,14 @@ impl Limits {
     /// Lattice coordinates are `u32` and every point must be exact in `f64`.
     pub const HARD_MAX_DEPTH: u32 = 31;
     pub const DEFAULT_MAX_DEPTH: u32 = 24;
+    /// Branch indices are bit patterns of one `u32` half-key and the k-d index is
+    /// compiled for 2..=16 dims.
+    pub const HARD_MAX_DIMS: usize = 16;
 }
 
 impl Default for Limits {
+    /// The defaults of `adaspace serve`'s `--max-dims`, `--max-size` and `--max-depth`.
     fn default() -> Self {
-        Self { max_dims: 16, max_size: 1 << 21, max_depth: Self::DEFAULT_MAX_DEPTH }
+        Self { max_dims: 16, max_size: 1 << 20, max_depth: Self::DEFAULT_MAX_DEPTH }
     }
 }

@@ -1,0 +1,267 @@
+//! The adaptation update (thesis 4.1.3-4.1.4) and the default, demand-driven version of
+//! it. Both modes share the frame: the mean node error `m` as the pruning threshold,
+//! cutting only the outer layer, growing in descending error order, one level per
+//! region per update, then forgetting the errors.
+//!
+//! What the demand mode changes, and why:
+//! - Growth goes first to cells that samples fell in (their walks stopped there); the
+//!   thesis's suggestions (thesis 4.1.3) only spend what is left.
+//! - An update prunes only what it grows into. The thesis cuts every leaf under `m`
+//!   first and then grows as far as its suggestions reach, so the tree shrinks whenever
+//!   they run out (samples piled on a bound or a corner, identical samples: the thesis
+//!   notes the shortfall in 4.1.4). Here leaves under `m` are cut, the growth runs, and
+//!   then the cut leaves the growth did not need come back, costliest first.
+//! - A tree below k (the initial tree is one level short of k, thesis 4.1.7) is filled:
+//!   first cells samples fell in, by their error, then breadth-first, so every point k
+//!   buys is placed. Only the depth limit can leave it short, and the report says so.
+
+use rustc_hash::FxHashMap;
+
+use super::{Children, Expansion, Tree, UpdateReport, NONE};
+
+impl Tree {
+    /// One adaptation update by the tree's [`Expansion`] mode: prune leaves whose error
+    /// after the cut is below the mean node error, grow in descending error order, reset
+    /// the errors. Each region loses or gains at most one level.
+    pub fn update(&mut self) -> UpdateReport {
+        let before = self.fingerprint;
+        let size_before = self.len;
+        let samples = self.fed;
+        let walk_mean_error = if samples == 0 { 0.0 } else { self.fed_walk_error / samples as f64 };
+        self.epoch = self.epoch.wrapping_add(1);
+
+        let mut total = 0.0;
+        self.for_each_node(|node| total += node.error());
+        let mean = total / self.len as f64;
+
+        let pruned = match self.rules.expansion {
+            Expansion::Demand => self.update_demand(mean),
+            Expansion::Thesis => self.update_thesis(mean),
+        };
+
+        self.reset();
+        self.refresh_deepest();
+        UpdateReport {
+            pruned,
+            expanded: self.len + pruned - size_before,
+            size: self.len,
+            unplaced: self.cfg.size - self.len,
+            changed: self.fingerprint != before,
+            mean_node_error: mean,
+            samples,
+            walk_mean_error,
+        }
+    }
+
+    /// Forgets all accumulated errors.
+    pub fn reset(&mut self) {
+        self.error.iter_mut().for_each(|e| *e = 0.0);
+        self.prune_error.iter_mut().for_each(|e| *e = 0.0);
+        self.fed = 0;
+        self.fed_walk_error = 0.0;
+        self.demand.clear();
+    }
+
+    /// The outer layer's leaves whose cut costs less than `mean`, cut. Returns, per cut
+    /// leaf, `(parent, branch) -> (pruning error, level)`.
+    pub(super) fn prune_outer_layer(&mut self, mean: f64) -> FxHashMap<u64, (f64, u8)> {
+        let doomed: Vec<u32> = (0..self.alive.len() as u32)
+            .filter(|&s| {
+                let i = s as usize;
+                self.alive[i]
+                    && self.child_count[i] == 0
+                    && self.prunable(s)
+                    && self.prune_error[i] < mean
+            })
+            .collect();
+        let mut cut = FxHashMap::default();
+        for &s in &doomed {
+            let i = s as usize;
+            let key = Children::sparse_key(self.parent[i], self.branch[i] as usize);
+            cut.insert(key, (self.prune_error[i], self.level[i]));
+            self.remove_leaf(s);
+        }
+        cut
+    }
+
+    /// Returns the number of nodes pruned for good.
+    fn update_demand(&mut self, mean: f64) -> usize {
+        let cut = self.prune_outer_layer(mean);
+
+        // Expand, hungriest node first.
+        let mut order: Vec<u32> = (0..self.alive.len() as u32)
+            .filter(|&s| self.alive[s as usize] && self.error[s as usize] > 0.0)
+            .collect();
+        order.sort_unstable_by(|&a, &b| {
+            self.error[b as usize].total_cmp(&self.error[a as usize]).then(a.cmp(&b))
+        });
+        // Demand grouped by walk end, largest first, so each node finds its own quickly.
+        let mut wanted: Vec<(u32, u32, f64)> =
+            self.demand.iter().map(|(&k, &v)| ((k >> 32) as u32, k as u32, v)).collect();
+        wanted.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(b.2.total_cmp(&a.2)).then(a.1.cmp(&b.1)));
+        let mut budget = self.cfg.size - self.len;
+        // Pass 1 grows only cells that samples fell in; pass 2, the thesis's rule, spends
+        // what is left on every suggestion.
+        for demand_driven in [true, false] {
+            self.expand_pass(&order, &wanted, demand_driven, &mut budget);
+        }
+
+        // The cut leaves the growth did not need come back, costliest cut first (ties:
+        // shallowest first, for coverage), so the update prunes only what it grew into.
+        let mut back: Vec<(u64, f64, u8)> = cut
+            .iter()
+            .filter(|(&k, _)| {
+                self.children.get(self.fanout, (k >> 32) as u32, k as u32 as usize) == NONE
+            })
+            .map(|(&k, &(e, l))| (k, e, l))
+            .collect();
+        back.sort_unstable_by(|a, b| b.1.total_cmp(&a.1).then(a.2.cmp(&b.2)).then(a.0.cmp(&b.0)));
+        let restored = back.len().min(budget);
+        for &(k, _, _) in &back[..restored] {
+            self.grow_child((k >> 32) as u32, k as u32 as usize);
+        }
+        budget -= restored;
+        if budget > 0 {
+            self.fill(&wanted, &mut budget);
+        }
+        back.len() - restored
+    }
+
+    /// Spends budget a tree below k still has: cells samples fell in, by their error,
+    /// then missing children breadth-first (shallowest nodes first, in slot order).
+    fn fill(&mut self, wanted: &[(u32, u32, f64)], budget: &mut usize) {
+        let mut by_error: Vec<&(u32, u32, f64)> = wanted.iter().collect();
+        by_error
+            .sort_unstable_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)).then(a.1.cmp(&b.1)));
+        for &&(d, b, _) in &by_error {
+            if *budget == 0 {
+                return;
+            }
+            // A slot freed by this update's cuts may hold a new node now: skip those.
+            let original = self.alive[d as usize] && self.born[d as usize] != self.epoch;
+            if original && self.can_grow(d) && self.children.get(self.fanout, d, b as usize) == NONE
+            {
+                self.grow_child(d, b as usize);
+                *budget -= 1;
+            }
+        }
+        let mut frontier: Vec<u32> =
+            (0..self.alive.len() as u32).filter(|&s| self.alive[s as usize]).collect();
+        frontier.sort_by_key(|&s| self.level[s as usize]);
+        let mut i = 0;
+        while *budget > 0 && i < frontier.len() {
+            let s = frontier[i];
+            i += 1;
+            if !self.can_grow(s) {
+                continue;
+            }
+            for b in 0..self.fanout {
+                if *budget == 0 {
+                    return;
+                }
+                if self.children.get(self.fanout, s, b) == NONE {
+                    frontier.push(self.grow_child(s, b));
+                    *budget -= 1;
+                }
+            }
+        }
+    }
+
+    /// One pass over the nodes in descending error order (thesis 4.1.4, step 3). Each
+    /// node suggests itself (all its missing children) and, through each existing
+    /// child, the outer-layer node nearest to its own point (its one child pointing at
+    /// that point). With `demand_driven`, only children whose cell received samples
+    /// are grown, the hungriest first.
+    fn expand_pass(
+        &mut self,
+        order: &[u32],
+        wanted: &[(u32, u32, f64)],
+        demand_driven: bool,
+        budget: &mut usize,
+    ) {
+        let demand_of = |d: u32, b: usize| {
+            let lo = wanted.partition_point(|w| w.0 < d);
+            wanted[lo..].iter().take_while(|w| w.0 == d).any(|w| w.1 as usize == b)
+        };
+        let mut kids = Vec::new();
+        let mut target = vec![0.0; self.cfg.dims];
+        for &s in order {
+            if *budget == 0 {
+                break;
+            }
+            if !self.alive[s as usize] || self.born[s as usize] == self.epoch {
+                continue;
+            }
+            if self.can_grow(s) && (self.child_count[s as usize] as usize) < self.fanout {
+                if demand_driven {
+                    let lo = wanted.partition_point(|w| w.0 < s);
+                    for w in wanted[lo..].iter().take_while(|w| w.0 == s) {
+                        if *budget == 0 {
+                            break;
+                        }
+                        if self.children.get(self.fanout, s, w.1 as usize) == NONE {
+                            self.grow_child(s, w.1 as usize);
+                            *budget -= 1;
+                        }
+                    }
+                } else {
+                    for b in 0..self.fanout {
+                        if *budget == 0 {
+                            break;
+                        }
+                        if self.children.get(self.fanout, s, b) == NONE {
+                            self.grow_child(s, b);
+                            *budget -= 1;
+                        }
+                    }
+                }
+            }
+            self.write_point(s, &mut target);
+            kids.clear();
+            self.for_each_child(s, |c| kids.push(c));
+            for &c in &kids {
+                if *budget == 0 {
+                    break;
+                }
+                if self.born[c as usize] == self.epoch {
+                    continue;
+                }
+                if let Some((d, b)) = self.outer_towards(c, &target) {
+                    if !demand_driven || demand_of(d, b) {
+                        self.grow_child(d, b);
+                        *budget -= 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// From `c` down towards `target` (a corner of `c`'s cell) through nodes that are
+    /// not new in this update: the outer-layer node there and its missing branch, or
+    /// `None` when the way is at the depth limit or already grown in this update.
+    pub(super) fn outer_towards(&self, c: u32, target: &[f64]) -> Option<(u32, usize)> {
+        let mut d = c;
+        while self.can_grow(d) {
+            let b = self.branch_towards_corner(d, target);
+            match self.children.get(self.fanout, d, b) {
+                NONE => return Some((d, b)),
+                next if self.born[next as usize] == self.epoch => return None,
+                next => d = next,
+            }
+        }
+        None
+    }
+
+    /// Branch of `s` pointing at `target`, a corner of `s`'s cell (strictly off every
+    /// split plane of `s`, so the comparison is exact).
+    #[inline]
+    fn branch_towards_corner(&self, s: u32, target: &[f64]) -> usize {
+        let mut b = 0;
+        for (j, &t) in target.iter().enumerate() {
+            if t > self.point_coord(s, j) {
+                b |= 1 << j;
+            }
+        }
+        b
+    }
+}
