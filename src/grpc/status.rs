@@ -25,7 +25,11 @@ pub fn code_of(e: &SessionError) -> Code {
             | SpaceError::ErrorFnName { .. }
             | SpaceError::Ragged { .. }
             | SpaceError::NonFiniteValue { .. }
-            | SpaceError::ZeroK => Code::InvalidArgument,
+            | SpaceError::ZeroK
+            | SpaceError::HoldoutFraction { .. }
+            | SpaceError::MinLevelSize { .. }
+            | SpaceError::MinLevelDepth { .. }
+            | SpaceError::ExpansionName { .. } => Code::InvalidArgument,
             // Only snapshots on disk are checked this way, never a request.
             SpaceError::Snapshot { .. } => Code::DataLoss,
         },
