@@ -1,5 +1,6 @@
-//! Typed server configuration: `adaspace serve` flags (each also an `ADASPACE_*`
-//! environment variable), validated once into a [`Config`] the rest of the server trusts.
+//! The command line of `adaspace serve`: its flags (each also an `ADASPACE_*`
+//! environment variable), validated once into the [`ServerConfig`] the server trusts.
+//! Only the CLI uses this module; the server itself never sees clap.
 
 use std::{fmt, net::SocketAddr, path::PathBuf, str::FromStr, time::Duration};
 
@@ -7,11 +8,26 @@ use clap::{Args, ValueEnum};
 
 use adaspace_core::Limits;
 
-/// How log lines on stderr are formatted.
+use crate::{
+    limits::ServerLimits,
+    server::{ServerConfig, TlsFiles},
+    telemetry::LogFormat,
+};
+
+/// How log lines on stderr are formatted (`telemetry::LogFormat`, as a flag).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum LogFormat {
+pub enum LogFormatFlag {
     Text,
     Json,
+}
+
+impl From<LogFormatFlag> for LogFormat {
+    fn from(f: LogFormatFlag) -> Self {
+        match f {
+            LogFormatFlag::Text => LogFormat::Text,
+            LogFormatFlag::Json => LogFormat::Json,
+        }
+    }
 }
 
 /// Where the Prometheus endpoint listens: an address, or `off`.
@@ -50,8 +66,8 @@ pub struct ServeArgs {
     /// Where session snapshots are kept.
     #[arg(long, env = "ADASPACE_DATA_DIR", default_value = "./adaspace-data")]
     pub data_dir: PathBuf,
-    #[arg(long, env = "ADASPACE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
-    pub log_format: LogFormat,
+    #[arg(long, env = "ADASPACE_LOG_FORMAT", value_enum, default_value_t = LogFormatFlag::Text)]
+    pub log_format: LogFormatFlag,
     /// PEM certificate chain; enables TLS together with --tls-key.
     #[arg(long, env = "ADASPACE_TLS_CERT", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -73,7 +89,7 @@ pub struct ServeArgs {
     #[arg(long, env = "ADASPACE_MAX_DIMS", default_value_t = Limits::default().max_dims)]
     pub max_dims: usize,
     /// Discrete actions (size k) per session at most.
-    #[arg(long, env = "ADASPACE_MAX_SIZE", default_value_t = 1 << 20)]
+    #[arg(long, env = "ADASPACE_MAX_SIZE", default_value_t = ServerLimits::DEFAULT_MAX_SIZE)]
     pub max_size: u64,
     /// Deepest tree level a session may ask for, and the default it gets.
     #[arg(long, env = "ADASPACE_MAX_DEPTH", default_value_t = Limits::DEFAULT_MAX_DEPTH)]
@@ -94,52 +110,6 @@ pub struct ServeArgs {
     /// Preset samples accepted at CreateSession at most.
     #[arg(long, env = "ADASPACE_MAX_PRESET_SAMPLES", default_value_t = 1_000_000)]
     pub max_preset_samples: usize,
-}
-
-/// Every size limit the server enforces on a request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ServerLimits {
-    pub space: Limits,
-    pub max_sessions: usize,
-    pub max_batch: usize,
-    pub max_k: u32,
-    pub max_message_bytes: usize,
-    pub buffer_samples: usize,
-    pub max_preset_samples: usize,
-}
-
-impl Default for ServerLimits {
-    fn default() -> Self {
-        Self {
-            space: Limits { max_size: 1 << 20, ..Limits::default() },
-            max_sessions: 256,
-            max_batch: 4096,
-            max_k: 1024,
-            max_message_bytes: 64 << 20,
-            buffer_samples: 100_000,
-            max_preset_samples: 1_000_000,
-        }
-    }
-}
-
-/// The validated server configuration.
-#[derive(Debug, Clone)]
-pub struct Config {
-    pub listen: SocketAddr,
-    pub metrics_listen: Option<SocketAddr>,
-    pub data_dir: PathBuf,
-    pub log_format: LogFormat,
-    pub tls: Option<TlsFiles>,
-    /// The bearer token, read from --auth-token-file (trimmed).
-    pub auth_token: Option<String>,
-    pub shutdown_grace: Duration,
-    pub limits: ServerLimits,
-}
-
-#[derive(Debug, Clone)]
-pub struct TlsFiles {
-    pub cert_pem: Vec<u8>,
-    pub key_pem: Vec<u8>,
 }
 
 /// Why a configuration was refused; each names the flag.
@@ -174,9 +144,10 @@ fn at_least<T: PartialOrd + fmt::Display>(
     Err(ConfigError::OutOfRange { flag, range, got: got.to_string() })
 }
 
-impl Config {
+impl ServeArgs {
     /// Validates the flags once and reads the files they name.
-    pub fn from_args(args: &ServeArgs) -> Result<Self, ConfigError> {
+    pub fn to_config(&self) -> Result<ServerConfig, ConfigError> {
+        let args = self;
         let space = Limits {
             max_dims: at_least("max-dims", args.max_dims, 1, Some(Limits::default().max_dims))?,
             max_size: at_least("max-size", args.max_size, 1, Some(u32::MAX as u64))?,
@@ -217,11 +188,10 @@ impl Config {
             }
             None => None,
         };
-        Ok(Self {
+        Ok(ServerConfig {
             listen: args.listen,
             metrics_listen: args.metrics_listen.0,
             data_dir: args.data_dir.clone(),
-            log_format: args.log_format,
             tls,
             auth_token,
             shutdown_grace: Duration::from_secs_f64(grace),
@@ -242,9 +212,9 @@ mod tests {
         serve: ServeArgs,
     }
 
-    fn parse(args: &[&str]) -> Result<Config, ConfigError> {
+    fn parse(args: &[&str]) -> Result<ServerConfig, ConfigError> {
         let cli = Cli::try_parse_from(std::iter::once("t").chain(args.iter().copied())).unwrap();
-        Config::from_args(&cli.serve)
+        cli.serve.to_config()
     }
 
     #[test]

@@ -5,18 +5,21 @@
 //! - [`adapt_cmd`]: `adaspace adapt`, offline adaptation of a sample file.
 //! - [`plot`]: figures for `adaspace adapt --plot` (the default `plot` feature).
 //! - [`config`]: `adaspace serve` flags and `ADASPACE_*` variables, validated once.
+//! - [`limits`]: `ServerLimits`, every size limit a request is checked against.
 //! - [`telemetry`]: tracing subscriber, metric names, the Prometheus endpoint.
 //! - [`session`]: sessions (spec, current point set behind arc-swap, sample buffer,
 //!   policy, counters), the registry, one adaptation worker per session.
 //! - [`store`]: the versioned snapshot format, atomic writes, restore, quarantine.
 //! - [`grpc`]: the ActionSpace service, proto/domain conversion with all request
 //!   validation, the error-to-status map, bearer auth.
-//! - [`server`]: `adaspace serve`: listeners, health, reflection, TLS, graceful shutdown.
+//! - [`server`]: `Server::bind`, the one entry point: listeners, health, reflection, TLS,
+//!   graceful shutdown.
 //! - [`loadtest`]: `adaspace loadtest`, the load generator and latency report.
 
 pub mod adapt_cmd;
 pub mod config;
 pub mod grpc;
+pub mod limits;
 pub mod loadtest;
 #[cfg(feature = "plot")]
 pub mod plot;

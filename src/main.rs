@@ -39,8 +39,8 @@ fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {
 }
 
 fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
-    let cfg = adaspace::config::Config::from_args(args)?;
-    adaspace::telemetry::init_tracing(cfg.log_format);
+    let cfg = args.to_config()?;
+    adaspace::telemetry::init_tracing(args.log_format.into());
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     // The signal handlers go in before `serve` prints its listening line (see
     // `shutdown_signal`), inside the runtime they need.

@@ -13,8 +13,6 @@ use tokio::{
     net::TcpListener,
 };
 
-use crate::config::LogFormat;
-
 /// Metric names. Latencies are seconds, as Prometheus convention has it.
 pub mod metric {
     /// Counter: proto-actions answered by NearestActions.
@@ -46,6 +44,13 @@ pub mod metric {
 }
 
 /// Installs the global tracing subscriber; a second call is a no-op.
+/// How log lines on stderr are formatted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
 pub fn init_tracing(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));

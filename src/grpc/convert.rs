@@ -5,7 +5,7 @@
 use prost_types::Timestamp;
 
 use crate::{
-    config::ServerLimits,
+    limits::ServerLimits,
     session::{AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError, SessionSpec},
 };
 use adaspace_core::{Bounds, ErrorFn, PointSet, SpaceError};
@@ -258,7 +258,7 @@ pub fn adapt_report(session_id: &str, r: AdaptReport) -> pb::AdaptReport {
         pruned: r.pruned,
         expanded: r.expanded,
         swapped: r.swapped,
-        stop_reason: r.stop_reason.to_owned(),
+        stop_reason: r.stop_reason.as_str().to_owned(),
         version_before: r.version_before,
         version_after: r.version_after,
         seconds: r.seconds,

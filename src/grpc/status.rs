@@ -44,7 +44,7 @@ pub fn code_of(e: &SessionError) -> Code {
             Code::DeadlineExceeded
         }
         SessionError::ShuttingDown => Code::Unavailable,
-        SessionError::Persist { .. } | SessionError::Worker { .. } => Code::Internal,
+        SessionError::Persist { .. } | SessionError::Worker(_) => Code::Internal,
     }
 }
 

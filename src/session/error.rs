@@ -42,6 +42,6 @@ pub enum SessionError {
     ShuttingDown,
     #[error("session {id} could not be persisted, nothing was swapped: {source}")]
     Persist { id: String, source: StoreError },
-    #[error("adaptation task failed: {reason}")]
-    Worker { reason: String },
+    #[error("a background task of the session failed: {0}")]
+    Worker(#[source] tokio::task::JoinError),
 }

@@ -7,6 +7,7 @@
 
 mod buffer;
 mod error;
+mod record;
 mod registry;
 mod worker;
 
@@ -24,8 +25,9 @@ use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
 pub use buffer::SampleBuffer;
 pub use error::SessionError;
+pub use record::SessionRecord;
 pub use registry::{NewSession, Registry};
-pub use worker::{decide_swap, AdaptReport, SwapDecision};
+pub use worker::{decide_swap, AdaptReport, AdaptStop, SwapDecision};
 
 use crate::store::Store;
 use adaspace_core::{Bounds, ErrorFn, PointSet, TreeConfig};
@@ -331,7 +333,7 @@ impl Session {
     }
 
     /// Writes `rec` unless the session was deleted. Blocking: call off the runtime.
-    fn save(&self, rec: &crate::store::SessionRecord) -> Result<(), crate::store::StoreError> {
+    fn save(&self, rec: &SessionRecord) -> Result<(), crate::store::StoreError> {
         let deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
         if *deleted {
             return Ok(());

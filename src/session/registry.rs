@@ -13,15 +13,30 @@ use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, Notify};
 
 use super::{
-    now_ms, worker::Worker, Counters, Policy, SampleBuffer, Session, SessionError, SessionSpec,
-    Stats,
+    now_ms, worker::Worker, Counters, Policy, SampleBuffer, Session, SessionError, SessionRecord,
+    SessionSpec, Stats,
 };
 use crate::{
-    config::ServerLimits,
-    store::{SessionRecord, Store, StoreError},
+    limits::ServerLimits,
+    store::{Store, StoreError},
     telemetry::metric,
 };
 use adaspace_core::{adapt, PointSet, Tree};
+
+/// Why a stored session that decoded is still not restored (the file is moved aside).
+#[derive(Debug, thiserror::Error)]
+enum RestoreError {
+    #[error("its id is not a UUID")]
+    NotAUuid,
+    #[error("its spec or tree is refused by this server's limits: {0}")]
+    Space(#[from] adaspace_core::SpaceError),
+    #[error("the tree does not match the session spec")]
+    TreeMismatch,
+    #[error("its action-set version is 0")]
+    VersionZero,
+    #[error("its name {name:?} is used by another restored session")]
+    NameTaken { name: String },
+}
 
 /// A validated CreateSession request.
 #[derive(Debug, Clone)]
@@ -89,21 +104,31 @@ impl Registry {
             shutting_down: AtomicBool::new(false),
             next_hint: AtomicU64::new(0),
         });
-        for (path, rec) in store.load_all()? {
+        for (path, rec) in store.load_all::<SessionRecord>()? {
             match registry.restore_one(rec) {
                 Ok(()) => {}
                 Err(reason) => store.quarantine(&path, &reason),
             }
         }
         let n = registry.read().sessions.len();
+        if n > limits.max_sessions {
+            // The limit governs creation; a stored session is the user's data and is never
+            // dropped because a flag changed.
+            tracing::warn!(
+                sessions = n,
+                max_sessions = limits.max_sessions,
+                "restored more sessions than --max-sessions allows; no new session can be \
+                 created until some are deleted"
+            );
+        }
         metrics::gauge!(metric::SESSIONS).set(n as f64);
         tracing::info!(sessions = n, dir = %store.dir().display(), "restored sessions");
         Ok(registry)
     }
 
-    fn restore_one(&self, rec: SessionRecord) -> Result<(), String> {
+    fn restore_one(&self, rec: SessionRecord) -> Result<(), RestoreError> {
         if uuid::Uuid::parse_str(&rec.id).is_err() {
-            return Err(format!("id {:?} is not a UUID", rec.id));
+            return Err(RestoreError::NotAUuid);
         }
         let l = &self.limits.space;
         // Serde skipped the constructors' checks: run them again.
@@ -111,21 +136,17 @@ impl Registry {
             rec.spec.bounds.low().to_vec(),
             rec.spec.bounds.high().to_vec(),
             l,
-        )
-        .map_err(|e| e.to_string())?;
-        let tree = Tree::from_snapshot(&rec.tree, l).map_err(|e| e.to_string())?;
+        )?;
+        let tree = Tree::from_snapshot(&rec.tree, l)?;
         if *tree.config() != rec.spec.tree_config() || bounds != rec.spec.bounds {
-            return Err("the tree does not match the session spec".into());
+            return Err(RestoreError::TreeMismatch);
         }
         if rec.version == 0 {
-            return Err("version 0".into());
+            return Err(RestoreError::VersionZero);
         }
         let mut inner = self.write();
-        if inner.sessions.len() >= self.limits.max_sessions {
-            return Err(format!("over the sessions limit ({})", self.limits.max_sessions));
-        }
         if !rec.spec.name.is_empty() && inner.names.contains_key(&rec.spec.name) {
-            return Err(format!("name {:?} is used by another restored session", rec.spec.name));
+            return Err(RestoreError::NameTaken { name: rec.spec.name });
         }
         let set = PointSet::from_tree(&tree, &bounds, rec.version);
         let session =
@@ -236,7 +257,7 @@ impl Registry {
             Ok::<_, SessionError>(tree)
         })
         .await
-        .map_err(|e| SessionError::Worker { reason: e.to_string() })??;
+        .map_err(SessionError::Worker)??;
         let id = uuid::Uuid::new_v4().to_string();
         let rec = SessionRecord {
             id: id.clone(),
@@ -250,7 +271,7 @@ impl Registry {
         let store = self.store.clone();
         let rec = tokio::task::spawn_blocking(move || store.save(&rec).map(|()| rec))
             .await
-            .map_err(|e| SessionError::Worker { reason: e.to_string() })?
+            .map_err(SessionError::Worker)?
             .map_err(|source| SessionError::Persist { id: id.clone(), source })?;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, 1);
         let mut inner = self.write();
@@ -288,7 +309,7 @@ impl Registry {
         let s = session.clone();
         let removed = tokio::task::spawn_blocking(move || s.delete_file())
             .await
-            .map_err(|e| SessionError::Worker { reason: e.to_string() })?;
+            .map_err(SessionError::Worker)?;
         let _ = session.events.send(super::SessionEvent::Deleted);
         metrics::gauge!(metric::BUFFER_FILL).decrement(session.buffer.fill() as f64);
         session.stop(false).await;

@@ -13,9 +13,10 @@ use std::{
 use tokio::sync::{mpsc, oneshot};
 use tracing::Instrument;
 
+use super::SessionRecord;
 use super::{now_ms, PolicyMode, Session, SessionError, SessionEvent, SwapEvent};
-use crate::{store::SessionRecord, telemetry::metric};
-use adaspace_core::{adapt, AdaptOutcome, IterationReport, PointSet, Tree};
+use crate::telemetry::metric;
+use adaspace_core::{adapt, AdaptOutcome, IterationReport, PointSet, StopReason, Tree};
 
 pub(crate) enum Command {
     Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
@@ -35,11 +36,29 @@ pub struct AdaptReport {
     pub pruned: u64,
     pub expanded: u64,
     pub swapped: bool,
-    pub stop_reason: &'static str,
+    pub stop_reason: AdaptStop,
     pub version_before: u64,
     pub version_after: u64,
     pub seconds: f64,
     pub iterations: Vec<IterationReport>,
+}
+
+/// Why an adaptation ended: the driver's own reason, or the worker's refusal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AdaptStop {
+    Driver(StopReason),
+    /// The driver's set was not better than the serving one, so nothing was swapped.
+    NotBetter,
+}
+
+impl AdaptStop {
+    /// The wire's `AdaptReport.stop_reason`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Driver(r) => r.as_str(),
+            Self::NotBetter => "not_better",
+        }
+    }
 }
 
 /// Whether a driver run's result replaces the current set.
@@ -146,7 +165,7 @@ impl Worker {
         let id = rec.id.clone();
         tokio::task::spawn_blocking(move || session.save(&rec))
             .await
-            .map_err(|e| SessionError::Worker { reason: e.to_string() })?
+            .map_err(SessionError::Worker)?
             .map_err(|source| SessionError::Persist { id, source })
     }
 
@@ -176,7 +195,7 @@ impl Worker {
             (tree, outcome, next)
         })
         .await
-        .map_err(|e| SessionError::Worker { reason: e.to_string() })?;
+        .map_err(SessionError::Worker)?;
 
         let decision = decide_swap(&outcome);
         let stats = &s.stats;
@@ -193,7 +212,7 @@ impl Worker {
             pruned: 0,
             expanded: 0,
             swapped: false,
-            stop_reason: outcome.stop.as_str(),
+            stop_reason: AdaptStop::Driver(outcome.stop),
             version_before,
             version_after: version_before,
             seconds: 0.0,
@@ -241,7 +260,7 @@ impl Worker {
             (SwapDecision::Refused, _) => {
                 stats.refused.fetch_add(1, Ordering::Relaxed);
                 metrics::counter!(metric::REFUSED_SWAPS).increment(1);
-                report.stop_reason = "not_better";
+                report.stop_reason = AdaptStop::NotBetter;
                 self.note_unswapped_error(outcome.initial_mean_error);
             }
             _ if outcome.samples > 0 => self.note_unswapped_error(outcome.initial_mean_error),
@@ -255,7 +274,7 @@ impl Worker {
             before = report.mean_error_before,
             after = report.mean_error_after,
             swapped = report.swapped,
-            stop = report.stop_reason,
+            stop = report.stop_reason.as_str(),
             version = report.version_after,
             seconds = report.seconds,
             "adaptation"
@@ -291,7 +310,6 @@ fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use adaspace_core::StopReason;
 
     fn outcome(samples: usize, changed: bool, before: f64, after: f64) -> AdaptOutcome {
         AdaptOutcome {

@@ -1,10 +1,11 @@
-//! Persistence of sessions in a data directory: one file per session holding its spec,
-//! policy, tree, action-set version and counters.
+//! Persistence in a data directory: one file per record (a session), framed and
+//! checksummed. The store knows how to write and read back any [`Record`] safely; what a
+//! record holds, and how each format version of it decodes, is the record's business.
 //!
-//! File format (version [`FORMAT_VERSION`]): the 8-byte magic `ADASPACE`, the format
-//! version (u32 LE), an FNV-1a 64 checksum of the body (u64 LE), then the body: a
-//! postcard-encoded [`SessionRecord`]. A newer format gets a new version number and a
-//! decoder here; an unknown version is never guessed at.
+//! File format: the 8-byte magic `ADASPACE`, the format version (u32 LE), an FNV-1a 64
+//! checksum of the body (u64 LE), then the body (postcard). A newer format gets a new
+//! version number and a decoder in the record's [`Record::decode_body`]; an unknown
+//! version is never guessed at.
 //!
 //! Writes are atomic: a temp file in the same directory, fsync, rename over the old
 //! file, fsync the directory. A reader therefore sees the old or the new file, never a
@@ -18,26 +19,21 @@ use std::{
     time::{SystemTime, UNIX_EPOCH},
 };
 
-use serde::{Deserialize, Serialize};
-
-use crate::session::{Counters, Policy, SessionSpec};
-use adaspace_core::TreeSnapshot;
+use serde::Serialize;
 
 const MAGIC: &[u8; 8] = b"ADASPACE";
-pub const FORMAT_VERSION: u32 = 1;
 const HEADER: usize = 8 + 4 + 8;
 const EXT: &str = "session";
 
-/// Everything that survives a restart of one session.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SessionRecord {
-    pub id: String,
-    pub created_at_ms: u64,
-    pub spec: SessionSpec,
-    pub policy: Policy,
-    pub version: u64,
-    pub tree: TreeSnapshot,
-    pub counters: Counters,
+/// What the store can keep: a value with an id (its file name) that encodes to the
+/// current format and decodes from every format this build still reads.
+pub trait Record: Serialize + Sized {
+    /// The format version this build writes.
+    const FORMAT_VERSION: u32;
+    /// The id the file is named by; a file whose record names another id is refused.
+    fn id(&self) -> &str;
+    /// Decodes a checksummed body written at `version`.
+    fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError>;
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -55,12 +51,23 @@ pub enum DecodeError {
     Short { len: usize },
     #[error("not an adaspace session file (bad magic)")]
     Magic,
-    #[error("unsupported format version {got} (this build reads {FORMAT_VERSION})")]
-    Version { got: u32 },
+    #[error("unsupported format version {got} (this build reads 1..={reads})")]
+    Version { got: u32, reads: u32 },
     #[error("checksum mismatch (stored {stored:016x}, computed {computed:016x})")]
     Checksum { stored: u64, computed: u64 },
     #[error("body does not decode: {0}")]
-    Body(String),
+    Body(#[from] postcard::Error),
+}
+
+/// Why a stored file was moved aside instead of loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("cannot read: {0}")]
+    Read(std::io::Error),
+    #[error(transparent)]
+    Decode(#[from] DecodeError),
+    #[error("holds session {holds} under another file name")]
+    WrongFile { holds: String },
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -72,20 +79,21 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     h
 }
 
-/// The bytes of a session file.
-pub fn encode(rec: &SessionRecord) -> Result<Vec<u8>, StoreError> {
+/// The bytes of a record's file, in the current format.
+pub fn encode<R: Record>(rec: &R) -> Result<Vec<u8>, StoreError> {
     let body = postcard::to_stdvec(rec)
-        .map_err(|source| StoreError::Encode { id: rec.id.clone(), source })?;
+        .map_err(|source| StoreError::Encode { id: rec.id().to_owned(), source })?;
     let mut out = Vec::with_capacity(HEADER + body.len());
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&R::FORMAT_VERSION.to_le_bytes());
     out.extend_from_slice(&fnv1a(&body).to_le_bytes());
     out.extend_from_slice(&body);
     Ok(out)
 }
 
-/// Reads a session file's bytes back.
-pub fn decode(bytes: &[u8]) -> Result<SessionRecord, DecodeError> {
+/// Reads a record's file back, whichever format version this build reads it was
+/// written in.
+pub fn decode<R: Record>(bytes: &[u8]) -> Result<R, DecodeError> {
     if bytes.len() < HEADER {
         return Err(DecodeError::Short { len: bytes.len() });
     }
@@ -93,8 +101,8 @@ pub fn decode(bytes: &[u8]) -> Result<SessionRecord, DecodeError> {
         return Err(DecodeError::Magic);
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version != FORMAT_VERSION {
-        return Err(DecodeError::Version { got: version });
+    if version == 0 || version > R::FORMAT_VERSION {
+        return Err(DecodeError::Version { got: version, reads: R::FORMAT_VERSION });
     }
     let stored = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
     let body = &bytes[HEADER..];
@@ -102,7 +110,7 @@ pub fn decode(bytes: &[u8]) -> Result<SessionRecord, DecodeError> {
     if stored != computed {
         return Err(DecodeError::Checksum { stored, computed });
     }
-    postcard::from_bytes(body).map_err(|e| DecodeError::Body(e.to_string()))
+    R::decode_body(version, body)
 }
 
 /// A data directory of session files.
@@ -140,10 +148,10 @@ impl Store {
 
     /// Writes a session's record atomically (temp file, fsync, rename, fsync dir).
     /// Callers serialise writes of one session; different sessions never share a path.
-    pub fn save(&self, rec: &SessionRecord) -> Result<(), StoreError> {
+    pub fn save<R: Record>(&self, rec: &R) -> Result<(), StoreError> {
         let bytes = encode(rec)?;
-        let path = self.path_of(&rec.id);
-        let tmp = self.dir.join(format!("{}.{EXT}.tmp", rec.id));
+        let path = self.path_of(rec.id());
+        let tmp = self.dir.join(format!("{}.{EXT}.tmp", rec.id()));
         let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
         f.write_all(&bytes).map_err(io("writing", &tmp))?;
         f.sync_all().map_err(io("syncing", &tmp))?;
@@ -168,7 +176,7 @@ impl Store {
 
     /// Every session file that decodes, with its path. Files that do not are moved aside
     /// (see [`Store::quarantine`]); only a directory that cannot be listed is an error.
-    pub fn load_all(&self) -> Result<Vec<(PathBuf, SessionRecord)>, StoreError> {
+    pub fn load_all<R: Record>(&self) -> Result<Vec<(PathBuf, R)>, StoreError> {
         let mut paths = Vec::new();
         for entry in fs::read_dir(&self.dir).map_err(io("listing", &self.dir))? {
             let path = entry.map_err(io("listing", &self.dir))?.path();
@@ -181,13 +189,13 @@ impl Store {
         for path in paths {
             let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_owned();
             let decoded = fs::read(&path)
-                .map_err(|e| format!("cannot read: {e}"))
-                .and_then(|b| decode(&b).map_err(|e| e.to_string()))
+                .map_err(LoadError::Read)
+                .and_then(|b| Ok(decode::<R>(&b)?))
                 .and_then(|rec| {
-                    if rec.id == stem {
+                    if rec.id() == stem {
                         Ok(rec)
                     } else {
-                        Err(format!("holds session {} under another file name", rec.id))
+                        Err(LoadError::WrongFile { holds: rec.id().to_owned() })
                     }
                 });
             match decoded {
@@ -199,7 +207,7 @@ impl Store {
     }
 
     /// Moves a file that cannot be restored out of the way, keeping it for inspection.
-    pub fn quarantine(&self, path: &Path, reason: &str) {
+    pub fn quarantine(&self, path: &Path, reason: &dyn std::error::Error) {
         let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let mut aside = path.as_os_str().to_owned();
         aside.push(format!(".corrupt-{secs}"));
@@ -219,68 +227,94 @@ impl Store {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-    use crate::session::{Policy, PolicyMode};
-    use adaspace_core::{Bounds, ErrorFn, Limits, Tree, TreeConfig};
+    use serde::Deserialize;
 
-    fn record(id: &str) -> SessionRecord {
-        let l = Limits::default();
-        let cfg = TreeConfig { dims: 2, size: 21, error_fn: ErrorFn::Power(1.5), max_depth: 10 };
-        SessionRecord {
-            id: id.into(),
-            created_at_ms: 1_700_000_000_000,
-            spec: SessionSpec {
-                bounds: Bounds::new(vec![-1.0, 0.0], vec![1.0, 5.0], &l).unwrap(),
-                size: 21,
-                error_fn: ErrorFn::Power(1.5),
-                max_depth: 10,
-                name: "arm".into(),
-            },
-            policy: Policy {
-                mode: PolicyMode::Manual,
-                adapt_every: 7,
-                warmup: 3,
-                max_iterations: 4,
-            },
-            version: 9,
-            tree: Tree::new(cfg, &l).unwrap().snapshot(),
-            counters: Counters { queries: 5, best_mean_error: 0.25, ..Counters::default() },
+    use super::*;
+
+    /// A record of two formats: v1 held a name, v2 adds a count.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    struct Note {
+        id: String,
+        name: String,
+        count: u32,
+    }
+
+    #[derive(Deserialize)]
+    struct NoteV1 {
+        id: String,
+        name: String,
+    }
+
+    impl Record for Note {
+        const FORMAT_VERSION: u32 = 2;
+        fn id(&self) -> &str {
+            &self.id
         }
+        fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError> {
+            Ok(match version {
+                1 => {
+                    let v1: NoteV1 = postcard::from_bytes(body)?;
+                    Note { id: v1.id, name: v1.name, count: 0 }
+                }
+                _ => postcard::from_bytes(body)?,
+            })
+        }
+    }
+
+    fn note(id: &str) -> Note {
+        Note { id: id.into(), name: "arm".into(), count: 3 }
+    }
+
+    fn framed(version: u32, body: &[u8]) -> Vec<u8> {
+        let mut out = MAGIC.to_vec();
+        out.extend_from_slice(&version.to_le_bytes());
+        out.extend_from_slice(&fnv1a(body).to_le_bytes());
+        out.extend_from_slice(body);
+        out
     }
 
     #[test]
     fn round_trips_and_detects_damage() {
-        let rec = record("a");
+        let rec = note("a");
         let bytes = encode(&rec).unwrap();
-        assert_eq!(decode(&bytes).unwrap(), rec);
+        assert_eq!(decode::<Note>(&bytes).unwrap(), rec);
         let mut flipped = bytes.clone();
         *flipped.last_mut().unwrap() ^= 1;
-        assert!(matches!(decode(&flipped), Err(DecodeError::Checksum { .. })));
-        assert_eq!(decode(&bytes[..5]), Err(DecodeError::Short { len: 5 }));
-        let mut v2 = bytes.clone();
-        v2[8] = 2;
-        assert_eq!(decode(&v2), Err(DecodeError::Version { got: 2 }));
-        assert_eq!(decode(b"NOTADASPACE-AT-ALL-xxxx"), Err(DecodeError::Magic));
+        assert!(matches!(decode::<Note>(&flipped), Err(DecodeError::Checksum { .. })));
+        assert!(matches!(decode::<Note>(&bytes[..5]), Err(DecodeError::Short { len: 5 })));
+        let mut v3 = bytes.clone();
+        v3[8] = 3;
+        assert!(matches!(decode::<Note>(&v3), Err(DecodeError::Version { got: 3, reads: 2 })));
+        assert!(matches!(decode::<Note>(b"NOTADASPACE-AT-ALL-xxxx"), Err(DecodeError::Magic)));
+        // A valid frame around a body that is not a record: postcard's own error.
+        assert!(matches!(decode::<Note>(&framed(2, &[0xff; 3])), Err(DecodeError::Body(_))));
+    }
+
+    #[test]
+    fn an_older_format_still_decodes() {
+        let body = postcard::to_stdvec(&("old".to_owned(), "arm".to_owned())).unwrap();
+        let got = decode::<Note>(&framed(1, &body)).unwrap();
+        assert_eq!(got, Note { id: "old".into(), name: "arm".into(), count: 0 });
     }
 
     #[test]
     fn saves_atomically_restores_and_quarantines_the_bad() {
         let dir = tempfile::tempdir().unwrap();
         let store = Store::open(dir.path()).unwrap();
-        store.save(&record("good")).unwrap();
-        let mut newer = record("good");
-        newer.version = 10;
+        store.save(&note("good")).unwrap();
+        let mut newer = note("good");
+        newer.count = 10;
         store.save(&newer).unwrap();
-        store.save(&record("other")).unwrap();
+        store.save(&note("other")).unwrap();
         fs::write(dir.path().join("bad.session"), b"garbage").unwrap();
         fs::write(dir.path().join("crashed.session.tmp"), b"half").unwrap();
         fs::copy(dir.path().join("other.session"), dir.path().join("renamed.session")).unwrap();
 
         let store = Store::open(dir.path()).unwrap();
-        let loaded = store.load_all().unwrap();
+        let loaded = store.load_all::<Note>().unwrap();
         let ids: Vec<_> = loaded.iter().map(|(_, r)| r.id.as_str()).collect();
         assert_eq!(ids, ["good", "other"]);
-        assert_eq!(loaded[0].1.version, 10);
+        assert_eq!(loaded[0].1.count, 10);
         let mut names: Vec<_> = fs::read_dir(dir.path())
             .unwrap()
             .map(|e| e.unwrap().file_name().into_string().unwrap())
@@ -293,6 +327,6 @@ mod tests {
 
         store.remove("good").unwrap();
         store.remove("good").unwrap();
-        assert_eq!(store.load_all().unwrap().len(), 1);
+        assert_eq!(store.load_all::<Note>().unwrap().len(), 1);
     }
 }

@@ -13,24 +13,17 @@
 //! still talks gRPC to it: the agent exercises exactly the path a remote agent would.
 
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 
-use adaspace::config::ServerLimits;
-use adaspace::grpc::Service;
-use adaspace::session::Registry;
-use adaspace::store::Store;
-use adaspace_proto::v1::action_space_server::ActionSpaceServer;
+use adaspace::limits::ServerLimits;
+use adaspace::server::{Running, Server, ServerConfig};
 use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use tokio::net::TcpListener;
 use tokio::runtime::Runtime;
-use tokio::sync::{mpsc, watch};
-use tokio::task::JoinHandle;
+use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::server::TcpIncoming;
-use tonic::transport::{Channel, Endpoint, Server};
+use tonic::transport::{Channel, Endpoint};
 use tonic::Streaming;
 
 use crate::action_space::{ActionSpaceClient, ActionSpaceError};
@@ -99,57 +92,38 @@ fn service_error(context: &str, e: impl std::fmt::Display) -> ActionSpaceError {
 /// An adaspace server running inside this process on a loopback port.
 #[derive(Debug)]
 pub struct EmbeddedServer {
-    addr: SocketAddr,
-    registry: Arc<Registry>,
-    drain: watch::Sender<bool>,
-    serving: Option<JoinHandle<Result<(), tonic::transport::Error>>>,
+    running: Running,
     /// Session snapshots go here; removed when the server is dropped.
     _data_dir: tempfile::TempDir,
 }
 
 impl EmbeddedServer {
-    /// Starts the server on `127.0.0.1:0`; must run inside a tokio runtime.
+    /// Starts the server on `127.0.0.1:0` through the same entry point as `adaspace
+    /// serve`; must run inside a tokio runtime.
     pub async fn start() -> Result<Self, ActionSpaceError> {
         let data_dir = tempfile::tempdir().map_err(|e| service_error("embedded data dir", e))?;
-        let store = Store::open(data_dir.path()).map_err(|e| service_error("embedded store", e))?;
-        let limits = ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() };
-        let registry =
-            Registry::restore(store, limits).map_err(|e| service_error("embedded registry", e))?;
-        let listener = TcpListener::bind(("127.0.0.1", 0))
-            .await
-            .map_err(|e| service_error("binding the embedded server", e))?;
-        let addr = listener.local_addr().map_err(|e| service_error("embedded address", e))?;
-        let (drain, draining) = watch::channel(false);
-        let api = ActionSpaceServer::new(Service::new(registry.clone(), draining.clone()))
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-        // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
-        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-        let mut stop = draining;
-        let serving = tokio::spawn(
-            Server::builder().add_service(api).serve_with_incoming_shutdown(incoming, async move {
-                let _ = stop.wait_for(|d| *d).await;
-            }),
-        );
-        Ok(Self { addr, registry, drain, serving: Some(serving), _data_dir: data_dir })
+        let config = ServerConfig {
+            limits: ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() },
+            ..ServerConfig::local(data_dir.path())
+        };
+        let running =
+            Server::bind(config).await.map_err(|e| service_error("embedded server", e))?;
+        Ok(Self { running, _data_dir: data_dir })
     }
 
     pub fn addr(&self) -> SocketAddr {
-        self.addr
+        self.running.addr()
     }
 
     pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
+        format!("http://{}", self.addr())
     }
 
-    /// Drains (open streams end with UNAVAILABLE), waits briefly for the transport, then
-    /// stops the session workers.
-    pub async fn shutdown(mut self) {
-        let _ = self.drain.send(true);
-        if let Some(serving) = self.serving.take() {
-            let _ = tokio::time::timeout(Duration::from_secs(2), serving).await;
+    /// Drains (open streams end with UNAVAILABLE), then stops the session workers.
+    pub async fn shutdown(self) {
+        if let Err(e) = self.running.shutdown().await {
+            eprintln!("embedded adaspace server: {e}");
         }
-        self.registry.shutdown().await;
     }
 }
 
