@@ -63,6 +63,35 @@ mod tests {
         }
     }
 
+    /// Written by the format-1 build (before the policy gained hold-out, floor and
+    /// expansion); it must load for as long as format 1 is read.
+    const V1_FILE: &[u8] = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f.session"
+    ));
+
+    #[test]
+    fn a_format_1_file_still_loads() {
+        assert_eq!(u32::from_le_bytes(V1_FILE[8..12].try_into().unwrap()), 1);
+        let rec = decode::<SessionRecord>(V1_FILE).unwrap();
+        assert_eq!(rec.id, "6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f");
+        assert_eq!(rec.spec.name, "v1-fixture");
+        assert_eq!(
+            (rec.spec.size, rec.spec.bounds.low(), rec.spec.bounds.high()),
+            (85, &[-2.0, 0.0][..], &[2.0, 1.0][..])
+        );
+        assert_eq!(rec.policy.mode, PolicyMode::Auto);
+        assert_eq!(
+            (rec.policy.adapt_every, rec.policy.warmup, rec.policy.max_iterations),
+            (500, 10, 3)
+        );
+        assert_eq!(rec.version, 4);
+        assert_eq!(rec.tree.levels.len(), 28);
+        assert_eq!(rec.counters.queries, 12345);
+        let tree = adaspace_core::Tree::from_snapshot(&rec.tree, &Limits::default()).unwrap();
+        assert_eq!(tree.len(), 28);
+    }
+
     #[test]
     fn a_session_round_trips_through_the_store_format() {
         let rec = record("a");
