@@ -24,7 +24,7 @@ use tokio_stream::{wrappers::BroadcastStream, Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
-    session::{NewSession, Policy, Registry, Session, SessionError, SessionEvent},
+    session::{NewSession, Policy, RecentDistances, Registry, Session, SessionError, SessionEvent},
     telemetry::metric,
 };
 use adaspace_core::Scratch;
@@ -157,12 +157,20 @@ impl Answerer {
         let mut keys = Vec::with_capacity(q.rows * q.k);
         let mut distances = Vec::with_capacity(q.rows * q.k);
         let all_keys = set.keys();
-        for row in self.unit.chunks_exact(n) {
+        let recent = session.recent_distances();
+        let stride = RecentDistances::stride(q.rows);
+        for (r, row) in self.unit.chunks_exact(n).enumerate() {
+            let first = distances.len();
             for nb in set.nearest(row, q.k, &mut self.scratch) {
                 let i = nb.index as usize;
                 actions.extend(set.box_point(i).iter().map(|&v| v as f32));
                 keys.push(all_keys[i]);
                 distances.push(nb.dist2.sqrt() as f32);
+            }
+            if r % stride == 0 {
+                if let (Some(&near), Some(&far)) = (distances.get(first), distances.last()) {
+                    recent.record(near, far);
+                }
             }
         }
         let version = set.version();
@@ -354,6 +362,8 @@ impl ActionSpace for Service {
             version: s.version,
             points: s.points,
             last_swap_at: (c.last_swap_at_ms > 0).then(|| convert::timestamp(c.last_swap_at_ms)),
+            resolution_p50: s.distances.resolution,
+            reach_p50: s.distances.reach,
         }))
     }
 

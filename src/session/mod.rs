@@ -7,6 +7,7 @@
 
 mod buffer;
 mod error;
+mod recent;
 mod record;
 mod registry;
 mod worker;
@@ -25,6 +26,7 @@ use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
 pub use buffer::SampleBuffer;
 pub use error::SessionError;
+pub use recent::{DistanceMedians, RecentDistances};
 pub use record::SessionRecord;
 pub use registry::{NewSession, Registry};
 pub use worker::{decide_swap, AdaptReport, AdaptStop, SwapDecision};
@@ -179,6 +181,8 @@ pub struct StatsView {
     pub buffer_capacity: u64,
     pub version: u64,
     pub points: u64,
+    /// Over recent queries: median distance to the nearest action and to the K-th.
+    pub distances: DistanceMedians,
 }
 
 pub(crate) fn now_ms() -> u64 {
@@ -195,6 +199,8 @@ pub struct Session {
     set: ArcSwap<PointSet>,
     buffer: SampleBuffer,
     stats: Stats,
+    /// Recent (nearest, K-th) distances, for resolution and reach.
+    recent: RecentDistances,
     /// Samples buffered since the last adaptation started (the auto trigger's count).
     since_adapt: AtomicU64,
     /// Wakes the worker: auto threshold crossed or policy changed.
@@ -246,6 +252,12 @@ impl Session {
         self.events.subscribe()
     }
 
+    /// Where the hot path records each answered row's nearest and K-th distance.
+    #[inline]
+    pub fn recent_distances(&self) -> &RecentDistances {
+        &self.recent
+    }
+
     /// Counts answered proto-actions.
     #[inline]
     pub fn count_queries(&self, n: u64) {
@@ -295,6 +307,7 @@ impl Session {
             buffer_capacity: self.buffer.capacity() as u64,
             version: set.version(),
             points: set.len() as u64,
+            distances: self.recent.medians(),
         }
     }
 

@@ -13,8 +13,8 @@ use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, Notify};
 
 use super::{
-    now_ms, worker::Worker, Counters, Policy, SampleBuffer, Session, SessionError, SessionRecord,
-    SessionSpec, Stats,
+    now_ms, worker::Worker, Counters, Policy, RecentDistances, SampleBuffer, Session, SessionError,
+    SessionRecord, SessionSpec, Stats,
 };
 use crate::{
     limits::ServerLimits,
@@ -179,6 +179,7 @@ impl Registry {
             policy: ArcSwap::from_pointee(policy),
             set: ArcSwap::from_pointee(set),
             stats: Stats::from_counters(counters),
+            recent: RecentDistances::default(),
             since_adapt: AtomicU64::new(0),
             trigger: Notify::new(),
             policy_dirty: AtomicBool::new(false),

@@ -200,6 +200,28 @@ def test_manual_adapt_moves_points_to_the_samples(real_client):
     s.delete()
 
 
+def test_resolution_and_reach_shrink_as_the_set_adapts(real_client):
+    # Queries cluster near 0.5 in [-2, 2]; the uniform set of 31 points is ~0.13 apart
+    # there. Adapting moves points to the cluster, so the nearest and the 4th nearest
+    # both come closer: resolution and reach (thesis 5.2's saturation) fall.
+    s = real_client.create_session([-2.0], [2.0], 31, adaptation="manual")
+    assert (s.stats().resolution_p50, s.stats().reach_p50) == (0.0, 0.0)
+    rng = np.random.default_rng(7)
+
+    def query(record):
+        x = np.clip(rng.normal(0.5, 0.05, size=(4096, 1)), -2, 2)
+        for rows in np.split(x, 64):  # 64 rows a request: every row enters the window
+            s.nearest(rows, k=4, record=record)
+        return s.stats()
+
+    before = query(record=True)
+    assert 0 < before.resolution_p50 < before.reach_p50
+    assert s.adapt().swapped
+    after = query(record=False)
+    assert after.resolution_p50 < 0.5 * before.resolution_p50, (before, after)
+    assert after.reach_p50 < 0.5 * before.reach_p50, (before, after)
+
+
 def test_adapt_without_samples_does_not_swap(real_client):
     s = real_client.create_session([0.0], [1.0], 15, adaptation="manual")
     report = s.adapt(max_iterations=2)

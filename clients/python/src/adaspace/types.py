@@ -235,6 +235,11 @@ class SessionStats:
     version: int
     points: int
     last_swap_at: Optional[_dt.datetime]
+    #: Median unit-cube distance from recent proto-actions to their nearest action.
+    resolution_p50: float = 0.0
+    #: Median unit-cube distance to the K-th nearest: falling reach = the K actions a
+    #: Wolpertinger critic scores span less of the box ("saturation", thesis 5.2).
+    reach_p50: float = 0.0
     raw: Any = field(repr=False, compare=False, default=None)
 
     @classmethod
@@ -253,6 +258,8 @@ class SessionStats:
             version=msg.version,
             points=msg.points,
             last_swap_at=_timestamp(msg.last_swap_at, msg.HasField("last_swap_at")),
+            resolution_p50=msg.resolution_p50,
+            reach_p50=msg.reach_p50,
             raw=msg,
         )
 
