@@ -1,0 +1,14 @@
+//! Integration tests of `adaspace serve`: the built binary, spawned on loopback TCP with
+//! ephemeral ports and a temporary data directory, driven through the generated client
+//! (and, for `/metrics`, raw HTTP). One test binary; `harness` is what every file shares.
+
+mod harness;
+
+mod adaptation;
+mod concurrency;
+mod durability;
+mod errors;
+mod lifecycle;
+mod loadtest;
+mod security;
+mod shutdown;
