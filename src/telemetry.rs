@@ -2,18 +2,35 @@
 //! filter, `info` by default), every metric name in one place, and the Prometheus
 //! endpoint on its own listener.
 //!
-//! The endpoint is a minimal HTTP/1.1 responder on a listener we bind ourselves (rather
-//! than the exporter's), so port 0 works and the bound address can be logged.
+//! The endpoint is hyper's HTTP/1.1 server on a listener we bind ourselves (rather than
+//! the exporter's `http-listener`, which binds internally, so a port-0 address could not
+//! be logged, and runs hyper without a timer, so its header read timeout never fires).
+//! Every connection gets [`HEADER_READ_TIMEOUT`] to send its request head and
+//! [`CONNECTION_TIMEOUT`] in all; one request per connection. A client that connects and
+//! says nothing is dropped then, instead of holding its socket and task forever.
 
-use std::net::SocketAddr;
+use std::{convert::Infallible, net::SocketAddr, time::Duration};
 
-use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
-use tokio::{
-    io::{AsyncReadExt, AsyncWriteExt},
-    net::TcpListener,
+use hyper::{
+    body::Incoming,
+    header::{HeaderValue, CONTENT_TYPE},
+    server::conn::http1,
+    service::service_fn,
+    Request, Response,
 };
+use hyper_util::rt::{TokioIo, TokioTimer};
+use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
+use tokio::net::TcpListener;
 
 use crate::config::LogFormat;
+
+/// Time a metrics client has, once connected, to send its whole request head. Scrapers
+/// send it at once; the clock runs from the accept, so trickling bytes does not extend
+/// it.
+pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
+/// Time one metrics connection may last in all, head, render and response included: a
+/// client that sends its request and never reads the answer is cut here.
+pub const CONNECTION_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Metric names. Latencies are seconds, as Prometheus convention has it.
 pub mod metric {
@@ -79,10 +96,29 @@ pub async fn serve_metrics(addr: SocketAddr) -> Result<SocketAddr, TelemetryErro
         .install_recorder()
         .map_err(|e| TelemetryError::Recorder(e.to_string()))?;
     describe();
+    serve_endpoint(addr, handle, Timeouts::DEFAULT).await
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Timeouts {
+    header_read: Duration,
+    connection: Duration,
+}
+
+impl Timeouts {
+    const DEFAULT: Self = Self { header_read: HEADER_READ_TIMEOUT, connection: CONNECTION_TIMEOUT };
+}
+
+/// Binds `addr` and serves `handle`'s exposition on it from a spawned task.
+async fn serve_endpoint(
+    addr: SocketAddr,
+    handle: PrometheusHandle,
+    timeouts: Timeouts,
+) -> Result<SocketAddr, TelemetryError> {
     let listener =
         TcpListener::bind(addr).await.map_err(|source| TelemetryError::Bind { addr, source })?;
     let bound = listener.local_addr().map_err(|source| TelemetryError::Bind { addr, source })?;
-    tokio::spawn(accept_loop(listener, handle));
+    tokio::spawn(accept_loop(listener, handle, timeouts));
     Ok(bound)
 }
 
@@ -103,32 +139,142 @@ fn describe() {
     describe_gauge!(metric::SESSIONS, "live sessions");
 }
 
-async fn accept_loop(listener: TcpListener, handle: PrometheusHandle) {
+async fn accept_loop(listener: TcpListener, handle: PrometheusHandle, timeouts: Timeouts) {
     loop {
-        let Ok((mut conn, _)) = listener.accept().await else { continue };
+        let conn = match listener.accept().await {
+            Ok((conn, _)) => conn,
+            Err(e) => {
+                // Out of file descriptors, most likely: wait for some to close rather
+                // than spin on the error.
+                tracing::warn!(error = %e, "metrics listener: accept failed");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                continue;
+            }
+        };
         let handle = handle.clone();
         tokio::spawn(async move {
-            // Read the request head (bounded); any path gets the metrics.
-            let mut buf = [0u8; 4096];
-            let mut len = 0;
-            while len < buf.len() {
-                match conn.read(&mut buf[len..]).await {
-                    Ok(0) | Err(_) => return,
-                    Ok(n) => len += n,
-                }
-                if buf[..len].windows(4).any(|w| w == b"\r\n\r\n") {
-                    break;
-                }
-            }
-            handle.run_upkeep();
-            let body = handle.render();
-            let head = format!(
-                "HTTP/1.1 200 OK\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
-                body.len()
-            );
-            let _ = conn.write_all(head.as_bytes()).await;
-            let _ = conn.write_all(body.as_bytes()).await;
-            let _ = conn.shutdown().await;
+            // Any method and path get the metrics.
+            let service = service_fn(move |_: Request<Incoming>| {
+                let response = exposition(&handle);
+                async move { Ok::<_, Infallible>(response) }
+            });
+            let serving = http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(timeouts.header_read)
+                .keep_alive(false)
+                .serve_connection(TokioIo::new(conn), service);
+            // A timeout, a malformed request or a reset ends this connection only.
+            let _ = tokio::time::timeout(timeouts.connection, serving).await;
         });
+    }
+}
+
+fn exposition(handle: &PrometheusHandle) -> Response<String> {
+    handle.run_upkeep();
+    let mut response = Response::new(handle.render());
+    response
+        .headers_mut()
+        .insert(CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4"));
+    response
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Instant;
+
+    use tokio::{
+        io::{AsyncReadExt, AsyncWriteExt},
+        net::TcpStream,
+    };
+
+    use super::*;
+
+    const SHORT: Timeouts =
+        Timeouts { header_read: Duration::from_millis(300), connection: Duration::from_secs(3) };
+    /// Hang guard: fails a test instead of letting it hang.
+    const GUARD: Duration = Duration::from_secs(20);
+
+    /// An endpoint with `SHORT` timeouts over a recorder of its own (not the global one)
+    /// that has counted one query.
+    async fn endpoint() -> SocketAddr {
+        let recorder = PrometheusBuilder::new().build_recorder();
+        let handle = recorder.handle();
+        metrics::with_local_recorder(&recorder, || metrics::counter!(metric::QUERIES).increment(1));
+        serve_endpoint("127.0.0.1:0".parse().unwrap(), handle, SHORT).await.unwrap()
+    }
+
+    /// One whole response to a `GET /metrics`.
+    async fn scrape(addr: SocketAddr) -> String {
+        let mut conn = TcpStream::connect(addr).await.unwrap();
+        conn.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\n\r\n").await.unwrap();
+        let mut text = String::new();
+        tokio::time::timeout(GUARD, conn.read_to_string(&mut text)).await.unwrap().unwrap();
+        text
+    }
+
+    /// Reads `conn` to its end (or a reset) and returns what came, failing after `GUARD`.
+    async fn until_closed(conn: &mut TcpStream) -> Vec<u8> {
+        let mut got = Vec::new();
+        let read = tokio::time::timeout(GUARD, conn.read_to_end(&mut got));
+        let _ = read.await.expect("the server kept the connection open");
+        got
+    }
+
+    #[tokio::test]
+    async fn silent_clients_neither_block_scrapes_nor_stay_connected() {
+        let addr = endpoint().await;
+        let opened = Instant::now();
+        let mut silent = TcpStream::connect(addr).await.unwrap();
+        let mut half = TcpStream::connect(addr).await.unwrap();
+        half.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\n").await.unwrap();
+
+        let text = scrape(addr).await;
+        assert!(text.starts_with("HTTP/1.1 200 OK\r\n"), "{text}");
+        let head = text.to_ascii_lowercase();
+        assert!(head.contains("content-type: text/plain; version=0.0.4\r\n"), "{text}");
+        assert!(head.contains("connection: close\r\n"), "{text}");
+        assert!(text.contains("adaspace_queries_total 1\n"), "{text}");
+        // Answered while both stalled clients were still connected and unanswered.
+        for conn in [&silent, &half] {
+            let err = conn.try_read(&mut [0; 16]).unwrap_err();
+            assert_eq!(err.kind(), std::io::ErrorKind::WouldBlock);
+        }
+
+        for conn in [&mut silent, &mut half] {
+            let got = until_closed(conn).await;
+            assert!(!got.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&got));
+        }
+        let waited = opened.elapsed();
+        assert!(waited >= SHORT.header_read, "closed after {waited:?}, before the timeout");
+        assert!(waited < SHORT.connection, "closed after {waited:?}: not the header timeout");
+    }
+
+    #[tokio::test]
+    async fn trickling_a_request_head_does_not_extend_the_header_timeout() {
+        let addr = endpoint().await;
+        let mut conn = TcpStream::connect(addr).await.unwrap();
+        let opened = Instant::now();
+        conn.write_all(b"GET /metrics HTTP/1.1\r\n").await.unwrap();
+        // One header byte every 50 ms, for longer than the header timeout allows.
+        for _ in 0..40 {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            if conn.write_all(b"x").await.is_err() {
+                break;
+            }
+        }
+        let got = until_closed(&mut conn).await;
+        assert!(!got.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&got));
+        let waited = opened.elapsed();
+        assert!(waited < SHORT.connection, "closed after {waited:?}: not the header timeout");
+    }
+
+    #[tokio::test]
+    async fn any_path_gets_the_metrics_and_the_connection_then_closes() {
+        let addr = endpoint().await;
+        let mut conn = TcpStream::connect(addr).await.unwrap();
+        conn.write_all(b"GET / HTTP/1.1\r\nhost: x\r\n\r\n").await.unwrap();
+        let text = String::from_utf8(until_closed(&mut conn).await).unwrap();
+        assert!(text.starts_with("HTTP/1.1 200 OK\r\n"), "{text}");
+        assert!(text.contains("\nadaspace_queries_total 1\n"), "{text}");
     }
 }

@@ -10,5 +10,6 @@ mod durability;
 mod errors;
 mod lifecycle;
 mod loadtest;
+mod metrics;
 mod security;
 mod shutdown;
