@@ -31,6 +31,9 @@ pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
 /// Time one metrics connection may last in all, head, render and response included: a
 /// client that sends its request and never reads the answer is cut here.
 pub const CONNECTION_TIMEOUT: Duration = Duration::from_secs(30);
+/// How often histogram samples are drained into their buckets when nobody scrapes
+/// (until then each sample is kept, 24 bytes apiece). The exporter's own default.
+const UPKEEP_EVERY: Duration = Duration::from_secs(5);
 
 /// Metric names. Latencies are seconds, as Prometheus convention has it.
 pub mod metric {
@@ -96,7 +99,17 @@ pub async fn serve_metrics(addr: SocketAddr) -> Result<SocketAddr, TelemetryErro
         .install_recorder()
         .map_err(|e| TelemetryError::Recorder(e.to_string()))?;
     describe();
-    serve_endpoint(addr, handle, Timeouts::DEFAULT).await
+    let bound = serve_endpoint(addr, handle.clone(), Timeouts::DEFAULT).await?;
+    // install_recorder, unlike the exporter's install, leaves upkeep to us.
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(UPKEEP_EVERY);
+        every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            every.tick().await;
+            handle.run_upkeep();
+        }
+    });
+    Ok(bound)
 }
 
 #[derive(Debug, Clone, Copy)]
