@@ -19,11 +19,20 @@ enum Command {
     Loadtest(adaspace::loadtest::LoadtestArgs),
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
-        Command::Adapt(args) => Ok(adaspace::adapt_cmd::run(&args)?),
+fn main() -> std::process::ExitCode {
+    let result = match Cli::parse().command {
+        Command::Adapt(args) => adaspace::adapt_cmd::run(&args).map_err(Into::into),
         Command::Serve(args) => serve(&args),
         Command::Loadtest(args) => loadtest(&args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The error's own chain, not anyhow's Debug form: a user mistake is one clear
+            // line, never a backtrace (even with RUST_BACKTRACE set).
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 

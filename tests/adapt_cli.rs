@@ -1,0 +1,50 @@
+//! `adaspace adapt` as a user runs it: the real binary on the committed benchmark sets.
+//! Mistakes are refused before any work, as one line without a backtrace.
+
+use std::process::Command;
+
+fn adaspace() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_adaspace"));
+    // A user's shell may have it set; the CLI must still print one clean line.
+    c.env("RUST_BACKTRACE", "1").current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+const LOBE: &[&str] =
+    &["adapt", "--dims", "2", "--size", "341", "--samples", "benches/data/2d-lobe/train.csv"];
+
+#[test]
+fn an_unsupported_figure_format_is_refused_before_any_iteration() {
+    let dir = tempfile::tempdir().unwrap();
+    let pdf = dir.path().join("lobe.pdf");
+    let out = adaspace().args(LOBE).arg("--plot").arg(&pdf).output().unwrap();
+    assert!(!out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stdout.contains("iteration"), "ran iterations first: {stdout}");
+    assert_eq!(stderr.lines().count(), 1, "one line, no backtrace: {stderr}");
+    let why = if cfg!(feature = "plot") {
+        "unsupported figure format; use a .svg or .png"
+    } else {
+        "built without the `plot` feature"
+    };
+    assert!(stderr.contains(why), "{stderr}");
+    assert!(!pdf.exists());
+}
+
+#[test]
+fn a_figure_is_drawn_with_the_bundled_font_or_refused_without_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("lobe.png");
+    let out =
+        adaspace().args(LOBE).args(["--iterations", "2"]).arg("--plot").arg(&png).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if cfg!(feature = "plot") {
+        assert!(out.status.success(), "{stderr}");
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+    } else {
+        assert!(!out.status.success());
+        assert!(stderr.contains("built without the `plot` feature"), "{stderr}");
+    }
+}
