@@ -252,3 +252,21 @@ def test_dropped_handle_closes_its_stream(fake, client):
     del s
     gc.collect()
     assert call.cancelled() or call.done()
+
+
+def test_find_binary_honours_cargo_target_dir(tmp_path, monkeypatch):
+    # A workspace whose binary lives in a CARGO_TARGET_DIR outside it, as CI caches do.
+    from adaspace import server as srv
+
+    ws = tmp_path / "ws"
+    (ws / "sub").mkdir(parents=True)
+    (ws / "Cargo.toml").write_text("[workspace]\n")
+    exe = tmp_path / "elsewhere" / "release" / "adaspace"
+    exe.parent.mkdir(parents=True)
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    monkeypatch.delenv("ADASPACE_BIN", raising=False)
+    monkeypatch.setenv("CARGO_TARGET_DIR", str(tmp_path / "elsewhere"))
+    monkeypatch.chdir(ws / "sub")
+    monkeypatch.setattr(srv, "_candidate_roots", lambda: [ws])
+    assert srv.find_binary() == str(exe)

@@ -10,6 +10,7 @@ persist its sessions before exiting.
 from __future__ import annotations
 
 import collections
+import json
 import os
 import queue
 import shutil
@@ -38,17 +39,40 @@ def _candidate_roots() -> List[Path]:
     return roots
 
 
+def _target_dirs(root: Path) -> List[Path]:
+    """Where cargo puts the workspace's output: $CARGO_TARGET_DIR, else what
+    `cargo metadata` says (it knows config files too), else `root/target`."""
+    dirs: List[Path] = []
+    env = os.environ.get("CARGO_TARGET_DIR")
+    if env:
+        dirs.append(Path(env) if Path(env).is_absolute() else root / env)
+    cargo = shutil.which("cargo")
+    if cargo:
+        try:
+            out = subprocess.run(
+                [cargo, "metadata", "--format-version", "1", "--no-deps", "--offline"],
+                cwd=root, capture_output=True, text=True, timeout=30, check=True,
+            ).stdout
+            dirs.append(Path(json.loads(out)["target_directory"]))
+        except (OSError, subprocess.SubprocessError, ValueError, KeyError):
+            pass
+    dirs.append(root / "target")
+    return dirs
+
+
 def find_binary() -> Optional[str]:
-    """The `adaspace` binary: $ADASPACE_BIN, else `target/release/adaspace` or
-    `target/debug/adaspace` of the enclosing Cargo workspace, else `adaspace` on PATH."""
+    """The `adaspace` binary: $ADASPACE_BIN, else `release/adaspace` or `debug/adaspace`
+    in the enclosing Cargo workspace's target directory (`CARGO_TARGET_DIR` and cargo's
+    config honoured), else `adaspace` on PATH."""
     env = os.environ.get("ADASPACE_BIN")
     if env:
         return env
     for root in _candidate_roots():
-        for profile in ("release", "debug"):
-            exe = root / "target" / profile / "adaspace"
-            if exe.is_file() and os.access(exe, os.X_OK):
-                return str(exe)
+        for target in _target_dirs(root):
+            for profile in ("release", "debug"):
+                exe = target / profile / "adaspace"
+                if exe.is_file() and os.access(exe, os.X_OK):
+                    return str(exe)
     return shutil.which("adaspace")
 
 
