@@ -5,6 +5,7 @@
 //! - [`adapt_cmd`]: `adaspace adapt`, offline adaptation of a sample file.
 //! - [`plot`]: figures for `adaspace adapt --plot` (the default `plot` feature).
 //! - [`config`]: `adaspace serve` flags and `ADASPACE_*` variables, validated once.
+//! - [`health`]: `adaspace health`, the gRPC health probe.
 //! - [`limits`]: `ServerLimits`, every size limit a request is checked against.
 //! - [`telemetry`]: tracing subscriber, metric names, the Prometheus endpoint.
 //! - [`session`]: sessions (spec, current point set behind arc-swap, sample buffer,
@@ -19,6 +20,7 @@
 pub mod adapt_cmd;
 pub mod config;
 pub mod grpc;
+pub mod health;
 pub mod limits;
 pub mod loadtest;
 #[cfg(feature = "plot")]

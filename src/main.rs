@@ -17,6 +17,8 @@ enum Command {
     Serve(adaspace::config::ServeArgs),
     /// Measure a running server: throughput and latency, Ping, and while adapting.
     Loadtest(adaspace::loadtest::LoadtestArgs),
+    /// Ask a server whether it is serving (grpc.health.v1); exit 0 only on SERVING.
+    Health(adaspace::health::HealthArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -24,6 +26,7 @@ fn main() -> std::process::ExitCode {
         Command::Adapt(args) => adaspace::adapt_cmd::run(&args).map_err(Into::into),
         Command::Serve(args) => serve(&args),
         Command::Loadtest(args) => loadtest(&args),
+        Command::Health(args) => health(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -34,6 +37,13 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+fn health(args: &adaspace::health::HealthArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(adaspace::health::probe(args))?;
+    println!("SERVING");
+    Ok(())
 }
 
 fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {

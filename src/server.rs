@@ -1,7 +1,7 @@
 //! The server, assembled in one place: [`Server::bind`] opens the data directory and
 //! restores every session, binds the metrics listener and the gRPC listener, and starts
 //! serving ActionSpace (behind the optional bearer auth), grpc.health.v1 (always open)
-//! and reflection, over optional TLS. `adaspace serve`, the integration tests and the
+//! and reflection (v1 and v1alpha), over optional TLS. `adaspace serve`, the integration tests and the
 //! agent's embedded server all start it through this one entry point.
 //!
 //! Shutdown ([`Running::shutdown`]): health turns NOT_SERVING, the listener stops
@@ -152,10 +152,15 @@ impl Server {
 
         let (health, health_svc) = tonic_health::server::health_reporter();
         health.set_serving::<ActionSpaceServer<Service>>().await;
-        let reflection = tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-            .build_v1()?;
+        // Both reflection versions: grpcurl before 1.9, Postman, Evans and Python's
+        // grpcio-reflection still speak only v1alpha.
+        let reflection_builder = || {
+            tonic_reflection::server::Builder::configure()
+                .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+                .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        };
+        let reflection = reflection_builder().build_v1()?;
+        let reflection_alpha = reflection_builder().build_v1alpha()?;
 
         let (drain_tx, drain_rx) = watch::channel(false);
         let service = Service::new(registry.clone(), drain_rx.clone());
@@ -175,6 +180,7 @@ impl Server {
         let router = builder
             .add_service(health_svc)
             .add_service(InterceptedService::new(reflection, auth.clone()))
+            .add_service(InterceptedService::new(reflection_alpha, auth.clone()))
             .add_service(InterceptedService::new(api, auth));
 
         // Nagle would hold each small response for the peer's delayed ACK (~40 ms).

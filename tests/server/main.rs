@@ -6,6 +6,7 @@ mod harness;
 
 mod adaptation;
 mod concurrency;
+mod discovery;
 mod durability;
 mod errors;
 mod lifecycle;
