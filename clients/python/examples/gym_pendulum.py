@@ -1,12 +1,21 @@
 """Example: Pendulum-v1 driven through an adaptive discrete action set.
 
 A hand-written energy-pumping swing-up + PD balance controller produces continuous
-proto-actions (torques in [-2, 2]); `adaspace.gym.DiscreteActionWrapper` snaps each one
-onto the session's discrete set before the env steps. The server records the
-proto-actions and, every `--adapt-every` of them, adapts the set to where they fall:
-mostly the saturated torques ±2 while swinging up and small torques near 0 while
-balancing. Each swap is printed as it happens (from a `watch()` stream), and with
-matplotlib installed the set per version is plotted over the proto-action histogram.
+proto-actions (torques in [-2, 2]); `adaspace.gym.SnapToActionSet` snaps each one onto
+the session's discrete set before the env steps, and `info["adaspace_action"]` is the
+torque the env executed. The server records the proto-actions and, every
+`--adapt-every` of them, adapts the set to where they fall: points move out toward the
+saturated torques at the ends of the range (the swing-up) and in toward small torques
+near 0 (the balancing), leaving fewer in between.
+
+The set never holds ±2 itself: each discrete action is the centre of a cell of the
+server's binary tree over [-2, 2], so a point at tree level L is at most
+2 - 4 / 2^(L+1) (the uniform initial set of 15 tops out at 1.75, of 31 at 1.875) and
+even the deepest level the session allows gets only within 4 / 2^(max_depth+1) of 2.
+The run prints these bounds. Each swap is printed as it happens (from a `watch()`
+stream), and with matplotlib installed the set per version is plotted over the
+proto-action histogram. The wrapper deletes its session on `env.close()` (`--keep`
+keeps it).
 
     python examples/gym_pendulum.py                     # starts a local adaspace server
     python examples/gym_pendulum.py --target 127.0.0.1:50051 --plot pendulum.png
@@ -22,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 import adaspace
-from adaspace.gym import DiscreteActionWrapper
+from adaspace.gym import ADASPACE_ACTION_KEY, SnapToActionSet
 
 
 def controller(obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
@@ -41,8 +50,13 @@ def controller(obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.nd
 
 
 def run(client: adaspace.Client, args: argparse.Namespace) -> None:
-    env = DiscreteActionWrapper(
-        gym.make("Pendulum-v1"), client, args.size, adaptation="auto", adapt_every=args.adapt_every
+    env = SnapToActionSet(
+        gym.make("Pendulum-v1"),
+        client,
+        args.size,
+        adaptation="auto",
+        adapt_every=args.adapt_every,
+        delete_on_close=not args.keep,
     )
     session = env.session
     sets = {1: session.action_set().points[:, 0].copy()}
@@ -62,7 +76,14 @@ def run(client: adaspace.Client, args: argparse.Namespace) -> None:
     watcher.start()
 
     rng = np.random.default_rng(args.seed)
-    print(f"session {session.id}: {session.info.points} uniform actions in [-2, 2]")
+    low, high = float(session.low[0]), float(session.high[0])
+    depth = session.info.max_depth
+    print(
+        f"session {session.id}: {session.info.points} uniform actions in [{low:g}, {high:g}], "
+        f"the largest {sets[1].max():.6g}; at the depth limit ({depth}) the largest "
+        f"representable torque is {high - (high - low) / 2 ** (depth + 1):.9g}, never {high:g}"
+    )
+    executed_max = 0.0
     for episode in range(args.episodes):
         obs, _ = env.reset(seed=args.seed + episode)
         total, done = 0.0, False
@@ -70,6 +91,7 @@ def run(client: adaspace.Client, args: argparse.Namespace) -> None:
             proto = controller(obs, rng, args.noise)
             protos.append(float(proto[0]))
             obs, reward, terminated, truncated, info = env.step(proto)
+            executed_max = max(executed_max, abs(float(info[ADASPACE_ACTION_KEY][0])))
             total += float(reward)
             done = terminated or truncated
         print(f"episode {episode}: return {total:8.1f}  (action set version {info['adaspace_version']})")
@@ -92,14 +114,17 @@ def run(client: adaspace.Client, args: argparse.Namespace) -> None:
         f"{stats.queries} proto-actions, {stats.adaptations} adaptations, {stats.swaps} swaps, "
         f"{stats.refused_swaps} refused; final set ({stats.points} actions):"
     )
-    print(np.round(np.sort(session.action_set().points[:, 0]), 3))
+    final = np.sort(session.action_set().points[:, 0])
+    print(np.round(final, 3))
+    print(
+        f"largest torque in the final set {final.max():.6g} (initially {sets[1].max():.6g}); "
+        f"largest executed |torque| {executed_max:.6g}"
+    )
     watch.close()
     watcher.join(5)
     if args.plot:
         plot(sets, np.array(protos), args.plot)
-    if not args.keep:
-        session.delete()
-    env.close()
+    env.close()  # deletes the session unless --keep
 
 
 def plot(sets: dict, protos: np.ndarray, path: str) -> None:

@@ -471,9 +471,9 @@ def test_tls_with_a_root_certificate(start_server, tmp_path):
 
 def test_gym_wrapper_snaps_actions_onto_the_set(real_client):
     gym = pytest.importorskip("gymnasium")
-    from adaspace.gym import ActionMapper, DiscreteActionWrapper, session_from_box
+    from adaspace.gym import ActionMapper, SnapToActionSet, session_from_box
 
-    env = DiscreteActionWrapper(gym.make("Pendulum-v1"), real_client, 15, adaptation="manual")
+    env = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 15, adaptation="manual")
     try:
         points = set(env.session.action_set().points[:, 0].astype(np.float32).tolist())
         env.reset(seed=0)
@@ -483,8 +483,7 @@ def test_gym_wrapper_snaps_actions_onto_the_set(real_client):
             assert float(env.mapper.last.actions[0, 0, 0]) in points
         assert env.session.stats().recorded_samples == 20
     finally:
-        env.session.delete()
-        env.close()
+        env.close()  # deletes the session it created (tests/test_gym.py)
 
     box = gym.spaces.Box(low=-1.0, high=1.0, shape=(2, 2), dtype=np.float32)
     s = session_from_box(real_client, box, 300, adaptation="off")
@@ -514,6 +513,12 @@ def test_pendulum_example_shows_a_swap(real_server, tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert "swap -> version 2" in out.stdout, out.stdout + "\n--- server log ---\n" + real_server.log_tail()
+    # The text states what the set can hold: 15 uniform points top out at 1.75, and the
+    # default depth limit (24) at 2 - 4/2^25, never 2.
+    assert "the largest 1.75;" in out.stdout and "representable torque is 1.99999988, never 2" in out.stdout
+    session_id = out.stdout.split("session ", 1)[1].split(":", 1)[0]
+    with adaspace.Client(real_server.target) as client:  # env.close() deleted it
+        assert session_id not in {s.id for s in client.list_sessions()}
 
 
 def test_latency_bench_runs(real_server):

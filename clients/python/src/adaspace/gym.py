@@ -5,9 +5,13 @@ an agent's continuous proto-actions into the session's discrete actions.
 - `ActionMapper(session, space)`: proto-action(s) -> nearest discrete action(s), shaped
   and typed like the space (`mapper(a)`), or the K candidates for a Wolpertinger-style
   critic (`mapper.candidates(a, k)`).
-- `DiscreteActionWrapper(env, client, size, ...)`: a `gymnasium.ActionWrapper` that does
-  the mapping inside `env.step`, so an unmodified continuous-action agent acts on the
-  adaptive discrete set.
+- `SnapToActionSet(env, client, size, ...)`: a `gymnasium.ActionWrapper` that does the
+  mapping inside `env.step`, so an unmodified continuous-action agent acts on the
+  adaptive discrete set; `info[ADASPACE_ACTION_KEY]` is the action the env executed.
+- `VectorSnapToActionSet(vector_env, client, size, ...)`: the same for a gymnasium
+  `VectorEnv`, with one session for all sub-environments and one batched `nearest` call
+  per step.
+- `DiscreteActionWrapper`: the old name of `SnapToActionSet` (deprecated).
 
 Only the wrapper needs gymnasium installed (`pip install 'adaspace[gym]'`); the mapper
 works with anything that has `low`, `high`, `shape` and `dtype` like a `Box`.
@@ -15,15 +19,36 @@ works with anything that has `low`, `high`, `shape` and `dtype` like a `Box`.
 
 from __future__ import annotations
 
-from typing import Any, Optional, Tuple
+import warnings
+from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
 from .client import Client, Session
-from .errors import InvalidArgument
+from .errors import InvalidArgument, NotFound
 from .types import NearestResult
 
-__all__ = ["box_bounds", "session_from_box", "ActionMapper", "DiscreteActionWrapper"]
+__all__ = [
+    "ADASPACE_ACTION_KEY",
+    "ADASPACE_KEY_KEY",
+    "ADASPACE_VERSION_KEY",
+    "box_bounds",
+    "session_from_box",
+    "ActionMapper",
+    "SnapToActionSet",
+    "VectorSnapToActionSet",
+    "DiscreteActionWrapper",
+]
+
+#: `info` key of the discrete action the environment executed, shaped and typed like the
+#: action space (a vector env: (num_envs, *shape), with the usual "_" + key mask). An
+#: off-policy learner should store this, not the proto-action it passed to `step`: the
+#: reward and next observation belong to the executed action.
+ADASPACE_ACTION_KEY = "adaspace_action"
+#: `info` key of the executed action's stable key in the session's tree (uint64).
+ADASPACE_KEY_KEY = "adaspace_key"
+#: `info` key of the action-set version that answered (int): it changes on every swap.
+ADASPACE_VERSION_KEY = "adaspace_version"
 
 
 def box_bounds(space: Any) -> Tuple[np.ndarray, np.ndarray]:
@@ -106,20 +131,75 @@ class ActionMapper:
         return self._shape_out(result.actions[0], (result.k,)), result.keys[0]
 
 
+def _open_session(
+    wrapper: str, space: Any, client: Optional[Client], size: Optional[int], session: Optional[Session], kwargs: Dict[str, Any]
+) -> Tuple[Session, bool]:
+    """The wrapper's session and whether the wrapper created it (and so owns it)."""
+    if session is not None:
+        if kwargs or size is not None:
+            raise InvalidArgument(f"{wrapper}: size= and session options only apply when it creates the session")
+        return session, False
+    if client is None or size is None:
+        raise InvalidArgument(f"{wrapper}: pass session=, or client= and size= to create one")
+    return session_from_box(client, space, size, **kwargs), True
+
+
+class _SessionOwner:
+    """close() semantics shared by the wrappers: a session the wrapper created is deleted
+    on the server (otherwise every run leaves one behind, and they pile up on disk until
+    the server's session limit refuses new ones); a session passed in belongs to the
+    caller and is left alone, handle included."""
+
+    session: Session
+    delete_on_close: bool
+    _owns_session: bool
+    _session_released: bool = False
+
+    def _release_session(self) -> None:
+        if self._session_released:
+            return
+        self._session_released = True
+        if not self._owns_session:
+            return
+        if self.delete_on_close:
+            try:
+                self.session.delete()
+            except NotFound:  # deleted already (by hand, or by another client): same result
+                pass
+        else:
+            self.session.close()
+
+
 try:
     import gymnasium as _gymnasium
-except ImportError:  # the wrapper is the only part that needs gymnasium
+except ImportError:  # the wrappers are the only part that needs gymnasium
     _gymnasium = None  # type: ignore[assignment]
+
+
+def _check_box(wrapper: str, space: Any) -> None:
+    if not isinstance(space, _gymnasium.spaces.Box):
+        raise InvalidArgument(f"{wrapper} needs a Box action space, got {space}")
 
 
 if _gymnasium is not None:
 
-    class DiscreteActionWrapper(_gymnasium.ActionWrapper):
-        """Snap each continuous action passed to `step` onto the session's discrete set.
+    class SnapToActionSet(_gymnasium.ActionWrapper, _SessionOwner):
+        """Snap each continuous action passed to `step` onto the session's adaptive
+        discrete set; the action space stays the env's `Box`.
 
-        Creates a session over the env's `Box` action space (or uses `session=`); the
-        action space seen by the agent is unchanged (continuous proto-actions). `info`
-        from `step` gains `adaspace_version` and `adaspace_key`.
+        Named for what it does: gymnasium's own `DiscretizeAction` replaces the action
+        space with `Discrete(n)` (the agent picks an index on a fixed grid), whereas here
+        the agent keeps emitting continuous proto-actions and the set they snap to
+        adapts on the server to where they fall. An agent that wants the set itself
+        (e.g. a Wolpertinger critic over `mapper.candidates`) uses `self.mapper`.
+
+        Creates a session over the env's `Box` (`client=`, `size=` and
+        `session_from_box` options), or uses `session=`. `step`'s `info` gains
+        `ADASPACE_ACTION_KEY` (the executed action, shaped and typed like the space:
+        what an off-policy learner should store), `ADASPACE_KEY_KEY` and
+        `ADASPACE_VERSION_KEY`. `close()` deletes a session the wrapper created
+        (`delete_on_close=False` keeps it) and never one it was given. `record=False`
+        queries without feeding adaptation (evaluation rollouts).
         """
 
         def __init__(
@@ -130,34 +210,163 @@ if _gymnasium is not None:
             *,
             session: Optional[Session] = None,
             record: bool = True,
+            delete_on_close: Optional[bool] = None,
             **session_kwargs: Any,
         ):
             super().__init__(env)
-            if not isinstance(env.action_space, _gymnasium.spaces.Box):
-                raise InvalidArgument(f"DiscreteActionWrapper needs a Box action space, got {env.action_space}")
-            if session is None:
-                if client is None or size is None:
-                    raise InvalidArgument("pass session=, or client= and size= to create one")
-                session = session_from_box(client, env.action_space, size, **session_kwargs)
-            self.session = session
-            self.mapper = ActionMapper(session, env.action_space, record=record)
+            name = type(self).__name__
+            _check_box(name, env.action_space)
+            self.session, self._owns_session = _open_session(name, env.action_space, client, size, session, session_kwargs)
+            self.delete_on_close = self._owns_session if delete_on_close is None else bool(delete_on_close)
+            self.mapper = ActionMapper(self.session, env.action_space, record=record)
 
         def action(self, action: Any) -> np.ndarray:
+            """The nearest discrete action of the current set, shaped like the space."""
             return self.mapper(action)
 
-        def step(self, action: Any):
-            obs, reward, terminated, truncated, info = super().step(action)
+        def step(self, action: Any) -> Tuple[Any, Any, bool, bool, Dict[str, Any]]:
+            executed = self.action(action)
+            obs, reward, terminated, truncated, info = self.env.step(executed)
             last = self.mapper.last
-            if last is not None:
-                info = dict(info)
-                info["adaspace_version"] = last.version
-                info["adaspace_key"] = int(last.keys[0, 0])
+            assert last is not None  # set by the query just made
+            info = dict(info)
+            # A copy: the env (or a later wrapper) may modify the array it was given.
+            info[ADASPACE_ACTION_KEY] = np.array(executed, copy=True)
+            info[ADASPACE_KEY_KEY] = int(last.keys[0, 0])
+            info[ADASPACE_VERSION_KEY] = last.version
             return obs, reward, terminated, truncated, info
+
+        def close(self) -> None:
+            """Close the env, then delete the session if this wrapper created it
+            (idempotent)."""
+            try:
+                super().close()
+            finally:
+                self._release_session()
+
+    class DiscreteActionWrapper(SnapToActionSet):
+        """Deprecated: the old name of `SnapToActionSet`. The name suggested a `Discrete`
+        action space (gymnasium's `DiscretizeAction`), which this never returned."""
+
+        def __init__(self, *args: Any, **kwargs: Any):
+            warnings.warn(
+                "adaspace.gym.DiscreteActionWrapper is deprecated: use SnapToActionSet "
+                "(same arguments; the action space stays Box, it is not gymnasium's Discrete)",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            super().__init__(*args, **kwargs)
 
 else:
 
-    class DiscreteActionWrapper:  # type: ignore[no-redef]
+    class SnapToActionSet:  # type: ignore[no-redef]
         """Placeholder: install gymnasium (`pip install 'adaspace[gym]'`) to use it."""
 
         def __init__(self, *args: Any, **kwargs: Any):
-            raise ImportError("adaspace.gym.DiscreteActionWrapper needs gymnasium: pip install 'adaspace[gym]'")
+            raise ImportError("adaspace.gym.SnapToActionSet needs gymnasium: pip install 'adaspace[gym]'")
+
+    DiscreteActionWrapper = SnapToActionSet  # type: ignore[misc,assignment]
+
+
+if _gymnasium is not None and hasattr(_gymnasium.vector, "VectorActionWrapper"):
+
+    class VectorSnapToActionSet(_gymnasium.vector.VectorActionWrapper, _SessionOwner):
+        """`SnapToActionSet` for a gymnasium (>= 1.0) `VectorEnv`: one session shared by
+        all sub-environments and ONE batched `nearest` call per `step`.
+
+        Wrapping each sub-env in `SnapToActionSet` instead would make one session and one
+        round trip per sub-env per step, and the sets would adapt separately to a
+        fraction of the experience each. The single and batched action spaces stay the
+        env's `Box`.
+
+        `infos` (gymnasium's dict of arrays) gain `ADASPACE_ACTION_KEY` ((num_envs,
+        *shape), the executed actions), `ADASPACE_KEY_KEY` ((num_envs,) uint64) and
+        `ADASPACE_VERSION_KEY` ((num_envs,) int64), each with its `"_" + key` mask. In
+        the default next-step autoreset mode a sub-env that ended on the previous step
+        is reset rather than stepped: its proto-action is neither queried nor recorded
+        (as with `SnapToActionSet` on that sub-env, whose step is not called) and its mask
+        entry is False. `close()` as in `SnapToActionSet`.
+        """
+
+        def __init__(
+            self,
+            env: Any,
+            client: Optional[Client] = None,
+            size: Optional[int] = None,
+            *,
+            session: Optional[Session] = None,
+            record: bool = True,
+            delete_on_close: Optional[bool] = None,
+            **session_kwargs: Any,
+        ):
+            super().__init__(env)
+            name = type(self).__name__
+            space = env.single_action_space
+            _check_box(name, space)
+            self.session, self._owns_session = _open_session(name, space, client, size, session, session_kwargs)
+            self.delete_on_close = self._owns_session if delete_on_close is None else bool(delete_on_close)
+            self.mapper = ActionMapper(self.session, space, record=record)
+            mode = env.metadata.get("autoreset_mode")
+            # gymnasium 1.0 has no autoreset_mode and always resets on the next step.
+            self._next_step_autoreset = mode is None or getattr(mode, "value", mode) == "NextStep"
+            self._resetting = np.zeros(env.num_envs, dtype=np.bool_)
+            self._stepping = np.ones(env.num_envs, dtype=np.bool_)
+
+        def reset(self, *, seed: Any = None, options: Optional[Dict[str, Any]] = None) -> Tuple[Any, Dict[str, Any]]:
+            obs, infos = self.env.reset(seed=seed, options=options)
+            mask = (options or {}).get("reset_mask")
+            if mask is None:
+                self._resetting[:] = False
+            else:
+                self._resetting[np.asarray(mask, dtype=np.bool_)] = False
+            return obs, infos
+
+        def actions(self, actions: Any) -> np.ndarray:
+            """(num_envs, *shape) proto-actions -> the executed discrete actions, with one
+            batched query for the sub-envs that step. Rows of sub-envs being reset are
+            ignored by the env; they get the proto-action clipped into the box."""
+            space = self.single_action_space
+            proto = np.asarray(actions).reshape(self.num_envs, *space.shape)
+            self._stepping = ~self._resetting if self._next_step_autoreset else np.ones(self.num_envs, dtype=np.bool_)
+            executed = np.clip(proto, space.low, space.high).astype(space.dtype)
+            if self._stepping.any():
+                executed[self._stepping] = self.mapper.map_batch(proto[self._stepping])
+            return executed
+
+        def step(self, actions: Any) -> Tuple[Any, Any, Any, Any, Dict[str, Any]]:
+            executed = self.actions(actions)
+            obs, rewards, terminations, truncations, infos = self.env.step(executed)
+            stepping = self._stepping
+            n = self.num_envs
+            infos = dict(infos)
+            shown = np.zeros_like(executed)
+            shown[stepping] = executed[stepping]
+            keys = np.zeros(n, dtype=np.uint64)
+            versions = np.zeros(n, dtype=np.int64)
+            if stepping.any():
+                last = self.mapper.last
+                assert last is not None  # set by the query in actions()
+                keys[stepping] = last.keys[:, 0]
+                versions[stepping] = last.version
+            for key, value in ((ADASPACE_ACTION_KEY, shown), (ADASPACE_KEY_KEY, keys), (ADASPACE_VERSION_KEY, versions)):
+                infos[key] = value
+                infos["_" + key] = stepping.copy()
+            if self._next_step_autoreset:
+                self._resetting = np.logical_or(terminations, truncations)
+            return obs, rewards, terminations, truncations, infos
+
+        def close(self, **kwargs: Any) -> None:
+            """Close the vector env, then delete the session if this wrapper created it
+            (idempotent)."""
+            try:
+                super().close(**kwargs)
+            finally:
+                self._release_session()
+
+else:
+
+    class VectorSnapToActionSet:  # type: ignore[no-redef]
+        """Placeholder: needs gymnasium >= 1.0 (`pip install 'adaspace[gym]'`)."""
+
+        def __init__(self, *args: Any, **kwargs: Any):
+            raise ImportError("adaspace.gym.VectorSnapToActionSet needs gymnasium >= 1.0: pip install 'adaspace[gym]'")
