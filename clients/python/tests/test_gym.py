@@ -171,3 +171,19 @@ def test_vector_wrapper_skips_sub_envs_being_autoreset(real_client):
         assert [len(sub.received) for sub in venv.envs] == [3, 3, 3]
     finally:
         env.close()
+
+
+def test_vector_wrapper_over_async_workers(real_client):
+    # The queries happen in this process, so the worker processes need no Client.
+    venv = gym.vector.AsyncVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(2)])
+    env = VectorSnapToActionSet(venv, real_client, 15, adaptation="off")
+    try:
+        batches = counting(env.session)
+        env.reset(seed=0)
+        infos = env.step(np.full((2, 1), 2.0, dtype=np.float32))[4]
+        assert batches == [2]
+        np.testing.assert_array_equal(infos[ADASPACE_ACTION_KEY], np.full((2, 1), 1.75, dtype=np.float32))
+    finally:
+        env.close()
+    with pytest.raises(adaspace.NotFound):
+        real_client.session(env.session.id)
