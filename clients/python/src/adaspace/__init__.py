@@ -6,7 +6,9 @@ space for reinforcement-learning agents.
         session = client.create_session(low=[-2.0], high=[2.0], size=16)
         result = session.nearest([0.3], k=4)       # result.actions: (1, 4, 1) float32
 
-See `Client`, `Session` and `adaspace.gym` for a gymnasium helper.
+See `Client`, `Session`, and `adaspace.gym` for gymnasium (`SnapToActionSet`,
+`VectorSnapToActionSet`); that module is not imported here, so `import adaspace` does not
+import gymnasium.
 """
 
 from . import errors
