@@ -1,6 +1,6 @@
 //! Where the agent gets its discrete actions: the K nearest points of an action set.
 //!
-//! [`ActionSpaceClient`] is the seam between the Wolpertinger agent and the adaspace
+//! [`DiscreteActionSpace`] is the seam between the Wolpertinger agent and the adaspace
 //! server: the agent only ever asks for the K discrete actions nearest a proto-action.
 //! [`UniformGrid`] answers locally from a fixed uniform grid (the thesis's baseline, and
 //! how the agent trains and is tested without a server, and a speed reference); the gRPC
@@ -20,12 +20,36 @@ pub enum ActionSpaceError {
     ZeroK,
     #[error("invalid action box: {0}")]
     InvalidBox(String),
-    #[error("action-space service failed: {0}")]
-    Service(String),
+    /// A call failed with a gRPC status (`code` as the server or the transport set it;
+    /// an unreachable server is `Unavailable`), so a caller can tell a refused request
+    /// from a server that went away.
+    #[error("{call} failed ({code:?}): {message}")]
+    Service { call: &'static str, code: tonic::Code, message: String },
+    /// The client could not be set up (its runtime, or the embedded server).
+    #[error("{what}: {reason}")]
+    Setup { what: &'static str, reason: String },
+    /// No server URL, and this build has no embedded server to start instead.
+    #[error("no adaspace server URL given (--server), and this build has no embedded server (the `embedded` feature is off)")]
+    NoServer,
+}
+
+impl ActionSpaceError {
+    /// The failure of gRPC call `call` with `status`.
+    pub fn status(call: &'static str, status: &tonic::Status) -> Self {
+        Self::Service { call, code: status.code(), message: status.message().to_owned() }
+    }
+
+    /// The gRPC code of a failed call (`None` for errors raised before any call).
+    pub fn code(&self) -> Option<tonic::Code> {
+        match self {
+            Self::Service { code, .. } => Some(*code),
+            _ => None,
+        }
+    }
 }
 
 /// A source of discrete actions near a continuous proto-action.
-pub trait ActionSpaceClient: Send + std::fmt::Debug {
+pub trait DiscreteActionSpace: Send + std::fmt::Debug {
     /// The `min(k, len)` discrete actions nearest `proto` (box coordinates), nearest first.
     fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError>;
     /// Version of the action set the last answer came from (bumps on every swap).
@@ -38,7 +62,7 @@ pub trait ActionSpaceClient: Send + std::fmt::Debug {
 }
 
 /// So the command line can pick the implementation at run time.
-impl<T: ActionSpaceClient + ?Sized> ActionSpaceClient for Box<T> {
+impl<T: DiscreteActionSpace + ?Sized> DiscreteActionSpace for Box<T> {
     fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError> {
         (**self).nearest(proto, k)
     }
@@ -119,7 +143,7 @@ impl UniformGrid {
     }
 }
 
-impl ActionSpaceClient for UniformGrid {
+impl DiscreteActionSpace for UniformGrid {
     fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError> {
         if proto.len() != self.dim {
             return Err(ActionSpaceError::Dim { expected: self.dim, got: proto.len() });

@@ -1,7 +1,7 @@
 //! The Wolpertinger agent (Dulac-Arnold et al., 2015) and its training loop.
 //!
 //! Acting: the actor's proto-action (plus exploration noise while training) goes to the
-//! [`ActionSpaceClient`], which returns the K nearest discrete actions; the critic scores
+//! [`DiscreteActionSpace`], which returns the K nearest discrete actions; the critic scores
 //! all K in one batch and the best is applied. The replay buffer stores the discrete
 //! action actually applied, so the critic learns the values of real actions.
 
@@ -13,7 +13,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use crate::action_space::{ActionSpaceClient, ActionSpaceError};
+use crate::action_space::{ActionSpaceError, DiscreteActionSpace};
 use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::{Env, EnvError};
 use crate::noise::OrnsteinUhlenbeck;
@@ -111,7 +111,7 @@ pub struct RadiusNeighbours {
     pub max: usize,
 }
 
-impl<C: ActionSpaceClient> Wolpertinger<C> {
+impl<C: DiscreteActionSpace> Wolpertinger<C> {
     pub fn new(ddpg: Ddpg, space: C, scale: ActionScale, k: usize) -> Self {
         Self { ddpg, space, scale, k: k.max(1), radius: None, candidates: Vec::new() }
     }
@@ -318,7 +318,7 @@ pub fn observe(env: &dyn Env, state: &[f64]) -> Vec<f32> {
 }
 
 /// Train `agent` on `env`, writing one CSV row per episode to `metrics` (if any).
-pub fn train<C: ActionSpaceClient>(
+pub fn train<C: DiscreteActionSpace>(
     agent: &mut Wolpertinger<C>,
     env: &mut dyn Env,
     cfg: &TrainConfig,
@@ -515,7 +515,7 @@ impl EvalSummary {
 }
 
 /// Run `episodes` noise-free episodes; seeds `seed, seed + 1, …` make it repeatable.
-pub fn evaluate<C: ActionSpaceClient>(
+pub fn evaluate<C: DiscreteActionSpace>(
     agent: &mut Wolpertinger<C>,
     env: &mut dyn Env,
     episodes: usize,

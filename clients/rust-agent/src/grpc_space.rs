@@ -1,39 +1,34 @@
-//! The real action space: an [`ActionSpaceClient`] over the adaspace server's gRPC API.
+//! The real action space: a [`DiscreteActionSpace`] over the adaspace server's gRPC API.
 //!
 //! [`GrpcActionSpace`] creates one session (the environment's action box, a size, an
-//! error function and an adaptation policy) and answers every [`ActionSpaceClient::nearest`]
+//! error function and an adaptation policy) and answers every [`DiscreteActionSpace::nearest`]
 //! over *one* long-lived bidirectional `NearestActions` stream: requests go into an mpsc
 //! channel that feeds the request stream, and the call waits for the matching response.
 //! The agent's loop is synchronous and CPU-bound, so the client owns a small tokio
 //! runtime and blocks on it per call rather than making the whole agent async.
 //!
-//! Without a server URL, [`GrpcActionSpace::embedded`] starts the adaspace server
-//! in-process on an ephemeral loopback port, assembled from the `adaspace` library's
-//! public parts the way `adaspace serve` assembles them (store, registry, service), and
-//! still talks gRPC to it: the agent exercises exactly the path a remote agent would.
+//! Without a server URL, [`GrpcActionSpace::embedded`] (the `embedded` feature, on by
+//! default) starts the adaspace server in-process on an ephemeral loopback port,
+//! assembled from the `adaspace` library's public parts the way `adaspace serve`
+//! assembles them (store, registry, service), and still talks gRPC to it: the agent
+//! exercises exactly the path a remote agent would. Without the feature the agent does
+//! not link the server at all, and a URL is required.
 
-use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 
-use adaspace::config::ServerLimits;
-use adaspace::grpc::Service;
-use adaspace::session::Registry;
-use adaspace::store::Store;
-use adaspace_proto::v1::action_space_server::ActionSpaceServer;
 use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use tokio::net::TcpListener;
 use tokio::runtime::Runtime;
-use tokio::sync::{mpsc, watch};
-use tokio::task::JoinHandle;
+use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::server::TcpIncoming;
-use tonic::transport::{Channel, Endpoint, Server};
-use tonic::Streaming;
+use tonic::transport::{Channel, Endpoint};
+use tonic::{Code, Streaming};
 
-use crate::action_space::{ActionSpaceClient, ActionSpaceError};
+use crate::action_space::{ActionSpaceError, DiscreteActionSpace};
+
+#[cfg(feature = "embedded")]
+pub use embedded::EmbeddedServer;
 
 /// Largest message either side accepts; a K × n answer for one proto-action is tiny, but
 /// `GetActionSet` on a large set is not.
@@ -92,65 +87,10 @@ pub fn policy_auto(every: u64, warmup: u64) -> pb::AdaptationPolicy {
     }
 }
 
-fn service_error(context: &str, e: impl std::fmt::Display) -> ActionSpaceError {
-    ActionSpaceError::Service(format!("{context}: {e}"))
-}
-
-/// An adaspace server running inside this process on a loopback port.
-#[derive(Debug)]
-pub struct EmbeddedServer {
-    addr: SocketAddr,
-    registry: Arc<Registry>,
-    drain: watch::Sender<bool>,
-    serving: Option<JoinHandle<Result<(), tonic::transport::Error>>>,
-    /// Session snapshots go here; removed when the server is dropped.
-    _data_dir: tempfile::TempDir,
-}
-
-impl EmbeddedServer {
-    /// Starts the server on `127.0.0.1:0`; must run inside a tokio runtime.
-    pub async fn start() -> Result<Self, ActionSpaceError> {
-        let data_dir = tempfile::tempdir().map_err(|e| service_error("embedded data dir", e))?;
-        let store = Store::open(data_dir.path()).map_err(|e| service_error("embedded store", e))?;
-        let limits = ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() };
-        let registry =
-            Registry::restore(store, limits).map_err(|e| service_error("embedded registry", e))?;
-        let listener = TcpListener::bind(("127.0.0.1", 0))
-            .await
-            .map_err(|e| service_error("binding the embedded server", e))?;
-        let addr = listener.local_addr().map_err(|e| service_error("embedded address", e))?;
-        let (drain, draining) = watch::channel(false);
-        let api = ActionSpaceServer::new(Service::new(registry.clone(), draining.clone()))
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES);
-        // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
-        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-        let mut stop = draining;
-        let serving = tokio::spawn(
-            Server::builder().add_service(api).serve_with_incoming_shutdown(incoming, async move {
-                let _ = stop.wait_for(|d| *d).await;
-            }),
-        );
-        Ok(Self { addr, registry, drain, serving: Some(serving), _data_dir: data_dir })
-    }
-
-    pub fn addr(&self) -> SocketAddr {
-        self.addr
-    }
-
-    pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
-    }
-
-    /// Drains (open streams end with UNAVAILABLE), waits briefly for the transport, then
-    /// stops the session workers.
-    pub async fn shutdown(mut self) {
-        let _ = self.drain.send(true);
-        if let Some(serving) = self.serving.take() {
-            let _ = tokio::time::timeout(Duration::from_secs(2), serving).await;
-        }
-        self.registry.shutdown().await;
-    }
+/// A failure of `call` that no status reported (the stream ended under it, a
+/// connection that could not be made), under the code a gRPC client would see for it.
+fn failure(call: &'static str, code: Code, message: impl Into<String>) -> ActionSpaceError {
+    ActionSpaceError::Service { call, code, message: message.into() }
 }
 
 /// The adaspace server as the agent's action space, over gRPC.
@@ -172,6 +112,9 @@ pub struct GrpcActionSpace {
     /// Whether queries are recorded for adaptation (the server's `record` flag).
     pub record: bool,
     coverage: Option<Coverage>,
+    /// Where the session lives, so a second session can be opened on the same server.
+    url: String,
+    #[cfg(feature = "embedded")]
     server: Option<EmbeddedServer>,
     runtime: Runtime,
 }
@@ -181,24 +124,42 @@ impl GrpcActionSpace {
     /// a session there; the session is deleted when this is dropped.
     pub fn connect(url: &str, session: &SessionConfig) -> Result<Self, ActionSpaceError> {
         let runtime = runtime()?;
-        let url = url.to_owned();
-        let client = runtime.block_on(connect(url))?;
-        Self::open(runtime, client, None, session)
+        let client = runtime.block_on(connect(url.to_owned()))?;
+        Self::open(runtime, client, url.to_owned(), session)
     }
 
     /// Starts an in-process server on an ephemeral loopback port and creates a session on
     /// it over gRPC; the server stops when this is dropped.
+    #[cfg(feature = "embedded")]
     pub fn embedded(session: &SessionConfig) -> Result<Self, ActionSpaceError> {
         let runtime = runtime()?;
         let server = runtime.block_on(EmbeddedServer::start())?;
-        let client = runtime.block_on(connect(server.url()))?;
-        Self::open(runtime, client, Some(server), session)
+        let url = server.url();
+        let client = runtime.block_on(connect(url.clone()))?;
+        let mut space = Self::open(runtime, client, url, session)?;
+        space.server = Some(server);
+        Ok(space)
+    }
+
+    /// A session on the server at `url`, or without one on an embedded server;
+    /// [`ActionSpaceError::NoServer`] when this build has none to start.
+    pub fn connect_or_embedded(
+        url: Option<&str>,
+        session: &SessionConfig,
+    ) -> Result<Self, ActionSpaceError> {
+        match url {
+            Some(url) => Self::connect(url, session),
+            #[cfg(feature = "embedded")]
+            None => Self::embedded(session),
+            #[cfg(not(feature = "embedded"))]
+            None => Err(ActionSpaceError::NoServer),
+        }
     }
 
     fn open(
         runtime: Runtime,
         mut client: GrpcClient<Channel>,
-        server: Option<EmbeddedServer>,
+        url: String,
         cfg: &SessionConfig,
     ) -> Result<Self, ActionSpaceError> {
         let req = pb::CreateSessionRequest {
@@ -214,14 +175,14 @@ impl GrpcActionSpace {
             let session = client
                 .create_session(req)
                 .await
-                .map_err(|s| service_error("CreateSession", s.message()))?
+                .map_err(|s| ActionSpaceError::status("CreateSession", &s))?
                 .into_inner();
             // A small buffer is enough: the agent has one request in flight at a time.
             let (tx, rx) = mpsc::channel(4);
             let responses = client
                 .nearest_actions(ReceiverStream::new(rx))
                 .await
-                .map_err(|s| service_error("opening NearestActions", s.message()))?
+                .map_err(|s| ActionSpaceError::status("NearestActions", &s))?
                 .into_inner();
             Ok::<_, ActionSpaceError>((session, tx, responses))
         })?;
@@ -237,7 +198,9 @@ impl GrpcActionSpace {
             next_request: 0,
             record: true,
             coverage: None,
-            server,
+            url,
+            #[cfg(feature = "embedded")]
+            server: None,
             runtime,
         })
     }
@@ -262,13 +225,21 @@ impl GrpcActionSpace {
         &self.session_id
     }
 
+    /// The server's URL (an embedded server's loopback address included).
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
     /// A handle for one unary call (cheap: a channel handle clone).
     fn grpc(&self) -> Result<GrpcClient<Channel>, ActionSpaceError> {
-        self.client.clone().ok_or_else(|| service_error("gRPC", "the client is closed"))
+        self.client
+            .clone()
+            .ok_or_else(|| failure("gRPC", Code::Unavailable, "the client is closed"))
     }
 
     /// The embedded server's address, if this client started one.
-    pub fn embedded_addr(&self) -> Option<SocketAddr> {
+    #[cfg(feature = "embedded")]
+    pub fn embedded_addr(&self) -> Option<std::net::SocketAddr> {
         self.server.as_ref().map(EmbeddedServer::addr)
     }
 
@@ -278,7 +249,7 @@ impl GrpcActionSpace {
         let set = self
             .runtime
             .block_on(self.grpc()?.get_action_set(req))
-            .map_err(|s| service_error("GetActionSet", s.message()))?
+            .map_err(|s| ActionSpaceError::status("GetActionSet", &s))?
             .into_inner();
         let n = (set.dims as usize).max(1);
         Ok((set.points.chunks(n).map(<[f64]>::to_vec).collect(), set.version))
@@ -290,7 +261,7 @@ impl GrpcActionSpace {
             pb::UpdateSessionRequest { session_id: self.session_id.clone(), policy: Some(policy) };
         self.runtime
             .block_on(self.grpc()?.update_session(req))
-            .map_err(|s| service_error("UpdateSession", s.message()))?;
+            .map_err(|s| ActionSpaceError::status("UpdateSession", &s))?;
         Ok(())
     }
 
@@ -300,7 +271,7 @@ impl GrpcActionSpace {
         let report = self
             .runtime
             .block_on(self.grpc()?.adapt(req))
-            .map_err(|s| service_error("Adapt", s.message()))?
+            .map_err(|s| ActionSpaceError::status("Adapt", &s))?
             .into_inner();
         self.refresh()?;
         Ok(report)
@@ -312,7 +283,7 @@ impl GrpcActionSpace {
         let s = self
             .runtime
             .block_on(self.grpc()?.get_session(req))
-            .map_err(|s| service_error("GetSession", s.message()))?
+            .map_err(|s| ActionSpaceError::status("GetSession", &s))?
             .into_inner();
         self.version = s.version;
         self.points = s.points as usize;
@@ -329,23 +300,23 @@ fn runtime() -> Result<Runtime, ActionSpaceError> {
         .thread_name("adaspace-grpc")
         .enable_all()
         .build()
-        .map_err(|e| service_error("tokio runtime", e))
+        .map_err(|e| ActionSpaceError::Setup { what: "tokio runtime", reason: e.to_string() })
 }
 
 async fn connect(url: String) -> Result<GrpcClient<Channel>, ActionSpaceError> {
     let channel = Endpoint::from_shared(url.clone())
-        .map_err(|e| service_error(&format!("server URL {url:?}"), e))?
+        .map_err(|e| failure("connect", Code::InvalidArgument, format!("server URL {url:?}: {e}")))?
         .tcp_nodelay(true)
         .connect_timeout(Duration::from_secs(5))
         .connect()
         .await
-        .map_err(|e| service_error(&format!("connecting to {url}"), e))?;
+        .map_err(|e| failure("connect", Code::Unavailable, format!("{url}: {e}")))?;
     Ok(GrpcClient::new(channel)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES))
 }
 
-impl ActionSpaceClient for GrpcActionSpace {
+impl DiscreteActionSpace for GrpcActionSpace {
     fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError> {
         if proto.len() != self.dims {
             return Err(ActionSpaceError::Dim { expected: self.dims, got: proto.len() });
@@ -367,14 +338,18 @@ impl ActionSpaceClient for GrpcActionSpace {
             request_id: id,
         };
         let (Some(tx), Some(rx)) = (self.requests.as_ref(), self.responses.as_mut()) else {
-            return Err(service_error("NearestActions", "the stream has ended"));
+            return Err(failure("NearestActions", Code::Unavailable, "the stream has ended"));
         };
         let resp = self.runtime.block_on(async {
-            tx.send(req).await.map_err(|_| service_error("NearestActions", "the stream closed"))?;
+            tx.send(req)
+                .await
+                .map_err(|_| failure("NearestActions", Code::Unavailable, "the stream closed"))?;
             rx.message()
                 .await
-                .map_err(|s| service_error("NearestActions", s.message()))?
-                .ok_or_else(|| service_error("NearestActions", "the server ended the stream"))
+                .map_err(|s| ActionSpaceError::status("NearestActions", &s))?
+                .ok_or_else(|| {
+                    failure("NearestActions", Code::Unavailable, "the server ended the stream")
+                })
         });
         let resp = match resp {
             Ok(r) => r,
@@ -386,14 +361,13 @@ impl ActionSpaceClient for GrpcActionSpace {
             }
         };
         if let Some(err) = resp.error {
-            return Err(service_error(
-                "NearestActions",
-                format!("{} (code {})", err.message, err.code),
-            ));
+            // An in-band error answers this request only; the stream stays usable.
+            return Err(failure("NearestActions", Code::from_i32(err.code), err.message));
         }
         if resp.request_id != id {
-            return Err(service_error(
+            return Err(failure(
                 "NearestActions",
+                Code::Internal,
                 format!("response {} to request {id}", resp.request_id),
             ));
         }
@@ -445,7 +419,6 @@ impl Drop for GrpcActionSpace {
         self.responses = None;
         let req = pb::DeleteSessionRequest { session_id: self.session_id.clone() };
         let client = self.client.take();
-        let server = self.server.take();
         self.runtime.block_on(async move {
             if let Some(mut client) = client {
                 // Best effort: an external server keeps no stale session; a failure here
@@ -453,9 +426,110 @@ impl Drop for GrpcActionSpace {
                 let _ =
                     tokio::time::timeout(Duration::from_secs(2), client.delete_session(req)).await;
             }
-            if let Some(server) = server {
-                server.shutdown().await;
-            }
         });
+        // Only now: the connection closed above, which the server's graceful shutdown
+        // would otherwise wait for.
+        #[cfg(feature = "embedded")]
+        if let Some(server) = self.server.take() {
+            self.runtime.block_on(server.shutdown());
+        }
+    }
+}
+
+#[cfg(all(test, not(feature = "embedded")))]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn without_the_embedded_feature_a_url_is_required() {
+        let session = SessionConfig::uniform(&[0.0], &[1.0], 7);
+        let err = GrpcActionSpace::connect_or_embedded(None, &session).unwrap_err();
+        assert_eq!(err, ActionSpaceError::NoServer);
+        assert!(err.to_string().contains("--server"), "{err}");
+    }
+}
+
+#[cfg(feature = "embedded")]
+mod embedded {
+    use std::net::SocketAddr;
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    use adaspace::config::ServerLimits;
+    use adaspace::grpc::Service;
+    use adaspace::session::Registry;
+    use adaspace::store::Store;
+    use adaspace_proto::v1::action_space_server::ActionSpaceServer;
+    use tokio::net::TcpListener;
+    use tokio::sync::watch;
+    use tokio::task::JoinHandle;
+    use tonic::transport::server::TcpIncoming;
+    use tonic::transport::Server;
+
+    use super::MAX_MESSAGE_BYTES;
+    use crate::action_space::ActionSpaceError;
+
+    fn setup(what: &'static str, e: impl std::fmt::Display) -> ActionSpaceError {
+        ActionSpaceError::Setup { what, reason: e.to_string() }
+    }
+
+    /// An adaspace server running inside this process on a loopback port.
+    #[derive(Debug)]
+    pub struct EmbeddedServer {
+        addr: SocketAddr,
+        registry: Arc<Registry>,
+        drain: watch::Sender<bool>,
+        serving: Option<JoinHandle<Result<(), tonic::transport::Error>>>,
+        /// Session snapshots go here; removed when the server is dropped.
+        _data_dir: tempfile::TempDir,
+    }
+
+    impl EmbeddedServer {
+        /// Starts the server on `127.0.0.1:0`; must run inside a tokio runtime.
+        pub async fn start() -> Result<Self, ActionSpaceError> {
+            let data_dir = tempfile::tempdir().map_err(|e| setup("embedded data dir", e))?;
+            let store = Store::open(data_dir.path()).map_err(|e| setup("embedded store", e))?;
+            let limits =
+                ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() };
+            let registry =
+                Registry::restore(store, limits).map_err(|e| setup("embedded registry", e))?;
+            let listener = TcpListener::bind(("127.0.0.1", 0))
+                .await
+                .map_err(|e| setup("binding the embedded server", e))?;
+            let addr = listener.local_addr().map_err(|e| setup("embedded address", e))?;
+            let (drain, draining) = watch::channel(false);
+            let api = ActionSpaceServer::new(Service::new(registry.clone(), draining.clone()))
+                .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(MAX_MESSAGE_BYTES);
+            // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
+            let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+            let mut stop = draining;
+            let serving =
+                tokio::spawn(Server::builder().add_service(api).serve_with_incoming_shutdown(
+                    incoming,
+                    async move {
+                        let _ = stop.wait_for(|d| *d).await;
+                    },
+                ));
+            Ok(Self { addr, registry, drain, serving: Some(serving), _data_dir: data_dir })
+        }
+
+        pub fn addr(&self) -> SocketAddr {
+            self.addr
+        }
+
+        pub fn url(&self) -> String {
+            format!("http://{}", self.addr)
+        }
+
+        /// Drains (open streams end with UNAVAILABLE), waits briefly for the transport, then
+        /// stops the session workers.
+        pub async fn shutdown(mut self) {
+            let _ = self.drain.send(true);
+            if let Some(serving) = self.serving.take() {
+                let _ = tokio::time::timeout(Duration::from_secs(2), serving).await;
+            }
+            self.registry.shutdown().await;
+        }
     }
 }

@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
-use adaspace_agent::action_space::{ActionSpaceClient, UniformGrid};
+use adaspace_agent::action_space::{DiscreteActionSpace, UniformGrid};
 use adaspace_agent::agent::{
     evaluate, train, ActionScale, EvalRecord, TrainConfig, Wolpertinger, DEFAULT_NOISE_SCALE,
     DEFAULT_TRAIN_EVERY,
@@ -112,8 +112,10 @@ struct ExperimentArgs {
     /// Episode step limit; 0 for none (default: 500 for the cart-poles, 1000 for pendulum).
     #[arg(long)]
     max_steps: Option<u32>,
-    /// A running adaspace server; default: an embedded one per run.
+    /// A running adaspace server; default: an embedded one per run (builds without the
+    /// `embedded` feature require this).
     #[arg(long)]
+    #[cfg_attr(not(feature = "embedded"), arg(required = true))]
     server: Option<String>,
     #[arg(long, default_value = "runs/experiment")]
     out: PathBuf,
@@ -183,8 +185,10 @@ struct SpaceArgs {
     #[arg(long, default_value_t = 0.1)]
     k_ratio: f64,
     /// A running adaspace server (e.g. http://127.0.0.1:50051); default: start one
-    /// in-process on a loopback port and talk gRPC to it.
+    /// in-process on a loopback port and talk gRPC to it (builds without the `embedded`
+    /// feature require this or --local-grid).
     #[arg(long, conflicts_with = "local_grid")]
+    #[cfg_attr(not(feature = "embedded"), arg(required_unless_present = "local_grid"))]
     server: Option<String>,
     /// Answer nearest-action queries from a local uniform grid instead of the server
     /// (no gRPC; for speed comparisons).
@@ -193,18 +197,15 @@ struct SpaceArgs {
 }
 
 impl SpaceArgs {
-    fn build(&self, env: &dyn Env) -> anyhow::Result<(Box<dyn ActionSpaceClient>, usize)> {
-        let space: Box<dyn ActionSpaceClient> = if self.local_grid {
+    fn build(&self, env: &dyn Env) -> anyhow::Result<(Box<dyn DiscreteActionSpace>, usize)> {
+        let space: Box<dyn DiscreteActionSpace> = if self.local_grid {
             let low: Vec<f32> = env.action_low().iter().map(|&v| v as f32).collect();
             let high: Vec<f32> = env.action_high().iter().map(|&v| v as f32).collect();
             Box::new(UniformGrid::with_size(&low, &high, self.points)?)
         } else {
             let session =
                 SessionConfig::uniform(env.action_low(), env.action_high(), self.points as u64);
-            Box::new(match &self.server {
-                Some(url) => GrpcActionSpace::connect(url, &session)?,
-                None => GrpcActionSpace::embedded(&session)?,
-            })
+            Box::new(GrpcActionSpace::connect_or_embedded(self.server.as_deref(), &session)?)
         };
         let k = self
             .k
@@ -403,7 +404,7 @@ fn build_agent(
     space: &SpaceArgs,
     ddpg: DdpgConfig,
     seed: u64,
-) -> anyhow::Result<Wolpertinger<Box<dyn ActionSpaceClient>>> {
+) -> anyhow::Result<Wolpertinger<Box<dyn DiscreteActionSpace>>> {
     let (grid, k) = space.build(env)?;
     let ddpg =
         Ddpg::new(env.state_dim(), env.action_dim(), ddpg, &mut StdRng::seed_from_u64(seed))?;
@@ -513,7 +514,7 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
 }
 
 fn report_eval(
-    agent: &mut Wolpertinger<impl ActionSpaceClient>,
+    agent: &mut Wolpertinger<impl DiscreteActionSpace>,
     env: &mut dyn Env,
     episodes: usize,
     seed: u64,

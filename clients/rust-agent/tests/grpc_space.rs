@@ -2,7 +2,7 @@
 //! every `nearest` answer must be the K nearest points of the server's own action set
 //! (`GetActionSet`) by brute force, before and after an adaptation swaps the set.
 
-use adaspace_agent::action_space::{ActionSpaceClient, ActionSpaceError};
+use adaspace_agent::action_space::{ActionSpaceError, DiscreteActionSpace};
 use adaspace_agent::grpc_space::{EmbeddedServer, GrpcActionSpace, SessionConfig};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -120,7 +120,15 @@ fn unreachable_server_is_a_service_error() {
     let err =
         GrpcActionSpace::connect("http://127.0.0.1:1", &SessionConfig::uniform(&[0.0], &[1.0], 7))
             .unwrap_err();
-    assert!(matches!(err, ActionSpaceError::Service(_)), "{err:?}");
+    // Unavailable, as gRPC reports a server it cannot reach: the code a caller retries on.
+    assert!(
+        matches!(
+            err,
+            ActionSpaceError::Service { call: "connect", code: tonic::Code::Unavailable, .. }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(err.code(), Some(tonic::Code::Unavailable));
 }
 
 #[test]

@@ -27,6 +27,9 @@
 //! The parts: [`protocol`] runs a cell's two evaluations, [`statistics`] turns them into
 //! ratios and intervals, [`output`] writes the tables and [`figures`] draws them; this
 //! module holds the configuration, the errors and the entry point [`run_experiment`].
+//!
+//! [`train`]: crate::agent::train
+//! [`GrpcActionSpace::adapt_now`]: crate::grpc_space::GrpcActionSpace::adapt_now
 
 mod figures;
 mod output;
@@ -104,12 +107,14 @@ pub struct ExperimentConfig {
     pub adaptive_neighbours: NeighbourRule,
     /// Fraction of the adaptive session's samples drawn uniformly over the box
     /// ([`GrpcActionSpace::set_coverage`]); 0 = only the agent's proto-actions (thesis).
+    ///
+    /// [`GrpcActionSpace::set_coverage`]: crate::grpc_space::GrpcActionSpace::set_coverage
     pub coverage: f64,
     /// Environment steps of each evaluation (episodes restart within the budget).
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
     pub adapt_every: usize,
-    /// A running server; `None` starts one in-process.
+    /// A running server; `None` starts one in-process (the `embedded` feature).
     pub server: Option<String>,
     pub out: PathBuf,
     pub progress: bool,
@@ -123,7 +128,7 @@ pub enum NeighbourRule {
     Nearest,
     /// The K nearest plus every point within the distance the K-th nearest has on the
     /// uniform set of the same size (from the box's centre), at most 4K in all
-    /// ([`RadiusNeighbours`]).
+    /// ([`RadiusNeighbours`](crate::agent::RadiusNeighbours)).
     UniformReach,
 }
 

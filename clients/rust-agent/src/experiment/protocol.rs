@@ -7,7 +7,7 @@ use rand::SeedableRng;
 
 use super::statistics::{ratios, Ratios};
 use super::{ExperimentConfig, ExperimentError, NeighbourRule};
-use crate::action_space::ActionSpaceClient;
+use crate::action_space::DiscreteActionSpace;
 use crate::agent::{
     observe, train, ActionScale, AgentError, RadiusNeighbours, TrainConfig, Wolpertinger,
 };
@@ -132,17 +132,6 @@ impl RunResult {
     }
 }
 
-/// Opens a session on `server`, or on a fresh embedded one.
-fn open_space(
-    server: Option<&str>,
-    cfg: &SessionConfig,
-) -> Result<GrpcActionSpace, ExperimentError> {
-    Ok(match server {
-        Some(url) => GrpcActionSpace::connect(url, cfg)?,
-        None => GrpcActionSpace::embedded(cfg)?,
-    })
-}
-
 /// Networks after training, and how long training took.
 pub(super) struct Trained {
     pub(super) ddpg: Ddpg,
@@ -179,7 +168,7 @@ pub(super) fn train_agent(
 ) -> Result<Trained, ExperimentError> {
     let mut env = make_env(cfg.env, opts);
     let uniform = SessionConfig::uniform(env.action_low(), env.action_high(), size);
-    let space = open_space(cfg.server.as_deref(), &uniform)?;
+    let space = GrpcActionSpace::connect_or_embedded(cfg.server.as_deref(), &uniform)?;
     let k = neighbours(k_ratio, space.len());
     let ddpg = Ddpg::new(
         env.state_dim(),
@@ -227,7 +216,7 @@ pub(super) fn evaluate_pair(
 ) -> Result<RunResult, ExperimentError> {
     let mut env = make_env(cfg.env, opts);
     let uniform = SessionConfig::uniform(env.action_low(), env.action_high(), size);
-    let mut space = open_space(cfg.server.as_deref(), &uniform)?;
+    let mut space = GrpcActionSpace::connect_or_embedded(cfg.server.as_deref(), &uniform)?;
     // Evaluation must not feed the uniform session's buffer (it never adapts anyway).
     space.record = false;
     let points = space.len();
@@ -246,13 +235,7 @@ pub(super) fn evaluate_pair(
 
     // Same server as the uniform session (an embedded one lives in the uniform space,
     // which therefore must outlive this client: swapped back and dropped last).
-    let url = match (&cfg.server, agent.space.embedded_addr()) {
-        (Some(url), _) => url.clone(),
-        (None, Some(addr)) => format!("http://{addr}"),
-        (None, None) => {
-            return Err(ExperimentError::Config("no server to open the adaptive session on".into()))
-        }
-    };
+    let url = agent.space.url().to_owned();
     let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
     let mut adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
     adaptive_space.set_coverage(cfg.coverage, env.action_low(), env.action_high(), seed);
