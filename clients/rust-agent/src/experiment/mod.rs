@@ -61,6 +61,8 @@ pub enum ExperimentError {
     Create { path: PathBuf, source: std::io::Error },
     #[error("writing results: {0}")]
     Write(#[from] std::io::Error),
+    #[error("writing {path}: {source}")]
+    Csv { path: PathBuf, source: csv::Error },
     #[error("writing results.json: {0}")]
     Json(#[from] serde_json::Error),
     #[error("drawing {path}: {reason}")]

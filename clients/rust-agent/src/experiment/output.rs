@@ -1,35 +1,242 @@
 //! The experiment's files: `results.csv` and `results.json` (one row per (size, K
 //! ratio) cell), `runs.csv` (one row per seed), `episodes.csv` (every evaluation
-//! episode) and `size_comparison.csv`.
+//! episode) and `size_comparison.csv`. Rows are serde structs written by the `csv` crate
+//! and `serde_json`; a missing confidence interval (one seed) is `n/a` in a CSV and
+//! `null` in the JSON, and so is a NaN in the JSON.
 
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use serde_json::{json, Value};
+use serde::{Serialize, Serializer};
 
-use super::protocol::RunResult;
-use super::statistics::{mean, size_comparisons, CellSummary};
+use super::protocol::{Adaptation, EvalTrace, RunResult};
+use super::statistics::{mean, size_comparisons, CellSummary, Ratios, SizeComparison};
 use super::{ExperimentConfig, ExperimentError, NeighbourRule};
 use crate::env::{make_env, EnvOptions};
 
+/// Columns of `results.csv`: the cell, then each metric's mean and CI half-width.
+fn results_columns() -> Vec<String> {
+    let cell = ["env", "size", "points", "k_ratio", "k", "seeds"].map(String::from);
+    let metrics = CellSummary::METRICS.iter().flat_map(|m| [m.to_string(), format!("{m}_ci95")]);
+    cell.into_iter().chain(metrics).collect()
+}
+
 /// Header of `results.csv`.
 pub fn results_csv_header() -> String {
-    let mut h = String::from("env,size,points,k_ratio,k,seeds");
-    for m in CellSummary::METRICS {
-        h.push_str(&format!(",{m},{m}_ci95"));
+    results_columns().join(",")
+}
+
+/// A CI half-width in a CSV cell.
+struct CsvCi(Option<f64>);
+
+impl Serialize for CsvCi {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self.0 {
+            Some(v) => s.serialize_f64(v),
+            None => s.serialize_str("n/a"),
+        }
     }
-    h
 }
 
-fn num(x: f64) -> Value {
-    serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
+/// A CSV file being written: rows are serialized structs (or tuples of them).
+struct Table {
+    path: PathBuf,
+    csv: csv::Writer<File>,
 }
 
-fn create(path: &Path) -> Result<BufWriter<File>, ExperimentError> {
-    let file = File::create(path)
-        .map_err(|source| ExperimentError::Create { path: path.to_path_buf(), source })?;
-    Ok(BufWriter::new(file))
+impl Table {
+    /// A table whose header comes from the first row's field names.
+    fn create(path: PathBuf) -> Result<Self, ExperimentError> {
+        let file = File::create(&path)
+            .map_err(|source| ExperimentError::Create { path: path.clone(), source })?;
+        Ok(Self { path, csv: csv::Writer::from_writer(file) })
+    }
+
+    /// A table with an explicit header, for rows whose columns are not all field names.
+    fn with_header(path: PathBuf, header: &[String]) -> Result<Self, ExperimentError> {
+        let file = File::create(&path)
+            .map_err(|source| ExperimentError::Create { path: path.clone(), source })?;
+        let mut table =
+            Self { path, csv: csv::WriterBuilder::new().has_headers(false).from_writer(file) };
+        table.csv.write_record(header).map_err(|e| table.error(e))?;
+        Ok(table)
+    }
+
+    fn row(&mut self, row: impl Serialize) -> Result<(), ExperimentError> {
+        self.csv.serialize(row).map_err(|e| self.error(e))
+    }
+
+    fn finish(mut self) -> Result<(), ExperimentError> {
+        self.csv.flush().map_err(|e| self.error(e.into()))
+    }
+
+    fn error(&self, source: csv::Error) -> ExperimentError {
+        ExperimentError::Csv { path: self.path.clone(), source }
+    }
+}
+
+/// The leading columns of a `results.csv` row.
+#[derive(Serialize)]
+struct CellRow<'a> {
+    env: &'a str,
+    size: u64,
+    points: usize,
+    k_ratio: f64,
+    k: usize,
+    seeds: usize,
+}
+
+#[derive(Serialize)]
+struct RunRow {
+    size: u64,
+    points: usize,
+    k_ratio: f64,
+    k: usize,
+    seed: u64,
+    /// Milliseconds are all a wall time of seconds to minutes says.
+    train_seconds: f64,
+    uniform_reward: f64,
+    adaptive_reward: f64,
+    uniform_abs_theta: f64,
+    adaptive_abs_theta: f64,
+    reward_ratio_avg: f64,
+    reward_ratio_best: f64,
+    abs_theta_ratio_avg: f64,
+    abs_theta_ratio_best: f64,
+    /// Step indices joined by `;`, so the row keeps one column per field.
+    adaptation_steps: String,
+}
+
+#[derive(Serialize)]
+struct EpisodeRow<'a> {
+    size: u64,
+    k_ratio: f64,
+    seed: u64,
+    set: &'a str,
+    episode: usize,
+    start_step: usize,
+    length: usize,
+    #[serde(rename = "return")]
+    total_return: f64,
+    mean_abs_theta: f64,
+}
+
+#[derive(Serialize)]
+struct ComparisonRow {
+    k_ratio: f64,
+    size: u64,
+    points: usize,
+    larger_size: u64,
+    larger_points: usize,
+    seeds: usize,
+    abs_theta_ratio: f64,
+    abs_theta_ratio_ci95: CsvCi,
+}
+
+#[derive(Serialize)]
+struct MeanCi {
+    mean: f64,
+    ci95: Option<f64>,
+}
+
+#[derive(Serialize)]
+struct ResultsDoc<'a> {
+    env: &'a str,
+    reward: &'static str,
+    config: ConfigDoc<'a>,
+    rows: Vec<CellDoc>,
+    /// Adaptive at `size` vs uniform at ≥ 8× the points (the thesis's "83% smaller").
+    size_comparison: Vec<ComparisonDoc>,
+    runs: Vec<RunDoc<'a>>,
+}
+
+#[derive(Serialize)]
+struct ConfigDoc<'a> {
+    sizes: &'a [u64],
+    k_ratios: &'a [f64],
+    seeds: u64,
+    train_steps: usize,
+    warmup_steps: usize,
+    train_every: usize,
+    train_eval_every: usize,
+    eval_steps: usize,
+    adapt_every: usize,
+    train_size: Option<u64>,
+    coverage: f64,
+    adaptive_neighbours: &'static str,
+}
+
+#[derive(Serialize)]
+struct CellDoc {
+    size: u64,
+    points: usize,
+    k_ratio: f64,
+    k: usize,
+    seeds: usize,
+    #[serde(flatten)]
+    metrics: BTreeMap<&'static str, MeanCi>,
+}
+
+#[derive(Serialize)]
+struct ComparisonDoc {
+    k_ratio: f64,
+    size: u64,
+    points: usize,
+    larger_size: u64,
+    larger_points: usize,
+    seeds: usize,
+    abs_theta_ratio: MeanCi,
+}
+
+#[derive(Serialize)]
+struct RunDoc<'a> {
+    size: u64,
+    points: usize,
+    k_ratio: f64,
+    k: usize,
+    seed: u64,
+    train_seconds: f64,
+    uniform: EvalDoc<'a>,
+    adaptive: EvalDoc<'a>,
+    reward_ratio: RatioDoc,
+    abs_theta_ratio: RatioDoc,
+}
+
+#[derive(Serialize)]
+struct EvalDoc<'a> {
+    mean_reward: f64,
+    mean_abs_theta: f64,
+    episodes: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    adaptation_steps: Option<Vec<usize>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    adaptations: Option<&'a [Adaptation]>,
+}
+
+impl<'a> EvalDoc<'a> {
+    fn of(trace: &'a EvalTrace, adaptive: bool) -> Self {
+        Self {
+            mean_reward: mean(&trace.rewards),
+            mean_abs_theta: mean(&trace.tilts),
+            episodes: trace.episodes.len(),
+            adaptation_steps: adaptive.then(|| trace.adaptations.iter().map(|a| a.step).collect()),
+            adaptations: adaptive.then_some(trace.adaptations.as_slice()),
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct RatioDoc {
+    avg: f64,
+    best: f64,
+}
+
+impl From<Ratios> for RatioDoc {
+    fn from(r: Ratios) -> Self {
+        Self { avg: r.average, best: r.best }
+    }
 }
 
 pub(super) fn write_outputs(
@@ -38,146 +245,221 @@ pub(super) fn write_outputs(
     runs: &[RunResult],
     cells: &[CellSummary],
 ) -> Result<(), ExperimentError> {
-    let env_name = make_env(cfg.env, opts).name();
-    let mut csv = create(&cfg.out.join("results.csv"))?;
-    writeln!(csv, "{}", results_csv_header())?;
-    for c in cells {
-        write!(csv, "{env_name},{},{},{},{},{}", c.size, c.points, c.k_ratio, c.k, c.seeds)?;
-        for (_, m, ci) in &c.values {
-            let ci = ci.map_or("n/a".to_owned(), |v| v.to_string());
-            write!(csv, ",{m},{ci}")?;
-        }
-        writeln!(csv)?;
-    }
-    csv.flush()?;
+    let env = make_env(cfg.env, opts).name();
+    let comparisons = size_comparisons(runs);
+    write_results_csv(&cfg.out.join("results.csv"), env, cells)?;
+    write_runs_csv(&cfg.out.join("runs.csv"), runs)?;
+    write_episodes_csv(&cfg.out.join("episodes.csv"), runs)?;
+    write_comparisons_csv(&cfg.out.join("size_comparison.csv"), &comparisons)?;
+    write_json(&cfg.out.join("results.json"), cfg, env, runs, cells, &comparisons)
+}
 
-    let mut rcsv = create(&cfg.out.join("runs.csv"))?;
-    writeln!(
-        rcsv,
-        "size,points,k_ratio,k,seed,train_seconds,uniform_reward,adaptive_reward,uniform_abs_theta,adaptive_abs_theta,reward_ratio_avg,reward_ratio_best,abs_theta_ratio_avg,abs_theta_ratio_best,adaptation_steps"
-    )?;
-    let mut ecsv = create(&cfg.out.join("episodes.csv"))?;
-    writeln!(ecsv, "size,k_ratio,seed,set,episode,start_step,length,return,mean_abs_theta")?;
+fn write_results_csv(path: &Path, env: &str, cells: &[CellSummary]) -> Result<(), ExperimentError> {
+    let mut table = Table::with_header(path.to_path_buf(), &results_columns())?;
+    for c in cells {
+        let cell = CellRow {
+            env,
+            size: c.size,
+            points: c.points,
+            k_ratio: c.k_ratio,
+            k: c.k,
+            seeds: c.seeds,
+        };
+        let metrics: Vec<(f64, CsvCi)> =
+            c.values.iter().map(|&(_, m, ci)| (m, CsvCi(ci))).collect();
+        table.row((cell, metrics))?;
+    }
+    table.finish()
+}
+
+fn write_runs_csv(path: &Path, runs: &[RunResult]) -> Result<(), ExperimentError> {
+    let mut table = Table::create(path.to_path_buf())?;
     for r in runs {
         let steps: Vec<String> = r.adapt_steps().iter().map(usize::to_string).collect();
-        writeln!(
-            rcsv,
-            "{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{}",
-            r.size,
-            r.points,
-            r.k_ratio,
-            r.k,
-            r.seed,
-            r.train_seconds,
-            mean(&r.uniform.rewards),
-            mean(&r.adaptive.rewards),
-            mean(&r.uniform.tilts),
-            mean(&r.adaptive.tilts),
-            r.reward.average,
-            r.reward.best,
-            r.tilt.average,
-            r.tilt.best,
-            steps.join(";")
-        )?;
+        table.row(RunRow {
+            size: r.size,
+            points: r.points,
+            k_ratio: r.k_ratio,
+            k: r.k,
+            seed: r.seed,
+            train_seconds: (r.train_seconds * 1e3).round() / 1e3,
+            uniform_reward: mean(&r.uniform.rewards),
+            adaptive_reward: mean(&r.adaptive.rewards),
+            uniform_abs_theta: mean(&r.uniform.tilts),
+            adaptive_abs_theta: mean(&r.adaptive.tilts),
+            reward_ratio_avg: r.reward.average,
+            reward_ratio_best: r.reward.best,
+            abs_theta_ratio_avg: r.tilt.average,
+            abs_theta_ratio_best: r.tilt.best,
+            adaptation_steps: steps.join(";"),
+        })?;
+    }
+    table.finish()
+}
+
+fn write_episodes_csv(path: &Path, runs: &[RunResult]) -> Result<(), ExperimentError> {
+    let mut table = Table::create(path.to_path_buf())?;
+    for r in runs {
         for (set, trace) in [("uniform", &r.uniform), ("adaptive", &r.adaptive)] {
-            for (i, e) in trace.episodes.iter().enumerate() {
-                writeln!(
-                    ecsv,
-                    "{},{},{},{set},{i},{},{},{},{}",
-                    r.size, r.k_ratio, r.seed, e.start_step, e.length, e.total_return, e.mean_tilt
-                )?;
+            for (episode, e) in trace.episodes.iter().enumerate() {
+                table.row(EpisodeRow {
+                    size: r.size,
+                    k_ratio: r.k_ratio,
+                    seed: r.seed,
+                    set,
+                    episode,
+                    start_step: e.start_step,
+                    length: e.length,
+                    total_return: e.total_return,
+                    mean_abs_theta: e.mean_tilt,
+                })?;
             }
         }
     }
-    rcsv.flush()?;
-    ecsv.flush()?;
+    table.finish()
+}
 
-    let rows: Vec<Value> = cells
-        .iter()
-        .map(|c| {
-            let mut row = serde_json::Map::new();
-            row.insert("size".into(), json!(c.size));
-            row.insert("points".into(), json!(c.points));
-            row.insert("k_ratio".into(), num(c.k_ratio));
-            row.insert("k".into(), json!(c.k));
-            row.insert("seeds".into(), json!(c.seeds));
-            for (name, m, ci) in &c.values {
-                // `null` CI: fewer than two seeds (n/a).
-                row.insert((*name).into(), json!({ "mean": num(*m), "ci95": ci.map(num) }));
-            }
-            Value::Object(row)
-        })
-        .collect();
-    let run_rows: Vec<Value> = runs
-        .iter()
-        .map(|r| {
-            json!({
-                "size": r.size, "points": r.points, "k_ratio": num(r.k_ratio), "k": r.k,
-                "seed": r.seed, "train_seconds": num(r.train_seconds),
-                "uniform": { "mean_reward": num(mean(&r.uniform.rewards)),
-                             "mean_abs_theta": num(mean(&r.uniform.tilts)),
-                             "episodes": r.uniform.episodes.len() },
-                "adaptive": { "mean_reward": num(mean(&r.adaptive.rewards)),
-                              "mean_abs_theta": num(mean(&r.adaptive.tilts)),
-                              "episodes": r.adaptive.episodes.len(),
-                              "adaptation_steps": r.adapt_steps(),
-                              "adaptations": r.adaptive.adaptations.iter().map(|a| json!({
-                                  "step": a.step, "swapped": a.swapped, "points_after": a.points_after,
-                                  "samples": a.samples, "error_before": num(a.error_before),
-                                  "error_after": num(a.error_after),
-                              })).collect::<Vec<_>>() },
-                "reward_ratio": { "avg": num(r.reward.average), "best": num(r.reward.best) },
-                "abs_theta_ratio": { "avg": num(r.tilt.average), "best": num(r.tilt.best) },
-            })
-        })
-        .collect();
-    let comparisons = size_comparisons(runs);
-    let mut ccsv = create(&cfg.out.join("size_comparison.csv"))?;
-    writeln!(
-        ccsv,
-        "k_ratio,size,points,larger_size,larger_points,seeds,abs_theta_ratio,abs_theta_ratio_ci95"
-    )?;
-    for c in &comparisons {
-        let ci = c.ratio_ci95.map_or("n/a".to_owned(), |v| v.to_string());
-        writeln!(
-            ccsv,
-            "{},{},{},{},{},{},{},{ci}",
-            c.k_ratio, c.size, c.points, c.larger_size, c.larger_points, c.seeds, c.ratio
-        )?;
+fn write_comparisons_csv(
+    path: &Path,
+    comparisons: &[SizeComparison],
+) -> Result<(), ExperimentError> {
+    // An explicit header: the default grid has no 8× pair, and an empty table still says
+    // what it would hold.
+    let header = ComparisonRow::COLUMNS.map(String::from);
+    let mut table = Table::with_header(path.to_path_buf(), &header)?;
+    for c in comparisons {
+        table.row(ComparisonRow {
+            k_ratio: c.k_ratio,
+            size: c.size,
+            points: c.points,
+            larger_size: c.larger_size,
+            larger_points: c.larger_points,
+            seeds: c.seeds,
+            abs_theta_ratio: c.ratio,
+            abs_theta_ratio_ci95: CsvCi(c.ratio_ci95),
+        })?;
     }
-    ccsv.flush()?;
-    let comparison_rows: Vec<Value> = comparisons
-        .iter()
-        .map(|c| {
-            json!({
-                "k_ratio": num(c.k_ratio), "size": c.size, "points": c.points,
-                "larger_size": c.larger_size, "larger_points": c.larger_points, "seeds": c.seeds,
-                "abs_theta_ratio": { "mean": num(c.ratio), "ci95": c.ratio_ci95.map(num) },
-            })
-        })
-        .collect();
-    let doc = json!({
-        "env": env_name,
-        "reward": "precision",
-        "config": {
-            "sizes": cfg.sizes, "k_ratios": cfg.k_ratios, "seeds": cfg.seeds,
-            "train_steps": cfg.train_steps, "warmup_steps": cfg.warmup_steps,
-            "train_every": cfg.train_every, "train_eval_every": cfg.train_eval_every, "eval_steps": cfg.eval_steps,
-            "adapt_every": cfg.adapt_every, "train_size": cfg.train_size,
-            "coverage": num(cfg.coverage),
-            "adaptive_neighbours": match cfg.adaptive_neighbours {
+    table.finish()
+}
+
+impl ComparisonRow {
+    /// Its fields' names, in order.
+    const COLUMNS: [&'static str; 8] = [
+        "k_ratio",
+        "size",
+        "points",
+        "larger_size",
+        "larger_points",
+        "seeds",
+        "abs_theta_ratio",
+        "abs_theta_ratio_ci95",
+    ];
+}
+
+fn write_json(
+    path: &Path,
+    cfg: &ExperimentConfig,
+    env: &str,
+    runs: &[RunResult],
+    cells: &[CellSummary],
+    comparisons: &[SizeComparison],
+) -> Result<(), ExperimentError> {
+    let doc = ResultsDoc {
+        env,
+        reward: "precision",
+        config: ConfigDoc {
+            sizes: &cfg.sizes,
+            k_ratios: &cfg.k_ratios,
+            seeds: cfg.seeds,
+            train_steps: cfg.train_steps,
+            warmup_steps: cfg.warmup_steps,
+            train_every: cfg.train_every,
+            train_eval_every: cfg.train_eval_every,
+            eval_steps: cfg.eval_steps,
+            adapt_every: cfg.adapt_every,
+            train_size: cfg.train_size,
+            coverage: cfg.coverage,
+            adaptive_neighbours: match cfg.adaptive_neighbours {
                 NeighbourRule::Nearest => "nearest",
                 NeighbourRule::UniformReach => "uniform-reach",
             },
         },
-        "rows": rows,
-        // Adaptive at `size` vs uniform at ≥ 8× the points (the thesis's "83% smaller").
-        "size_comparison": comparison_rows,
-        "runs": run_rows,
-    });
-    let mut js = create(&cfg.out.join("results.json"))?;
-    serde_json::to_writer_pretty(&mut js, &doc)?;
-    writeln!(js)?;
-    js.flush()?;
+        rows: cells
+            .iter()
+            .map(|c| CellDoc {
+                size: c.size,
+                points: c.points,
+                k_ratio: c.k_ratio,
+                k: c.k,
+                seeds: c.seeds,
+                metrics: c
+                    .values
+                    .iter()
+                    .map(|&(name, mean, ci95)| (name, MeanCi { mean, ci95 }))
+                    .collect(),
+            })
+            .collect(),
+        size_comparison: comparisons
+            .iter()
+            .map(|c| ComparisonDoc {
+                k_ratio: c.k_ratio,
+                size: c.size,
+                points: c.points,
+                larger_size: c.larger_size,
+                larger_points: c.larger_points,
+                seeds: c.seeds,
+                abs_theta_ratio: MeanCi { mean: c.ratio, ci95: c.ratio_ci95 },
+            })
+            .collect(),
+        runs: runs
+            .iter()
+            .map(|r| RunDoc {
+                size: r.size,
+                points: r.points,
+                k_ratio: r.k_ratio,
+                k: r.k,
+                seed: r.seed,
+                train_seconds: r.train_seconds,
+                uniform: EvalDoc::of(&r.uniform, false),
+                adaptive: EvalDoc::of(&r.adaptive, true),
+                reward_ratio: r.reward.into(),
+                abs_theta_ratio: r.tilt.into(),
+            })
+            .collect(),
+    };
+    // Through a Value: its maps sort their keys, the order results.json has always had.
+    let doc = serde_json::to_value(doc)?;
+    let file = File::create(path)
+        .map_err(|source| ExperimentError::Create { path: path.to_path_buf(), source })?;
+    let mut out = BufWriter::new(file);
+    serde_json::to_writer_pretty(&mut out, &doc)?;
+    writeln!(out)?;
+    out.flush()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn comparison_columns_are_the_row_fields() {
+        let mut csv = csv::Writer::from_writer(Vec::new());
+        let row = ComparisonRow {
+            k_ratio: 0.1,
+            size: 15,
+            points: 15,
+            larger_size: 127,
+            larger_points: 127,
+            seeds: 1,
+            abs_theta_ratio: 0.5,
+            abs_theta_ratio_ci95: CsvCi(None),
+        };
+        csv.serialize(row).unwrap();
+        let text = String::from_utf8(csv.into_inner().unwrap()).unwrap();
+        assert_eq!(
+            text,
+            format!("{}\n0.1,15,15,127,127,1,0.5,n/a\n", ComparisonRow::COLUMNS.join(","))
+        );
+    }
 }

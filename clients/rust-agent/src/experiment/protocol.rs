@@ -27,8 +27,8 @@ pub struct EpisodeStat {
     pub mean_tilt: f64,
 }
 
-/// One `adapt_now` call during an evaluation.
-#[derive(Debug, Clone, PartialEq)]
+/// One `adapt_now` call during an evaluation (as `results.json` lists it).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Adaptation {
     /// Steps taken before it (the first step on the new set).
     pub step: usize,

@@ -2,6 +2,8 @@
 //! mean with a 95% confidence interval from Student's t, per (size, K ratio) cell and
 //! for the thesis's size claim (adaptive at s against uniform at ≥ 8·s).
 
+use statrs::distribution::{ContinuousCDF, StudentsT};
+
 use super::protocol::RunResult;
 
 pub(super) fn mean(xs: &[f64]) -> f64 {
@@ -49,21 +51,12 @@ pub fn ratios(
     Ratios { average, best }
 }
 
-/// Two-sided 95% quantile of Student's t with `df` degrees of freedom.
+/// Two-sided 95% quantile of Student's t with `df` degrees of freedom (NaN for none).
 pub fn t_quantile_975(df: usize) -> f64 {
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match df {
-        0 => f64::NAN,
-        1..=30 => TABLE[df - 1],
-        // Beyond the table the quantile is within 2% of these.
-        31..=60 => 2.021,
-        61..=120 => 2.000,
-        _ => 1.960,
+    if df == 0 {
+        return f64::NAN;
     }
+    StudentsT::new(0.0, 1.0, df as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.975))
 }
 
 /// Mean and 95% CI half-width (`None` below two finite values) of `xs`, NaNs dropped.
@@ -216,21 +209,34 @@ pub fn size_comparisons(runs: &[RunResult]) -> Vec<SizeComparison> {
 mod tests {
     use super::*;
 
+    /// R's `qt(0.975, df)` to its printed 15 digits.
+    const QT_975: [(usize, f64); 5] = [
+        (1, 12.7062047361747),
+        (2, 4.30265272974946),
+        (4, 2.77644510519779),
+        (10, 2.22813885198627),
+        (1000, 1.96233908082641),
+    ];
+
     #[test]
     fn t_quantiles_match_the_table_values() {
-        assert_eq!(t_quantile_975(1), 12.706);
-        assert_eq!(t_quantile_975(2), 4.303);
-        assert_eq!(t_quantile_975(10), 2.228);
+        // The printed tables (3 decimals) this replaced, and their source to 1e-12.
+        for (df, table) in [(1, 12.706), (2, 4.303), (4, 2.776), (10, 2.228), (1000, 1.962)] {
+            assert!((t_quantile_975(df) - table).abs() < 5e-4, "df {df}: {}", t_quantile_975(df));
+        }
+        for (df, want) in QT_975 {
+            let got = t_quantile_975(df);
+            assert!((got - want).abs() < 1e-12 * want, "df {df}: {got} vs {want}");
+        }
         assert!(t_quantile_975(0).is_nan());
-        assert_eq!(t_quantile_975(1000), 1.960);
     }
 
     #[test]
     fn mean_ci_uses_the_t_interval_and_none_for_one_value() {
         let (m, ci) = mean_ci(&[1.0, 3.0]);
         assert_eq!(m, 2.0);
-        // s = √2, n = 2: 12.706 · √2/√2.
-        assert!((ci.unwrap() - 12.706).abs() < 1e-9);
+        // s = √2, n = 2: t(1) · √2/√2.
+        assert!((ci.unwrap() - QT_975[0].1).abs() < 1e-9);
         assert_eq!(mean_ci(&[5.0]), (5.0, None));
         let (m, ci) = mean_ci(&[4.0, f64::NAN]);
         assert_eq!((m, ci), (4.0, None));
