@@ -25,10 +25,8 @@
 //! is `max(0, 1 − |θ|/θ_max)`. Resets draw every component uniformly in `[-0.05, 0.05]`.
 
 use nalgebra::Vector4;
-use rand::rngs::StdRng;
 
-use super::{check_state, clamp_action, new_rng, precision_reward, uniform_state};
-use super::{Env, EnvError, RewardKind, Step};
+use super::{precision_reward, Env, EnvError, Episode, RewardKind, Step};
 
 pub const GRAVITY: f64 = 9.8;
 pub const MASS_CART: f64 = 1.0;
@@ -74,23 +72,12 @@ impl Default for CartPoleConfig {
 #[derive(Debug)]
 pub struct CartPole {
     cfg: CartPoleConfig,
-    low: [f64; 1],
-    high: [f64; 1],
-    state: Vector4<f64>,
-    steps: u32,
-    rng: StdRng,
+    episode: Episode<4, 1>,
 }
 
 impl CartPole {
     pub fn new(cfg: CartPoleConfig) -> Self {
-        Self {
-            low: [-cfg.force_max],
-            high: [cfg.force_max],
-            cfg,
-            state: Vector4::zeros(),
-            steps: 0,
-            rng: new_rng(None),
-        }
+        Self { episode: Episode::new([-cfg.force_max], [cfg.force_max], STATE_NAMES), cfg }
     }
 
     pub fn config(&self) -> &CartPoleConfig {
@@ -131,41 +118,34 @@ impl Env for CartPole {
     }
 
     fn action_low(&self) -> &[f64] {
-        &self.low
+        self.episode.action_low()
     }
 
     fn action_high(&self) -> &[f64] {
-        &self.high
+        self.episode.action_high()
     }
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f64> {
-        if seed.is_some() {
-            self.rng = new_rng(seed);
-        }
-        self.state = uniform_state(&mut self.rng, self.cfg.reset_bound);
-        self.steps = 0;
-        self.state()
+        self.episode.reset(seed, self.cfg.reset_bound)
     }
 
     fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
-        let [force] = clamp_action(action, &self.low, &self.high)?;
-        self.state = euler_step(&self.state, force);
-        self.steps = self.steps.saturating_add(1);
-        let (x, theta) = (self.state[0], self.state[2]);
+        let [force] = self.episode.action(action)?;
+        let s = euler_step(&self.episode.state, force);
+        self.episode.state = s;
+        let (x, theta) = (s[0], s[2]);
         let off_track = self.cfg.x_threshold.is_some_and(|lim| x.abs() > lim);
-        let terminated = !self.state.iter().all(|v| v.is_finite())
-            || theta.abs() > self.cfg.theta_threshold
-            || off_track;
-        let truncated = !terminated && self.cfg.max_steps.is_some_and(|n| self.steps >= n);
+        let terminated =
+            !s.iter().all(|v| v.is_finite()) || theta.abs() > self.cfg.theta_threshold || off_track;
         let reward = match self.cfg.reward {
             RewardKind::Survival => 1.0,
             RewardKind::Precision => precision_reward(theta, self.cfg.theta_threshold),
         };
-        Ok(Step { obs: self.state(), reward, terminated, truncated })
+        Ok(self.episode.finish(reward, terminated, self.cfg.max_steps))
     }
 
     fn state(&self) -> Vec<f64> {
-        self.state.as_slice().to_vec()
+        self.episode.state()
     }
 
     fn max_steps(&self) -> Option<u32> {
@@ -177,13 +157,11 @@ impl Env for CartPole {
     }
 
     fn tilt(&self) -> f64 {
-        self.state[2].abs()
+        self.episode.state[2].abs()
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
-        self.state = check_state::<4>(state, STATE_NAMES)?;
-        self.steps = 0;
-        Ok(())
+        self.episode.set_state(state)
     }
 }
 

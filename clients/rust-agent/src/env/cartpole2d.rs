@@ -63,10 +63,8 @@
 //! `max(0, 1 − tilt/tilt_max)`. Resets draw every component uniformly in `[-0.05, 0.05]`.
 
 use nalgebra::{Matrix4, SVector, Vector3, Vector4};
-use rand::rngs::StdRng;
 
-use super::{check_state, clamp_action, new_rng, precision_reward, rk4_step, uniform_state};
-use super::{Env, EnvError, RewardKind, Step};
+use super::{precision_reward, rk4_step, Env, EnvError, Episode, RewardKind, Step};
 
 const STATE_NAMES: &[&str] = &["x", "x_dot", "y", "y_dot", "theta", "theta_dot", "phi", "phi_dot"];
 
@@ -219,23 +217,13 @@ impl Default for CartPole2dConfig {
 #[derive(Debug)]
 pub struct CartPole2d {
     cfg: CartPole2dConfig,
-    low: [f64; 2],
-    high: [f64; 2],
-    state: State,
-    steps: u32,
-    rng: StdRng,
+    episode: Episode<8, 2>,
 }
 
 impl CartPole2d {
     pub fn new(cfg: CartPole2dConfig) -> Self {
-        Self {
-            low: [-cfg.force_max_x, -cfg.force_max_y],
-            high: [cfg.force_max_x, cfg.force_max_y],
-            cfg,
-            state: State::zeros(),
-            steps: 0,
-            rng: new_rng(None),
-        }
+        let (fx, fy) = (cfg.force_max_x, cfg.force_max_y);
+        Self { episode: Episode::new([-fx, -fy], [fx, fy], STATE_NAMES), cfg }
     }
 
     pub fn config(&self) -> &CartPole2dConfig {
@@ -243,7 +231,7 @@ impl CartPole2d {
     }
 
     pub fn energy(&self) -> f64 {
-        self.cfg.params.energy(&self.state)
+        self.cfg.params.energy(&self.episode.state)
     }
 }
 
@@ -257,45 +245,39 @@ impl Env for CartPole2d {
     }
 
     fn action_low(&self) -> &[f64] {
-        &self.low
+        self.episode.action_low()
     }
 
     fn action_high(&self) -> &[f64] {
-        &self.high
+        self.episode.action_high()
     }
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f64> {
-        if seed.is_some() {
-            self.rng = new_rng(seed);
-        }
-        self.state = uniform_state(&mut self.rng, self.cfg.reset_bound);
-        self.steps = 0;
-        self.state()
+        self.episode.reset(seed, self.cfg.reset_bound)
     }
 
     fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
-        let [fx, fy] = clamp_action(action, &self.low, &self.high)?;
+        let [fx, fy] = self.episode.action(action)?;
         let h = self.cfg.tau / f64::from(self.cfg.substeps.max(1));
+        let mut s = self.episode.state;
         for _ in 0..self.cfg.substeps.max(1) {
-            self.state = rk4_step(&self.state, h, |s| self.cfg.params.deriv(s, fx, fy));
+            s = rk4_step(&s, h, |s| self.cfg.params.deriv(s, fx, fy));
         }
-        self.steps = self.steps.saturating_add(1);
-        let s = &self.state;
+        self.episode.state = s;
         let angle = tilt(s[4], s[6]);
         let off_track =
             self.cfg.track_limit.is_some_and(|lim| s[0].abs() > lim || s[2].abs() > lim);
         let terminated =
             !s.iter().all(|v| v.is_finite()) || angle > self.cfg.tilt_threshold || off_track;
-        let truncated = !terminated && self.cfg.max_steps.is_some_and(|n| self.steps >= n);
         let reward = match self.cfg.reward {
             RewardKind::Survival => 1.0,
             RewardKind::Precision => precision_reward(angle, self.cfg.tilt_threshold),
         };
-        Ok(Step { obs: self.state(), reward, terminated, truncated })
+        Ok(self.episode.finish(reward, terminated, self.cfg.max_steps))
     }
 
     fn state(&self) -> Vec<f64> {
-        self.state.as_slice().to_vec()
+        self.episode.state()
     }
 
     fn max_steps(&self) -> Option<u32> {
@@ -307,13 +289,11 @@ impl Env for CartPole2d {
     }
 
     fn tilt(&self) -> f64 {
-        tilt(self.state[4], self.state[6])
+        tilt(self.episode.state[4], self.episode.state[6])
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
-        self.state = check_state::<8>(state, STATE_NAMES)?;
-        self.steps = 0;
-        Ok(())
+        self.episode.set_state(state)
     }
 }
 

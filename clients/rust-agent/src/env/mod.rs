@@ -224,6 +224,70 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
     }
 }
 
+/// What every simulator keeps besides its physics and rules: the action box, the state,
+/// the episode's step count and the reset generator, with the [`Env`] methods that touch
+/// only those. Each simulator's `Env` impl forwards to it, so resets, state checks and
+/// truncation behave the same in all of them.
+#[derive(Debug)]
+pub(crate) struct Episode<const N: usize, const A: usize> {
+    low: [f64; A],
+    high: [f64; A],
+    names: &'static [&'static str],
+    /// The physical state, advanced by the simulator's own integrator.
+    pub(crate) state: SVector<f64, N>,
+    steps: u32,
+    rng: StdRng,
+}
+
+impl<const N: usize, const A: usize> Episode<N, A> {
+    /// An episode at the zero state, with a generator from the OS until a seeded reset.
+    pub(crate) fn new(low: [f64; A], high: [f64; A], names: &'static [&'static str]) -> Self {
+        Self { low, high, names, state: SVector::zeros(), steps: 0, rng: new_rng(None) }
+    }
+
+    pub(crate) fn action_low(&self) -> &[f64] {
+        &self.low
+    }
+
+    pub(crate) fn action_high(&self) -> &[f64] {
+        &self.high
+    }
+
+    /// [`Env::reset`] to every component uniform in `[-bound, bound]`.
+    pub(crate) fn reset(&mut self, seed: Option<u64>, bound: f64) -> Vec<f64> {
+        if seed.is_some() {
+            self.rng = new_rng(seed);
+        }
+        self.state = uniform_state(&mut self.rng, bound);
+        self.steps = 0;
+        self.state()
+    }
+
+    pub(crate) fn state(&self) -> Vec<f64> {
+        self.state.as_slice().to_vec()
+    }
+
+    /// [`Env::set_state`]: checked against the state's names, and the step count restarts.
+    pub(crate) fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        self.state = check_state::<N>(state, self.names)?;
+        self.steps = 0;
+        Ok(())
+    }
+
+    /// `action` checked and clamped into the box.
+    pub(crate) fn action(&self, action: &[f64]) -> Result<[f64; A], EnvError> {
+        clamp_action(action, &self.low, &self.high)
+    }
+
+    /// Closes a step the simulator has integrated: counts it, and truncates at
+    /// `max_steps` unless it `terminated`.
+    pub(crate) fn finish(&mut self, reward: f64, terminated: bool, max_steps: Option<u32>) -> Step {
+        self.steps = self.steps.saturating_add(1);
+        let truncated = !terminated && max_steps.is_some_and(|n| self.steps >= n);
+        Step { obs: self.state(), reward, terminated, truncated }
+    }
+}
+
 /// Check an action's shape and clamp it into `[low, high]`.
 pub(crate) fn clamp_action<const A: usize>(
     action: &[f64],

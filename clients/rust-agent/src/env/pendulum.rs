@@ -60,10 +60,8 @@
 //! `U[-0.01, 0.01]` to every component of the zero state, as v5 does.
 
 use nalgebra::{Matrix2, Vector2, Vector4};
-use rand::rngs::StdRng;
 
-use super::{check_state, clamp_action, new_rng, precision_reward, rk4_step, uniform_state};
-use super::{Env, EnvError, RewardKind, Step};
+use super::{precision_reward, rk4_step, Env, EnvError, Episode, RewardKind, Step};
 
 const STATE_NAMES: &[&str] = &["x", "theta", "x_dot", "theta_dot"];
 
@@ -275,23 +273,15 @@ impl Dynamics {
 pub struct InvertedPendulum {
     cfg: PendulumConfig,
     dynamics: Dynamics,
-    low: [f64; 1],
-    high: [f64; 1],
-    state: Vector4<f64>,
-    steps: u32,
-    rng: StdRng,
+    episode: Episode<4, 1>,
 }
 
 impl InvertedPendulum {
     pub fn new(cfg: PendulumConfig) -> Self {
         Self {
             dynamics: Dynamics::new(cfg.params.clone(), cfg.timestep),
-            low: [-3.0],
-            high: [3.0],
+            episode: Episode::new([-3.0], [3.0], STATE_NAMES),
             cfg,
-            state: Vector4::zeros(),
-            steps: 0,
-            rng: new_rng(None),
         }
     }
 
@@ -302,7 +292,8 @@ impl InvertedPendulum {
     /// Total mechanical energy (kinetic plus gravitational potential), for tests.
     pub fn energy(&self) -> f64 {
         let p = &self.cfg.params;
-        let (theta, x_dot, theta_dot) = (self.state[1], self.state[2], self.state[3]);
+        let s = &self.episode.state;
+        let (theta, x_dot, theta_dot) = (s[1], s[2], s[3]);
         let v = Vector2::new(x_dot, theta_dot);
         let kinetic = 0.5 * v.dot(&(p.mass_matrix(theta) * v));
         kinetic + p.mass_pole * p.gravity * p.com_distance * (theta + p.com_angle).cos()
@@ -319,44 +310,37 @@ impl Env for InvertedPendulum {
     }
 
     fn action_low(&self) -> &[f64] {
-        &self.low
+        self.episode.action_low()
     }
 
     fn action_high(&self) -> &[f64] {
-        &self.high
+        self.episode.action_high()
     }
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f64> {
-        if seed.is_some() {
-            self.rng = new_rng(seed);
-        }
-        self.state = uniform_state(&mut self.rng, self.cfg.reset_noise);
-        self.steps = 0;
-        self.state()
+        self.episode.reset(seed, self.cfg.reset_noise)
     }
 
     fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
-        let [u] = clamp_action(action, &self.low, &self.high)?;
+        let [u] = self.episode.action(action)?;
         let force = self.cfg.params.gear * u;
+        let mut s = self.episode.state;
         for _ in 0..self.cfg.frame_skip {
-            self.state =
-                rk4_step(&self.state, self.cfg.timestep, |s| self.dynamics.deriv(s, force));
+            s = rk4_step(&s, self.cfg.timestep, |s| self.dynamics.deriv(s, force));
         }
-        self.steps = self.steps.saturating_add(1);
-        let theta = self.state[1];
-        let terminated =
-            !self.state.iter().all(|v| v.is_finite()) || theta.abs() > self.cfg.theta_threshold;
-        let truncated = !terminated && self.cfg.max_steps.is_some_and(|n| self.steps >= n);
+        self.episode.state = s;
+        let theta = s[1];
+        let terminated = !s.iter().all(|v| v.is_finite()) || theta.abs() > self.cfg.theta_threshold;
         let reward = match (self.cfg.reward, terminated) {
             (_, true) => 0.0,
             (RewardKind::Survival, false) => 1.0,
             (RewardKind::Precision, false) => precision_reward(theta, self.cfg.theta_threshold),
         };
-        Ok(Step { obs: self.state(), reward, terminated, truncated })
+        Ok(self.episode.finish(reward, terminated, self.cfg.max_steps))
     }
 
     fn state(&self) -> Vec<f64> {
-        self.state.as_slice().to_vec()
+        self.episode.state()
     }
 
     fn max_steps(&self) -> Option<u32> {
@@ -368,13 +352,11 @@ impl Env for InvertedPendulum {
     }
 
     fn tilt(&self) -> f64 {
-        self.state[1].abs()
+        self.episode.state[1].abs()
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
-        self.state = check_state::<4>(state, STATE_NAMES)?;
-        self.steps = 0;
-        Ok(())
+        self.episode.set_state(state)
     }
 }
 
