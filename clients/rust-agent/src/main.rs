@@ -29,12 +29,25 @@ use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
     about = "Reference Wolpertinger agent and simulators for adaspace"
 )]
 struct Cli {
-    /// CPU threads for the network math. One is fastest for these small matrices on a
-    /// shared machine; more only help with large batches or hidden layers.
-    #[arg(long, global = true, default_value_t = 1)]
-    threads: usize,
     #[command(subcommand)]
     command: Command,
+}
+
+/// For the subcommands that run the networks.
+#[derive(Debug, Args)]
+struct ThreadArgs {
+    /// CPU threads for the network math. One is fastest for these small matrices on a
+    /// shared machine; more only help with large batches or hidden layers.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+}
+
+impl ThreadArgs {
+    fn apply(&self) {
+        // candle reads its thread count from the environment at every matrix product;
+        // set before any thread exists.
+        std::env::set_var("RAYON_NUM_THREADS", self.threads.max(1).to_string());
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -47,14 +60,14 @@ enum Command {
     Evaluate(EvaluateArgs),
     /// The thesis's experiment (5.2.1): train on a uniform set, evaluate the same agent
     /// on the uniform set and on a set adapting during evaluation; tables and figures.
+    /// Always with the precision reward, which is what it measures.
     Experiment(ExperimentArgs),
 }
 
 #[derive(Debug, Args)]
 struct ExperimentArgs {
-    /// Which simulator.
-    #[arg(long, value_enum)]
-    env: EnvName,
+    #[command(flatten)]
+    env: EnvArgs,
     /// Set sizes (session sizes; the server's initial set is the largest full tree that fits).
     #[arg(long, value_delimiter = ',', default_value = "31,63")]
     sizes: Vec<u64>,
@@ -68,6 +81,7 @@ struct ExperimentArgs {
     /// well-trained one).
     #[arg(long, default_value_t = 3_000)]
     train_steps: usize,
+    /// Steps of random actions before each agent starts learning.
     #[arg(long, default_value_t = 1_000)]
     warmup: usize,
     /// One network update every this many training steps.
@@ -99,40 +113,40 @@ struct ExperimentArgs {
     /// Proto-actions between adaptations during the adaptive evaluation.
     #[arg(long, default_value_t = 250)]
     adapt_every: usize,
+    /// Soft target-update rate τ of the trained agents (as for `train`).
     #[arg(long, default_value_t = 0.005)]
     tau: f64,
+    /// Actor learning rate of the trained agents (as for `train`).
     #[arg(long, default_value_t = 1e-3)]
     actor_lr: f64,
-    /// No termination at the track's ends (cartpole, cartpole2d).
-    #[arg(long)]
-    unbounded_track: bool,
-    /// Termination angle in radians (default 0.2).
-    #[arg(long)]
-    angle_limit: Option<f64>,
-    /// Episode step limit; 0 for none (default: 500 for the cart-poles, 1000 for pendulum).
-    #[arg(long)]
-    max_steps: Option<u32>,
     /// A running adaspace server; default: an embedded one per run (builds without the
     /// `embedded` feature require this).
     #[arg(long)]
     #[cfg_attr(not(feature = "embedded"), arg(required = true))]
     server: Option<String>,
+    /// Output directory for the tables (CSV, JSON), figures/ and agents/.
     #[arg(long, default_value = "runs/experiment")]
     out: PathBuf,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    threads: ThreadArgs,
+    /// Refused with a reason: the experiment measures precision, so its reward is fixed.
+    #[arg(long, hide = true, value_parser = refuse_reward)]
+    reward: Option<String>,
+}
+
+fn refuse_reward(_: &str) -> Result<String, String> {
+    Err("the experiment always uses the precision reward (it measures precision); drop --reward"
+        .to_owned())
 }
 
 fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
+    args.threads.apply();
     let cfg = ExperimentConfig {
-        env: args.env.into(),
-        env_options: EnvOptions {
-            reward: RewardKind::Precision,
-            unbounded_track: args.unbounded_track,
-            angle_limit: args.angle_limit,
-            max_steps: args.max_steps,
-        },
+        env: args.env.kind(),
+        env_options: args.env.options(RewardKind::Precision),
         sizes: args.sizes.clone(),
         k_ratios: args.k_ratios.clone(),
         seeds: if args.checkpoints.is_empty() { args.seeds } else { args.checkpoints.len() as u64 },
@@ -228,6 +242,8 @@ struct TrainArgs {
     #[command(flatten)]
     env: EnvArgs,
     #[command(flatten)]
+    reward: RewardArgs,
+    #[command(flatten)]
     space: SpaceArgs,
     /// Most environment steps to train for.
     #[arg(long, default_value_t = 100_000)]
@@ -238,8 +254,10 @@ struct TrainArgs {
     /// One network update every this many environment steps (see README for why 4).
     #[arg(long, default_value_t = DEFAULT_TRAIN_EVERY)]
     train_every: usize,
+    /// Transitions per network update.
     #[arg(long, default_value_t = 64)]
     batch: usize,
+    /// Replay buffer capacity (transitions; the oldest are dropped).
     #[arg(long, default_value_t = 100_000)]
     replay: usize,
     /// Stop when a periodic greedy evaluation averages this return; default 95% of the
@@ -262,8 +280,10 @@ struct TrainArgs {
     /// Actor learning rate (thesis 1e-4).
     #[arg(long, default_value_t = 1e-3)]
     actor_lr: f64,
+    /// Critic learning rate.
     #[arg(long, default_value_t = DdpgConfig::default().critic_lr)]
     critic_lr: f64,
+    /// Discount factor γ.
     #[arg(long, default_value_t = DdpgConfig::default().gamma)]
     gamma: f64,
     /// Exploration noise scale at the end of the warm-up (1 = OU with σ 0.2; the
@@ -273,8 +293,12 @@ struct TrainArgs {
     /// Exploration noise scale after --noise-decay-steps.
     #[arg(long, default_value_t = DEFAULT_NOISE_SCALE)]
     noise_end: f64,
+    /// Steps after the warm-up over which the noise scale goes linearly from
+    /// --noise-start to --noise-end.
     #[arg(long, default_value_t = 10_000)]
     noise_decay_steps: usize,
+    /// Seed of the networks' initialisation, the exploration noise, the replay sampling
+    /// and the training episodes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Output directory for metrics.csv and agent.safetensors.
@@ -286,6 +310,8 @@ struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    threads: ThreadArgs,
 }
 
 #[derive(Debug, Args)]
@@ -293,14 +319,21 @@ struct EvaluateArgs {
     #[command(flatten)]
     env: EnvArgs,
     #[command(flatten)]
+    reward: RewardArgs,
+    #[command(flatten)]
     space: SpaceArgs,
     /// A checkpoint written by `train`.
     #[arg(long)]
     checkpoint: PathBuf,
+    /// Greedy (noise-free) episodes to run.
     #[arg(long, default_value_t = 10)]
     episodes: usize,
+    /// Seed of the first episode's start state (episode i uses seed + i; the default is
+    /// the one `train`'s final evaluation uses).
     #[arg(long, default_value_t = 1_000_000)]
     seed: u64,
+    #[command(flatten)]
+    threads: ThreadArgs,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -332,15 +365,11 @@ enum RewardName {
     Precision,
 }
 
-/// Environment options shared by every subcommand that builds one.
+/// The simulator and its episode rules, for the subcommands that run episodes.
 #[derive(Debug, Args)]
 struct EnvArgs {
-    /// Which simulator.
-    #[arg(long, value_enum)]
-    env: EnvName,
-    /// Reward: +1 per step, or the thesis's precision reward 1 - |θ|/θ_max.
-    #[arg(long, value_enum, default_value = "survival")]
-    reward: RewardName,
+    #[command(flatten)]
+    env: EnvChoice,
     /// No termination at the track's ends (cartpole, cartpole2d).
     #[arg(long)]
     unbounded_track: bool,
@@ -353,12 +382,13 @@ struct EnvArgs {
 }
 
 impl EnvArgs {
-    fn options(&self) -> EnvOptions {
+    fn kind(&self) -> EnvKind {
+        self.env.env.into()
+    }
+
+    fn options(&self, reward: RewardKind) -> EnvOptions {
         EnvOptions {
-            reward: match self.reward {
-                RewardName::Survival => RewardKind::Survival,
-                RewardName::Precision => RewardKind::Precision,
-            },
+            reward,
             unbounded_track: self.unbounded_track,
             angle_limit: self.angle_limit,
             max_steps: self.max_steps,
@@ -366,10 +396,36 @@ impl EnvArgs {
     }
 }
 
+/// Which simulator (every subcommand).
+#[derive(Debug, Args)]
+struct EnvChoice {
+    /// Which simulator.
+    #[arg(long, value_enum)]
+    env: EnvName,
+}
+
+/// The reward, for the subcommands that let it be chosen.
+#[derive(Debug, Args)]
+struct RewardArgs {
+    /// Reward: +1 per step, or the thesis's precision reward 1 - |θ|/θ_max.
+    #[arg(long, value_enum, default_value = "survival")]
+    reward: RewardName,
+}
+
+impl RewardArgs {
+    fn kind(&self) -> RewardKind {
+        match self.reward {
+            RewardName::Survival => RewardKind::Survival,
+            RewardName::Precision => RewardKind::Precision,
+        }
+    }
+}
+
+/// Only the physics: the replay ignores the episode rules and the reward.
 #[derive(Debug, Args)]
 struct SimulateArgs {
     #[command(flatten)]
-    env: EnvArgs,
+    env: EnvChoice,
     /// Actions, one per line, components separated by commas ("-" for stdin).
     #[arg(long)]
     actions: PathBuf,
@@ -382,7 +438,7 @@ struct SimulateArgs {
 }
 
 fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
-    let mut env = make_env(args.env.env.into(), &args.env.options());
+    let mut env = make_env(args.env.env.into(), &EnvOptions::default());
     let actions = if args.actions.as_os_str() == "-" {
         read_actions(io::stdin().lock(), env.name(), env.action_dim())
     } else {
@@ -413,8 +469,9 @@ fn build_agent(
 }
 
 fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
-    let opts = args.env.options();
-    let mut env = make_env(args.env.env.into(), &opts);
+    args.threads.apply();
+    let opts = args.env.options(args.reward.kind());
+    let mut env = make_env(args.env.kind(), &opts);
     let ddpg = DdpgConfig {
         tau: args.tau,
         actor_lr: args.actor_lr,
@@ -534,7 +591,8 @@ fn report_eval(
 }
 
 fn run_evaluate(args: &EvaluateArgs) -> anyhow::Result<()> {
-    let mut env = make_env(args.env.env.into(), &args.env.options());
+    args.threads.apply();
+    let mut env = make_env(args.env.kind(), &args.env.options(args.reward.kind()));
     let mut agent = build_agent(env.as_ref(), &args.space, DdpgConfig::default(), 0)?;
     agent.ddpg.load(Path::new(&args.checkpoint))?;
     report_eval(&mut agent, env.as_mut(), args.episodes, args.seed)
@@ -542,13 +600,72 @@ fn run_evaluate(args: &EvaluateArgs) -> anyhow::Result<()> {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    // candle reads its thread count from the environment at every matrix product; set it
-    // before any thread exists.
-    std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string());
     match &cli.command {
         Command::Simulate(args) => run_simulate(args),
         Command::Train(args) => run_train(args),
         Command::Evaluate(args) => run_evaluate(args),
         Command::Experiment(args) => run_experiment_cmd(args),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    use super::*;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn every_option_has_a_help_text() {
+        let cli = Cli::command();
+        for sub in cli.get_subcommands() {
+            for arg in sub.get_arguments().filter(|a| !a.is_positional()) {
+                let name = arg.get_id();
+                if ["help", "version"].contains(&name.as_str()) {
+                    continue;
+                }
+                assert!(arg.get_help().is_some(), "{} --{name} has no help", sub.get_name());
+            }
+        }
+    }
+
+    #[test]
+    fn simulate_takes_only_what_the_replay_uses() {
+        let ok = Cli::try_parse_from(["a", "simulate", "--env", "cartpole", "--actions", "-"]);
+        assert!(ok.is_ok(), "{ok:?}");
+        for extra in [&["--reward", "precision"][..], &["--max-steps", "5"], &["--threads", "2"]] {
+            let args = ["a", "simulate", "--env", "cartpole", "--actions", "-"];
+            let err = Cli::try_parse_from(args.iter().chain(extra)).unwrap_err();
+            assert_eq!(err.kind(), clap::error::ErrorKind::UnknownArgument, "{extra:?}");
+        }
+    }
+
+    #[test]
+    fn the_experiment_keeps_the_precision_reward_and_the_env_rules() {
+        for reward in ["survival", "precision"] {
+            let args = ["a", "experiment", "--env", "cartpole", "--reward", reward];
+            let err = Cli::try_parse_from(args).unwrap_err();
+            assert_eq!(err.kind(), clap::error::ErrorKind::ValueValidation);
+            assert!(err.to_string().contains("always uses the precision reward"), "{err}");
+        }
+        let cli = Cli::try_parse_from([
+            "a",
+            "experiment",
+            "--env",
+            "pendulum",
+            "--unbounded-track",
+            "--max-steps",
+            "7",
+        ])
+        .unwrap();
+        let Command::Experiment(args) = cli.command else { panic!("{cli:?}") };
+        let opts = args.env.options(RewardKind::Precision);
+        assert!(opts.unbounded_track);
+        assert_eq!(opts.max_steps, Some(7));
+        assert_eq!(args.env.kind(), EnvKind::Pendulum);
     }
 }
