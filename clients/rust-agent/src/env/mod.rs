@@ -14,7 +14,6 @@ pub mod cartpole2d;
 pub mod pendulum;
 
 use std::fmt;
-use std::str::FromStr;
 
 use nalgebra::SVector;
 use rand::rngs::StdRng;
@@ -35,10 +34,6 @@ pub enum EnvError {
     StateDim { expected: usize, got: usize, names: String },
     #[error("state component {name} is not finite ({value})")]
     NonFiniteState { name: &'static str, value: f64 },
-    #[error("unknown environment {0:?} (expected cartpole, cartpole2d or pendulum)")]
-    UnknownEnv(String),
-    #[error("unknown reward {0:?} (expected survival or precision)")]
-    UnknownReward(String),
 }
 
 /// What one [`Env::step`] returns, gymnasium-style.
@@ -63,26 +58,6 @@ pub enum RewardKind {
     /// agent that swings the pole inside the allowed range earns less than one that
     /// holds it still.
     Precision,
-}
-
-impl FromStr for RewardKind {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "survival" => Ok(Self::Survival),
-            "precision" => Ok(Self::Precision),
-            other => Err(EnvError::UnknownReward(other.to_owned())),
-        }
-    }
-}
-
-impl fmt::Display for RewardKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::Survival => "survival",
-            Self::Precision => "precision",
-        })
-    }
 }
 
 /// The precision reward of thesis 5.2.1 for a tilt `angle` and the termination angle.
@@ -135,28 +110,6 @@ pub enum EnvKind {
     CartPole,
     CartPole2d,
     Pendulum,
-}
-
-impl FromStr for EnvKind {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "cartpole" => Ok(Self::CartPole),
-            "cartpole2d" => Ok(Self::CartPole2d),
-            "pendulum" => Ok(Self::Pendulum),
-            other => Err(EnvError::UnknownEnv(other.to_owned())),
-        }
-    }
-}
-
-impl fmt::Display for EnvKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::CartPole => "cartpole",
-            Self::CartPole2d => "cartpole2d",
-            Self::Pendulum => "pendulum",
-        })
-    }
 }
 
 /// Options shared by all environments, as the command line exposes them.
@@ -404,18 +357,10 @@ mod tests {
             env.reset(Some(1));
             let zero = vec![0.0; env.action_dim()];
             let steps: Vec<Step> = (0..3).map(|_| env.step(&zero).unwrap()).collect();
-            assert!(!steps[1].truncated, "{kind}");
-            assert!(steps[2].truncated || steps[2].terminated, "{kind}");
+            assert!(!steps[1].truncated, "{kind:?}");
+            assert!(steps[2].truncated || steps[2].terminated, "{kind:?}");
             // Precision reward is below 1 once the pole is off vertical.
-            assert!(steps[0].reward < 1.0 && steps[0].reward > 0.0, "{kind}");
+            assert!(steps[0].reward < 1.0 && steps[0].reward > 0.0, "{kind:?}");
         }
-    }
-
-    #[test]
-    fn env_kind_round_trips_through_strings() {
-        for kind in [EnvKind::CartPole, EnvKind::CartPole2d, EnvKind::Pendulum] {
-            assert_eq!(kind.to_string().parse::<EnvKind>(), Ok(kind));
-        }
-        assert!("cartpole3d".parse::<EnvKind>().is_err());
     }
 }
