@@ -4,20 +4,13 @@
 
 use adaspace_agent::action_space::{ActionSpaceError, DiscreteActionSpace};
 use adaspace_agent::grpc_space::{EmbeddedServer, GrpcActionSpace, SessionConfig};
+use adaspace_core::testing::brute_force_nearest;
+use adaspace_core::{Bounds, Limits};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-/// Unit-cube distance, the server's metric.
-fn unit_dist(a: &[f64], b: &[f64], low: &[f64], high: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .zip(low.iter().zip(high))
-        .map(|((a, b), (l, h))| ((a - b) / (h - l)).powi(2))
-        .sum::<f64>()
-        .sqrt()
-}
-
-/// Checks `nearest` against brute force over `set` for `queries` random proto-actions.
+/// Checks `nearest` against the workspace's brute-force oracle over `set` (box
+/// coordinates, as `GetActionSet` returns them) for 200 random proto-actions.
 fn check_against_brute_force(
     space: &mut GrpcActionSpace,
     set: &[Vec<f64>],
@@ -26,27 +19,44 @@ fn check_against_brute_force(
     k: usize,
     rng: &mut StdRng,
 ) {
+    let dims = low.len();
+    // The server's metric: Euclidean in the unit cube of the session's box.
+    let bounds = Bounds::new(low.to_vec(), high.to_vec(), &Limits::default()).unwrap();
+    let to_unit = |p: &[f64]| {
+        let mut u = vec![0.0; dims];
+        bounds.to_unit(p, &mut u);
+        u
+    };
+    let unit: Vec<f64> = set.iter().flat_map(|p| to_unit(p)).collect();
+    let dist2 = |i: usize, q: &[f64]| -> f64 {
+        unit[i * dims..(i + 1) * dims].iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum()
+    };
     for _ in 0..200 {
         let proto: Vec<f32> =
             low.iter().zip(high).map(|(&l, &h)| rng.random_range(l..h) as f32).collect();
-        let p64: Vec<f64> = proto.iter().map(|&v| f64::from(v)).collect();
+        let q = to_unit(&proto.iter().map(|&v| f64::from(v)).collect::<Vec<_>>());
+        let want = brute_force_nearest(&unit, dims, &q, k);
         let got = space.nearest(&proto, k).unwrap();
         assert_eq!(got.len(), k.min(set.len()));
-        let mut all: Vec<f64> = set.iter().map(|q| unit_dist(q, &p64, low, high)).collect();
-        all.sort_by(f64::total_cmp);
+        assert_eq!(got.len(), want.len());
         let mut seen = Vec::new();
-        for (i, a) in got.iter().enumerate() {
+        for (i, (a, w)) in got.iter().zip(&want).enumerate() {
             // Each answer is a point of the set (f32 on the wire, f64 in GetActionSet)...
             let member = set
                 .iter()
-                .position(|q| q.iter().zip(a).all(|(q, a)| (*q as f32) == *a))
+                .position(|p| p.iter().zip(a).all(|(p, a)| (*p as f32) == *a))
                 .unwrap_or_else(|| panic!("{a:?} is not in the action set"));
             assert!(!seen.contains(&member), "{a:?} returned twice");
             seen.push(member);
-            // ...and the i-th answer is as far as the i-th nearest by brute force, so the
-            // list is the K nearest in order (ties may swap equidistant points).
-            let d = unit_dist(&set[member], &p64, low, high);
-            assert!((d - all[i]).abs() < 1e-6, "answer {i} for {proto:?}: {d} vs {}", all[i]);
+            // ...and the i-th answer is as far as the oracle's i-th, so the list is the K
+            // nearest in order; only equidistant points may trade places. (The distances
+            // agree to rounding: both sides are f64 from the same unit coordinates.)
+            let d = dist2(member, &q);
+            assert!(
+                (d - w.dist2).abs() <= 1e-12,
+                "answer {i} for {proto:?}: d² {d} vs {}",
+                w.dist2
+            );
         }
     }
 }
