@@ -17,14 +17,33 @@ enum Command {
     Serve(adaspace::config::ServeArgs),
     /// Measure a running server: throughput and latency, Ping, and while adapting.
     Loadtest(adaspace::loadtest::LoadtestArgs),
+    /// Ask a server whether it is serving (grpc.health.v1); exit 0 only on SERVING.
+    Health(adaspace::health::HealthArgs),
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
-        Command::Adapt(args) => Ok(adaspace::adapt_cmd::run(&args)?),
+fn main() -> std::process::ExitCode {
+    let result = match Cli::parse().command {
+        Command::Adapt(args) => adaspace::adapt_cmd::run(&args).map_err(Into::into),
         Command::Serve(args) => serve(&args),
         Command::Loadtest(args) => loadtest(&args),
+        Command::Health(args) => health(&args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The error's own chain, not anyhow's Debug form: a user mistake is one clear
+            // line, never a backtrace (even with RUST_BACKTRACE set).
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
+}
+
+fn health(args: &adaspace::health::HealthArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(adaspace::health::probe(args))?;
+    println!("SERVING");
+    Ok(())
 }
 
 fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {
@@ -39,8 +58,8 @@ fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {
 }
 
 fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
-    let cfg = adaspace::config::Config::from_args(args)?;
-    adaspace::telemetry::init_tracing(cfg.log_format);
+    let cfg = args.to_config()?;
+    adaspace::telemetry::init_tracing(args.log_format.into());
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     // The signal handlers go in before `serve` prints its listening line (see
     // `shutdown_signal`), inside the runtime they need.

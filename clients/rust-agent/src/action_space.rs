@@ -25,9 +25,10 @@ pub enum ActionSpaceError {
     /// from a server that went away.
     #[error("{call} failed ({code:?}): {message}")]
     Service { call: &'static str, code: tonic::Code, message: String },
-    /// The client could not be set up (its runtime, or the embedded server).
+    /// The client's own machinery failed: its runtime, or the embedded server starting
+    /// or stopping.
     #[error("{what}: {reason}")]
-    Setup { what: &'static str, reason: String },
+    Local { what: &'static str, reason: String },
     /// No server URL, and this build has no embedded server to start instead.
     #[error("no adaspace server URL given (--server), and this build has no embedded server (the `embedded` feature is off)")]
     NoServer,

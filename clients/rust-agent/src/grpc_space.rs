@@ -8,11 +8,10 @@
 //! runtime and blocks on it per call rather than making the whole agent async.
 //!
 //! Without a server URL, [`GrpcActionSpace::embedded`] (the `embedded` feature, on by
-//! default) starts the adaspace server in-process on an ephemeral loopback port,
-//! assembled from the `adaspace` library's public parts the way `adaspace serve`
-//! assembles them (store, registry, service), and still talks gRPC to it: the agent
-//! exercises exactly the path a remote agent would. Without the feature the agent does
-//! not link the server at all, and a URL is required.
+//! default) starts the adaspace server in-process on an ephemeral loopback port, through
+//! the same `adaspace::server::Server::bind` that `adaspace serve` runs, and still talks
+//! gRPC to it: the agent exercises exactly the path a remote agent would. Without the
+//! feature the agent does not link the server at all, and a URL is required.
 
 use std::time::Duration;
 
@@ -300,7 +299,7 @@ fn runtime() -> Result<Runtime, ActionSpaceError> {
         .thread_name("adaspace-grpc")
         .enable_all()
         .build()
-        .map_err(|e| ActionSpaceError::Setup { what: "tokio runtime", reason: e.to_string() })
+        .map_err(|e| ActionSpaceError::Local { what: "tokio runtime", reason: e.to_string() })
 }
 
 async fn connect(url: String) -> Result<GrpcClient<Channel>, ActionSpaceError> {
@@ -431,7 +430,11 @@ impl Drop for GrpcActionSpace {
         // would otherwise wait for.
         #[cfg(feature = "embedded")]
         if let Some(server) = self.server.take() {
-            self.runtime.block_on(server.shutdown());
+            // Nobody to return it to from a drop, and the sessions are temporary anyway;
+            // still worth a line, since it means the server did not stop cleanly.
+            if let Err(e) = self.runtime.block_on(server.shutdown()) {
+                eprintln!("{e}");
+            }
         }
     }
 }
@@ -452,84 +455,51 @@ mod tests {
 #[cfg(feature = "embedded")]
 mod embedded {
     use std::net::SocketAddr;
-    use std::sync::Arc;
-    use std::time::Duration;
 
-    use adaspace::config::ServerLimits;
-    use adaspace::grpc::Service;
-    use adaspace::session::Registry;
-    use adaspace::store::Store;
-    use adaspace_proto::v1::action_space_server::ActionSpaceServer;
-    use tokio::net::TcpListener;
-    use tokio::sync::watch;
-    use tokio::task::JoinHandle;
-    use tonic::transport::server::TcpIncoming;
-    use tonic::transport::Server;
+    use adaspace::limits::ServerLimits;
+    use adaspace::server::{Running, Server, ServerConfig};
 
     use super::MAX_MESSAGE_BYTES;
     use crate::action_space::ActionSpaceError;
 
-    fn setup(what: &'static str, e: impl std::fmt::Display) -> ActionSpaceError {
-        ActionSpaceError::Setup { what, reason: e.to_string() }
+    fn local(what: &'static str, e: impl std::fmt::Display) -> ActionSpaceError {
+        ActionSpaceError::Local { what, reason: e.to_string() }
     }
 
     /// An adaspace server running inside this process on a loopback port.
     #[derive(Debug)]
     pub struct EmbeddedServer {
-        addr: SocketAddr,
-        registry: Arc<Registry>,
-        drain: watch::Sender<bool>,
-        serving: Option<JoinHandle<Result<(), tonic::transport::Error>>>,
+        running: Running,
         /// Session snapshots go here; removed when the server is dropped.
         _data_dir: tempfile::TempDir,
     }
 
     impl EmbeddedServer {
-        /// Starts the server on `127.0.0.1:0`; must run inside a tokio runtime.
+        /// Starts the server on `127.0.0.1:0` through the entry point `adaspace serve`
+        /// uses ([`Server::bind`]); must run inside a tokio runtime.
         pub async fn start() -> Result<Self, ActionSpaceError> {
-            let data_dir = tempfile::tempdir().map_err(|e| setup("embedded data dir", e))?;
-            let store = Store::open(data_dir.path()).map_err(|e| setup("embedded store", e))?;
-            let limits =
-                ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() };
-            let registry =
-                Registry::restore(store, limits).map_err(|e| setup("embedded registry", e))?;
-            let listener = TcpListener::bind(("127.0.0.1", 0))
-                .await
-                .map_err(|e| setup("binding the embedded server", e))?;
-            let addr = listener.local_addr().map_err(|e| setup("embedded address", e))?;
-            let (drain, draining) = watch::channel(false);
-            let api = ActionSpaceServer::new(Service::new(registry.clone(), draining.clone()))
-                .max_decoding_message_size(MAX_MESSAGE_BYTES)
-                .max_encoding_message_size(MAX_MESSAGE_BYTES);
-            // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
-            let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-            let mut stop = draining;
-            let serving =
-                tokio::spawn(Server::builder().add_service(api).serve_with_incoming_shutdown(
-                    incoming,
-                    async move {
-                        let _ = stop.wait_for(|d| *d).await;
-                    },
-                ));
-            Ok(Self { addr, registry, drain, serving: Some(serving), _data_dir: data_dir })
+            let data_dir = tempfile::tempdir().map_err(|e| local("embedded data dir", e))?;
+            let config = ServerConfig {
+                limits: ServerLimits { max_message_bytes: MAX_MESSAGE_BYTES, ..Default::default() },
+                ..ServerConfig::local(data_dir.path())
+            };
+            let running =
+                Server::bind(config).await.map_err(|e| local("starting the embedded server", e))?;
+            Ok(Self { running, _data_dir: data_dir })
         }
 
         pub fn addr(&self) -> SocketAddr {
-            self.addr
+            self.running.addr()
         }
 
         pub fn url(&self) -> String {
-            format!("http://{}", self.addr)
+            format!("http://{}", self.addr())
         }
 
-        /// Drains (open streams end with UNAVAILABLE), waits briefly for the transport, then
-        /// stops the session workers.
-        pub async fn shutdown(mut self) {
-            let _ = self.drain.send(true);
-            if let Some(serving) = self.serving.take() {
-                let _ = tokio::time::timeout(Duration::from_secs(2), serving).await;
-            }
-            self.registry.shutdown().await;
+        /// Drains (open streams end with UNAVAILABLE), then stops the session workers,
+        /// as `adaspace serve` does on a signal.
+        pub async fn shutdown(self) -> Result<(), ActionSpaceError> {
+            self.running.shutdown().await.map_err(|e| local("stopping the embedded server", e))
         }
     }
 }

@@ -121,7 +121,7 @@ fn connects_to_a_running_server_by_url() {
         );
         assert_eq!(space.nearest(&[0.5], 0), Err(ActionSpaceError::ZeroK));
     }
-    rt.block_on(server.shutdown());
+    rt.block_on(server.shutdown()).unwrap();
 }
 
 #[test]
