@@ -30,7 +30,10 @@ pub enum ActionSpaceError {
     #[error("{what}: {reason}")]
     Local { what: &'static str, reason: String },
     /// No server URL, and this build has no embedded server to start instead.
-    #[error("no adaspace server URL given (--server), and this build has no embedded server (the `embedded` feature is off)")]
+    #[error(
+        "no adaspace server URL given (--server), and this build has no embedded server \
+         (the `embedded` feature is off)"
+    )]
     NoServer,
 }
 
