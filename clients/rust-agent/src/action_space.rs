@@ -52,7 +52,8 @@ impl ActionSpaceError {
     }
 }
 
-/// A source of discrete actions near a continuous proto-action.
+/// A source of discrete actions near a continuous proto-action. (Not called
+/// `ActionSpaceClient`: that is the client tonic generates for the service.)
 pub trait DiscreteActionSpace: Send + std::fmt::Debug {
     /// The `min(k, len)` discrete actions nearest `proto` (box coordinates), nearest first.
     fn nearest(&mut self, proto: &[f32], k: usize) -> Result<Vec<Vec<f32>>, ActionSpaceError>;

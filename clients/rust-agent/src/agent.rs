@@ -1,9 +1,9 @@
 //! The Wolpertinger agent (Dulac-Arnold et al., 2015) and its training loop.
 //!
 //! Acting: the actor's proto-action (plus exploration noise while training) goes to the
-//! [`DiscreteActionSpace`], which returns the K nearest discrete actions; the critic scores
-//! all K in one batch and the best is applied. The replay buffer stores the discrete
-//! action actually applied, so the critic learns the values of real actions.
+//! [`DiscreteActionSpace`], which returns the K nearest discrete actions; the critic
+//! scores all K in one batch and the best is applied. The replay buffer stores the
+//! discrete action actually applied, so the critic learns the values of real actions.
 
 use std::io::Write;
 use std::path::PathBuf;

@@ -1,13 +1,14 @@
 //! The real action space: a [`DiscreteActionSpace`] over the adaspace server's gRPC API.
 //!
 //! [`GrpcActionSpace`] creates one session (the environment's action box, a size, an
-//! error function and an adaptation policy) and answers every [`DiscreteActionSpace::nearest`]
-//! over *one* long-lived bidirectional `NearestActions` stream: requests go into an mpsc
-//! channel that feeds the request stream, and the call waits for the matching response.
+//! error function and an adaptation policy) and answers every
+//! [`DiscreteActionSpace::nearest`] over *one* long-lived bidirectional `NearestActions`
+//! stream: requests go into an mpsc channel that feeds the request stream, and the call
+//! waits for the matching response.
 //! The agent's loop is synchronous and CPU-bound, so the client owns a small tokio
 //! runtime and blocks on it per call rather than making the whole agent async.
 //!
-//! Without a server URL, [`GrpcActionSpace::embedded`] (the `embedded` feature, on by
+//! Without a server URL, `GrpcActionSpace::embedded` (the `embedded` feature, on by
 //! default) starts the adaspace server in-process on an ephemeral loopback port, through
 //! the same `adaspace::server::Server::bind` that `adaspace serve` runs, and still talks
 //! gRPC to it: the agent exercises exactly the path a remote agent would. Without the

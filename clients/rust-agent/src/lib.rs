@@ -1,6 +1,6 @@
 //! adaspace-agent: the bundled reference agent and simulators for adaspace.
 //!
-//! - [`env`]: cart-pole (1-D and 2-D) and MuJoCo-style inverted-pendulum simulators;
+//! - [`env`](mod@env): cart-pole (1-D and 2-D) and MuJoCo-style inverted-pendulum simulators;
 //! - [`simulate`]: replay an action sequence through a simulator and print the states;
 //! - [`action_space`]: the K-nearest-actions seam to the adaspace server, and a local grid;
 //! - [`grpc_space`]: that seam over the adaspace server's gRPC API (remote or embedded);

@@ -24,9 +24,9 @@
 //! Aggregates over seeds carry a 95% confidence interval from Student's t (none with
 //! one seed: one run says nothing about its spread).
 //!
-//! The parts: [`protocol`] runs a cell's two evaluations, [`statistics`] turns them into
-//! ratios and intervals, [`output`] writes the tables and [`figures`] draws them; this
-//! module holds the configuration, the errors and the entry point [`run_experiment`].
+//! The parts: `protocol.rs` runs a cell's two evaluations, `statistics.rs` turns them
+//! into ratios and intervals, `output.rs` writes the tables and `figures.rs` draws them;
+//! this module holds the configuration, the errors and the entry point [`run_experiment`].
 //!
 //! [`train`]: crate::agent::train
 //! [`GrpcActionSpace::adapt_now`]: crate::grpc_space::GrpcActionSpace::adapt_now
