@@ -110,6 +110,10 @@ pub struct ServeArgs {
     /// Preset samples accepted at CreateSession at most.
     #[arg(long, env = "ADASPACE_MAX_PRESET_SAMPLES", default_value_t = 1_000_000)]
     pub max_preset_samples: usize,
+    /// The memory budget: the sum of live sessions' sizes at most (default: half the
+    /// machine's memory at the measured peak bytes per point; README, "Memory").
+    #[arg(long, env = "ADASPACE_MAX_TOTAL_POINTS")]
+    pub max_total_points: Option<u64>,
 }
 
 /// Why a configuration was refused; each names the flag.
@@ -161,6 +165,10 @@ impl ServeArgs {
             max_message_bytes: at_least("max-message-bytes", args.max_message_bytes, 1024, None)?,
             buffer_samples: at_least("buffer-samples", args.buffer_samples, 1, None)?,
             max_preset_samples: at_least("max-preset-samples", args.max_preset_samples, 0, None)?,
+            max_total_points: match args.max_total_points {
+                Some(n) => at_least("max-total-points", n, 1, None)?,
+                None => ServerLimits::default_max_total_points(),
+            },
         };
         let grace = args.shutdown_grace_secs;
         if !(grace.is_finite() && (0.0..=3600.0).contains(&grace)) {

@@ -6,7 +6,10 @@ use prost_types::Timestamp;
 
 use crate::{
     limits::ServerLimits,
-    session::{AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError, SessionSpec},
+    session::{
+        echo, echo_f64, AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError,
+        SessionSpec,
+    },
 };
 use adaspace_core::{Bounds, ErrorFn, PointSet, SpaceError};
 use adaspace_proto::v1 as pb;
@@ -111,10 +114,7 @@ fn check_name(name: &str) -> Result<(), SessionError> {
     if ok {
         Ok(())
     } else {
-        Err(SessionError::BadName {
-            got: name.chars().take(MAX_NAME_LEN + 8).collect(),
-            max: MAX_NAME_LEN,
-        })
+        Err(SessionError::BadName { got: echo(name), max: MAX_NAME_LEN })
     }
 }
 
@@ -124,6 +124,7 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
     fn try_from(
         (req, limits): (&pb::CreateSessionRequest, &ServerLimits),
     ) -> Result<Self, SessionError> {
+        check_float32_box(&req.low, &req.high)?;
         let bounds = Bounds::new(req.low.clone(), req.high.clone(), &limits.space)?;
         let size = usize::try_from(req.size).unwrap_or(usize::MAX);
         let error_fn = error_fn_from_proto(req.error_function.as_ref())?;
@@ -149,6 +150,65 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
         spec.bounds.import_batch("preset_samples", &req.preset_samples, &mut preset_unit)?;
         Ok(NewSession { spec, policy, preset_unit })
     }
+}
+
+/// Refuses a box float32 cannot carry. Actions, proto-actions and the points of an
+/// ActionSet travel as float32 on the hot path, so every bound must be a finite float32,
+/// the width `high - low` must be finite in float32 too (or the farthest points answer as
+/// infinities), and the box must not collapse in float32 (`1e-300..2e-300` is one value
+/// there, so every action would be the same number).
+///
+/// The stricter rule, "the deepest cell (width / 2^max_depth) must stay above float32's
+/// spacing at the box", is deliberately not enforced: at the default depth limit 24 even
+/// the unit box is finer than float32 near 1 (2^-24 < 2^-23), so it would refuse the most
+/// common box. The depth limit is a cap a tree rarely reaches; where it does, neighbouring
+/// deepest points can send the same float32 action and their keys still tell them apart.
+///
+/// Non-finite values and wrong lengths are left to `Bounds::new`, which names them.
+pub fn check_float32_box(low: &[f64], high: &[f64]) -> Result<(), SessionError> {
+    let max = f32::MAX as f64;
+    let beyond = |field, axis, v: f64| SessionError::BeyondFloat32 {
+        field,
+        axis,
+        got: echo_f64(v),
+        why: format!("beyond float32 (|value| <= {max:e}), which actions travel as"),
+    };
+    for (axis, (&l, &h)) in low.iter().zip(high).enumerate() {
+        if l.is_finite() && l.abs() > max {
+            return Err(beyond("low", axis, l));
+        }
+        if h.is_finite() && h.abs() > max {
+            return Err(beyond("high", axis, h));
+        }
+        if !(l.is_finite() && h.is_finite() && l < h) {
+            continue;
+        }
+        let width = h as f32 - l as f32;
+        if !width.is_finite() {
+            return Err(SessionError::BeyondFloat32 {
+                field: "high",
+                axis,
+                got: echo_f64(h),
+                why: format!(
+                    "the width high - low = {} is beyond float32 (<= {max:e}), which actions \
+                     travel as",
+                    echo_f64(h - l)
+                ),
+            });
+        }
+        if width <= 0.0 {
+            return Err(SessionError::BeyondFloat32 {
+                field: "high",
+                axis,
+                got: echo_f64(h),
+                why: format!(
+                    "low = {} and high are the same float32 value, which actions travel as",
+                    echo_f64(l)
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The validated shape of one NearestActions request.
@@ -342,5 +402,31 @@ mod tests {
             msg(|r| r.preset_samples = vec![f32::NAN]),
             "preset_samples[0] must be finite, got NaN"
         );
+    }
+
+    #[test]
+    fn boxes_beyond_float32_are_refused_naming_axis_and_limit() {
+        let msg = |low: Vec<f64>, high: Vec<f64>| {
+            create(|r| (r.low, r.high) = (low, high)).unwrap_err().to_string()
+        };
+        let why = "beyond float32 (|value| <= 3.4028234663852886e38), which actions travel as";
+        assert_eq!(msg(vec![-1e39], vec![1e39]), format!("low[0] = -1e39: {why}"));
+        assert_eq!(msg(vec![0.0, 0.0], vec![1.0, 1e308]), format!("high[1] = 1e308: {why}"));
+        assert_eq!(
+            msg(vec![-3e38], vec![3e38]),
+            "high[0] = 3e38: the width high - low = 6e38 \
+             is beyond float32 (<= 3.4028234663852886e38), which actions travel as"
+        );
+        assert_eq!(
+            msg(vec![1e-300], vec![2e-300]),
+            "high[0] = 2e-300: low = 1e-300 and high are the same float32 value, which \
+             actions travel as"
+        );
+        // The largest float32 box still passes, and so does a tiny but float32-wide one.
+        create(|r| (r.low, r.high) = (vec![-1.5e38], vec![1.5e38])).unwrap();
+        create(|r| (r.low, r.high) = (vec![0.0], vec![1e-30])).unwrap();
+        for r in [msg(vec![-1e308], vec![1e308]), msg(vec![0.0], vec![1e-300])] {
+            assert!(r.len() < 200, "{r}");
+        }
     }
 }

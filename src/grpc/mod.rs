@@ -258,7 +258,13 @@ impl ActionSpace for Service {
     ) -> Result<Response<pb::Session>, Status> {
         let req = req.into_inner();
         let session = self.registry.get(&req.session_id)?;
-        let policy = Policy::try_from(req.policy.as_ref())?;
+        // An absent policy is refused, not read as "the defaults": the policy replaces
+        // the old one whole, and a client that forgot it would silently turn a manual
+        // session into an auto one.
+        let Some(policy) = req.policy.as_ref() else {
+            return Err(SessionError::Missing { field: "policy" }.into());
+        };
+        let policy = Policy::try_from(Some(policy))?;
         session.set_policy(policy);
         tracing::info!(id = %session.id(), ?policy, "policy updated");
         Ok(Response::new(pb::Session::from(&*session)))
@@ -289,7 +295,7 @@ impl ActionSpace for Service {
         let max_iterations = convert::max_iterations_of(&req)?;
         if deadline.is_some_and(|d| d < MIN_ADAPT_TIME) {
             return Err(SessionError::DeadlineTooShort {
-                id: req.session_id,
+                id: session.id().to_owned(),
                 min_ms: MIN_ADAPT_TIME.as_millis() as u64,
             }
             .into());
@@ -298,7 +304,7 @@ impl ActionSpace for Service {
         let report = match deadline {
             Some(d) => tokio::time::timeout(d, work)
                 .await
-                .map_err(|_| SessionError::Deadline { id: req.session_id.clone() })??,
+                .map_err(|_| SessionError::Deadline { id: session.id().to_owned() })??,
             None => work.await?,
         };
         Ok(Response::new(convert::adapt_report(session.id(), report)))
@@ -322,11 +328,20 @@ impl ActionSpace for Service {
         let session = self.registry.get(&req.session_id)?;
         let id = session.id().to_owned();
         let include = req.include_points;
-        let events = BroadcastStream::new(session.subscribe())
-            .take_while(|e| !matches!(e, Ok(SessionEvent::Deleted)))
+        let events = session.subscribe();
+        // Subscribed first, checked second: a deletion between the lookup and the
+        // subscription would otherwise leave the watcher waiting for an event already sent.
+        if session.is_deleted() {
+            return Err(SessionError::NotFound { id }.into());
+        }
+        let events = BroadcastStream::new(events)
             // A watcher that lags misses the intermediate swaps; the next event still
-            // carries the newest version.
+            // carries the newest version. A deletion ends the stream with NOT_FOUND
+            // (`UntilDrained` ends after an error), so a client tells it from a clean end.
             .filter_map(move |e| match e {
+                Ok(SessionEvent::Deleted) => {
+                    Some(Err(Status::not_found(format!("session {id} was deleted"))))
+                }
                 Ok(SessionEvent::Swapped(ev)) => Some(Ok(pb::ActionSetEvent {
                     session_id: id.clone(),
                     version: ev.set.version(),

@@ -35,10 +35,14 @@ pub fn code_of(e: &SessionError) -> Code {
         | SessionError::KAboveSize { .. }
         | SessionError::EmptyBatch { .. }
         | SessionError::ResponseTooLarge { .. }
-        | SessionError::UnknownEnum { .. } => Code::InvalidArgument,
+        | SessionError::UnknownEnum { .. }
+        | SessionError::Missing { .. }
+        | SessionError::BeyondFloat32 { .. } => Code::InvalidArgument,
         SessionError::NotFound { .. } => Code::NotFound,
         SessionError::NameTaken { .. } => Code::AlreadyExists,
-        SessionError::TooManySessions { .. } => Code::ResourceExhausted,
+        SessionError::TooManySessions { .. } | SessionError::OverBudget { .. } => {
+            Code::ResourceExhausted
+        }
         SessionError::AdaptationOff { .. } => Code::FailedPrecondition,
         SessionError::Deadline { .. } | SessionError::DeadlineTooShort { .. } => {
             Code::DeadlineExceeded
@@ -48,13 +52,30 @@ pub fn code_of(e: &SessionError) -> Code {
     }
 }
 
+/// The longest status message sent. Each variant already bounds what it echoes of the
+/// client (`session::echo`); this is the backstop for a value echoed through a message
+/// this crate does not format (the core's), since the message travels in a header
+/// that the transport refuses past 16 KiB.
+pub const MAX_MESSAGE_CHARS: usize = 1024;
+
+/// `e`'s message, cut to [`MAX_MESSAGE_CHARS`] characters.
+pub fn message_of(e: &SessionError) -> String {
+    let mut m = e.to_string();
+    if m.chars().count() > MAX_MESSAGE_CHARS {
+        let n = m.chars().count();
+        m = m.chars().take(MAX_MESSAGE_CHARS).collect();
+        m.push_str(&format!("… (message cut, {n} chars)"));
+    }
+    m
+}
+
 impl From<SessionError> for Status {
     fn from(e: SessionError) -> Self {
-        Status::new(code_of(&e), e.to_string())
+        Status::new(code_of(&e), message_of(&e))
     }
 }
 
 /// The in-band form, for a NearestActions response.
 pub fn rpc_status(e: &SessionError) -> RpcStatus {
-    RpcStatus { code: code_of(e) as i32, message: e.to_string() }
+    RpcStatus { code: code_of(e) as i32, message: message_of(e) }
 }

@@ -10,16 +10,26 @@ pub enum SessionError {
     /// The core refused a value (box, size, depth, error function, batch values).
     #[error(transparent)]
     Space(#[from] SpaceError),
-    #[error("session_id {id:?} is not a session id (a UUID)")]
+    /// `id` is already bounded ([`echo`]): a client may send megabytes.
+    #[error("session_id {id} is not a session id (a UUID)")]
     BadId { id: String },
     #[error("session {id} not found")]
     NotFound { id: String },
-    #[error("name must be 1..={max} characters of [A-Za-z0-9._-], got {got:?}")]
+    /// `got` is already bounded ([`echo`]).
+    #[error("name must be 1..={max} characters of [A-Za-z0-9._-], got {got}")]
     BadName { got: String, max: usize },
+    #[error("{field} is required")]
+    Missing { field: &'static str },
+    /// Actions travel as float32: a box float32 cannot hold would answer with infinities
+    /// or collapse an axis to one value.
+    #[error("{field}[{axis}] = {got}: {why}")]
+    BeyondFloat32 { field: &'static str, axis: usize, got: String, why: String },
     #[error("name {name:?} is already used by session {id}")]
     NameTaken { name: String, id: String },
     #[error("sessions limit reached: at most {max} live sessions")]
     TooManySessions { max: usize },
+    #[error("memory budget reached: --max-total-points {budget}, {used} points in use by {sessions} sessions, this session asks for {asked}")]
+    OverBudget { budget: u64, used: u64, sessions: usize, asked: u64 },
     #[error("{field} must be in {min}..={max}, got {got}")]
     OutOfRange { field: &'static str, got: u64, min: u64, max: u64 },
     #[error("k = {k} is above the session size {size}")]
@@ -44,4 +54,48 @@ pub enum SessionError {
     Persist { id: String, source: StoreError },
     #[error("a background task of the session failed: {0}")]
     Worker(#[source] tokio::task::JoinError),
+}
+
+/// The most characters of a client-supplied string a message repeats.
+pub const ECHO_CHARS: usize = 64;
+
+/// A client-supplied string as an error message may show it: quoted, at most
+/// [`ECHO_CHARS`] characters, and its length when it was cut. A status message travels in
+/// a header (`grpc-message`); echoing a 100 000-character value whole made the transport
+/// refuse the header and the client saw RESOURCE_EXHAUSTED instead of our status.
+pub fn echo(s: &str) -> String {
+    let n = s.chars().count();
+    if n <= ECHO_CHARS {
+        format!("{s:?}")
+    } else {
+        let head: String = s.chars().take(ECHO_CHARS).collect();
+        format!("{:?}… ({n} chars)", head)
+    }
+}
+
+/// A client-supplied number as a message shows it: `Display` unless that is long
+/// (`1e308` displays as 309 digits, `1e-300` as 302), then the shortest exponent form.
+pub fn echo_f64(v: f64) -> String {
+    let s = v.to_string();
+    if s.len() <= 24 {
+        s
+    } else {
+        format!("{v:e}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn echoes_are_bounded() {
+        assert_eq!(echo("abc"), "\"abc\"");
+        let long = "x".repeat(100_000);
+        let e = echo(&long);
+        assert_eq!(e, format!("\"{}\"… (100000 chars)", "x".repeat(64)));
+        assert_eq!(echo_f64(1e308), "1e308");
+        assert_eq!(echo_f64(-1e-300), "-1e-300");
+        assert_eq!(echo_f64(0.25), "0.25");
+    }
 }

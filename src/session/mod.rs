@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
 pub use buffer::SampleBuffer;
-pub use error::SessionError;
+pub use error::{echo, echo_f64, SessionError, ECHO_CHARS};
 pub use recent::{DistanceMedians, RecentDistances};
 pub use record::SessionRecord;
 pub use registry::{NewSession, Registry};

@@ -26,7 +26,7 @@ use adaspace_core::{adapt, PointSet, Tree};
 /// Why a stored session that decoded is still not restored (the file is moved aside).
 #[derive(Debug, thiserror::Error)]
 enum RestoreError {
-    #[error("its id is not a UUID")]
+    #[error("its id is not a UUID in canonical (hyphenated lower-case) form")]
     NotAUuid,
     #[error("its spec or tree is refused by this server's limits: {0}")]
     Space(#[from] adaspace_core::SpaceError),
@@ -54,6 +54,9 @@ struct Inner {
     names: HashMap<String, Option<String>>,
     /// Creations in flight, counted against the sessions limit.
     reserved: usize,
+    /// The sum of live sessions' sizes and of creations in flight: what the memory
+    /// budget (`--max-total-points`) is measured against.
+    points: u64,
 }
 
 #[derive(Debug)]
@@ -70,6 +73,7 @@ pub struct Registry {
 struct Reservation<'a> {
     registry: &'a Registry,
     name: String,
+    points: u64,
     done: bool,
 }
 
@@ -78,6 +82,7 @@ impl Drop for Reservation<'_> {
         if !self.done {
             let mut inner = self.registry.write();
             inner.reserved -= 1;
+            inner.points -= self.points;
             if !self.name.is_empty() {
                 inner.names.remove(&self.name);
             }
@@ -110,7 +115,20 @@ impl Registry {
                 Err(reason) => store.quarantine(&path, &reason),
             }
         }
-        let n = registry.read().sessions.len();
+        let (n, points) = {
+            let inner = registry.read();
+            (inner.sessions.len(), inner.points)
+        };
+        if points > limits.max_total_points {
+            // As with the sessions limit: the budget governs creation, and stored sessions
+            // are the user's data. They all serve; creation waits for deletions.
+            tracing::warn!(
+                points,
+                max_total_points = limits.max_total_points,
+                "restored sessions hold more points than --max-total-points allows; no new \
+                 session can be created until some are deleted"
+            );
+        }
         if n > limits.max_sessions {
             // The limit governs creation; a stored session is the user's data and is never
             // dropped because a flag changed.
@@ -127,7 +145,8 @@ impl Registry {
     }
 
     fn restore_one(&self, rec: SessionRecord) -> Result<(), RestoreError> {
-        if uuid::Uuid::parse_str(&rec.id).is_err() {
+        // Live ids are keyed in canonical form; this build only ever wrote that form.
+        if canonical(&rec.id).as_deref() != Some(rec.id.as_str()) {
             return Err(RestoreError::NotAUuid);
         }
         let l = &self.limits.space;
@@ -154,6 +173,8 @@ impl Registry {
         if !session.spec.name.is_empty() {
             inner.names.insert(session.spec.name.clone(), Some(session.id.clone()));
         }
+        // Counted against the budget, never refused for it: see `restore`.
+        inner.points += session.spec.size as u64;
         inner.sessions.insert(session.id.clone(), session);
         Ok(())
     }
@@ -202,16 +223,19 @@ impl Registry {
         self.next_hint.fetch_add(1, Ordering::Relaxed) as usize
     }
 
-    fn check_id(id: &str) -> Result<(), SessionError> {
-        uuid::Uuid::parse_str(id).map(|_| ()).map_err(|_| SessionError::BadId { id: id.to_owned() })
+    /// The registry key of a client's session id: the id parsed as a UUID (any form the
+    /// uuid crate reads: hyphenated, simple, braced, urn; any case) in hyphenated
+    /// lower-case form, the form ids are issued in. Not a UUID: INVALID_ARGUMENT.
+    fn key(id: &str) -> Result<String, SessionError> {
+        canonical(id).ok_or_else(|| SessionError::BadId { id: super::echo(id) })
     }
 
     pub fn get(&self, id: &str) -> Result<Arc<Session>, SessionError> {
-        if let Some(s) = self.read().sessions.get(id) {
-            return Ok(s.clone());
+        let key = Self::key(id)?;
+        match self.read().sessions.get(&key) {
+            Some(s) => Ok(s.clone()),
+            None => Err(SessionError::NotFound { id: key }),
         }
-        Self::check_id(id)?;
-        Err(SessionError::NotFound { id: id.to_owned() })
     }
 
     /// Live sessions, oldest first.
@@ -221,13 +245,22 @@ impl Registry {
         all
     }
 
-    fn reserve(&self, name: &str) -> Result<Reservation<'_>, SessionError> {
+    fn reserve(&self, name: &str, size: u64) -> Result<Reservation<'_>, SessionError> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Err(SessionError::ShuttingDown);
         }
         let mut inner = self.write();
         if inner.sessions.len() + inner.reserved >= self.limits.max_sessions {
             return Err(SessionError::TooManySessions { max: self.limits.max_sessions });
+        }
+        let budget = self.limits.max_total_points;
+        if inner.points.saturating_add(size) > budget {
+            return Err(SessionError::OverBudget {
+                budget,
+                used: inner.points,
+                sessions: inner.sessions.len() + inner.reserved,
+                asked: size,
+            });
         }
         if !name.is_empty() {
             if let Some(holder) = inner.names.get(name) {
@@ -239,13 +272,14 @@ impl Registry {
             inner.names.insert(name.to_owned(), None);
         }
         inner.reserved += 1;
-        Ok(Reservation { registry: self, name: name.to_owned(), done: false })
+        inner.points += size;
+        Ok(Reservation { registry: self, name: name.to_owned(), points: size, done: false })
     }
 
     /// Creates a session: the initial uniform tree, adapted to the preset samples if
     /// there are any, persisted before it is visible.
     pub async fn create(&self, new: NewSession) -> Result<Arc<Session>, SessionError> {
-        let mut reservation = self.reserve(&new.spec.name)?;
+        let mut reservation = self.reserve(&new.spec.name, new.spec.size as u64)?;
         let cfg = new.spec.tree_config();
         let limits = self.limits.space;
         let max_iterations = new.policy.max_iterations;
@@ -294,13 +328,15 @@ impl Registry {
     /// Deletes a session: gone from the registry and the disk at once; its streams get
     /// NOT_FOUND from their next request, its watchers end.
     pub async fn delete(&self, id: &str) -> Result<(), SessionError> {
+        let key = Self::key(id)?;
+        let id = key.as_str();
         let session = {
             let mut inner = self.write();
             let Some(session) = inner.sessions.remove(id) else {
                 drop(inner);
-                Self::check_id(id)?;
-                return Err(SessionError::NotFound { id: id.to_owned() });
+                return Err(SessionError::NotFound { id: key });
             };
+            inner.points -= session.spec.size as u64;
             if !session.spec.name.is_empty() {
                 inner.names.remove(&session.spec.name);
             }
@@ -328,4 +364,9 @@ impl Registry {
         }
         tracing::info!(sessions = all.len(), "sessions persisted");
     }
+}
+
+/// `id` as a UUID in hyphenated lower-case form, or `None` if it is not a UUID.
+fn canonical(id: &str) -> Option<String> {
+    uuid::Uuid::parse_str(id).ok().map(|u| u.hyphenated().to_string())
 }

@@ -11,11 +11,17 @@
 //! file, fsync the directory. A reader therefore sees the old or the new file, never a
 //! torn one, even across kill -9 or power loss. Files that fail to decode are moved
 //! aside (`*.corrupt-<unix secs>`) with a log line naming the reason; the rest load.
+//!
+//! One process at a time: [`Store::open`] takes an exclusive OS lock on
+//! `adaspace.lock` in the directory (holding the holder's pid) for as long as any clone
+//! of the store lives. Two servers on one directory would each write their own view of a
+//! session over the other's, and a swap one of them made would silently roll back.
 
 use std::{
-    fs::{self, File},
-    io::Write,
+    fs::{self, File, OpenOptions, TryLockError},
+    io::{Read, Seek, Write},
     path::{Path, PathBuf},
+    sync::Arc,
     time::{SystemTime, UNIX_EPOCH},
 };
 
@@ -24,6 +30,8 @@ use serde::Serialize;
 const MAGIC: &[u8; 8] = b"ADASPACE";
 const HEADER: usize = 8 + 4 + 8;
 const EXT: &str = "session";
+/// The lock file in the data directory; it holds the pid of the process holding it.
+pub const LOCK_FILE: &str = "adaspace.lock";
 
 /// What the store can keep: a value with an id (its file name) that encodes to the
 /// current format and decodes from every format this build still reads.
@@ -42,6 +50,8 @@ pub enum StoreError {
     Io { op: &'static str, path: PathBuf, source: std::io::Error },
     #[error("encoding session {id}: {source}")]
     Encode { id: String, source: postcard::Error },
+    #[error("{dir} is in use by another adaspace process (pid {pid}, per {LOCK_FILE}); one data directory serves one server at a time")]
+    Locked { dir: PathBuf, pid: String },
 }
 
 /// Why a file could not be read back.
@@ -117,6 +127,9 @@ pub fn decode<R: Record>(bytes: &[u8]) -> Result<R, DecodeError> {
 #[derive(Debug, Clone)]
 pub struct Store {
     dir: PathBuf,
+    /// The directory's lock; released when the last clone is dropped (or the process
+    /// dies: the OS drops the lock with the descriptor, so kill -9 leaves none behind).
+    _lock: Arc<File>,
 }
 
 fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> StoreError + 'a {
@@ -129,13 +142,44 @@ impl Store {
     pub fn open(dir: impl Into<PathBuf>) -> Result<Self, StoreError> {
         let dir = dir.into();
         fs::create_dir_all(&dir).map_err(io("creating", &dir))?;
+        let lock = Self::lock(&dir)?;
         for entry in fs::read_dir(&dir).map_err(io("listing", &dir))? {
             let path = entry.map_err(io("listing", &dir))?.path();
             if path.extension().is_some_and(|e| e == "tmp") {
                 fs::remove_file(&path).map_err(io("removing", &path))?;
             }
         }
-        Ok(Self { dir })
+        Ok(Self { dir, _lock: Arc::new(lock) })
+    }
+
+    /// Takes the directory's exclusive lock and writes our pid into the lock file.
+    fn lock(dir: &Path) -> Result<File, StoreError> {
+        let path = dir.join(LOCK_FILE);
+        // Not truncated on open: until we hold the lock, the pid in it is the holder's.
+        let mut f = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io("opening", &path))?;
+        match f.try_lock() {
+            Ok(()) => {}
+            Err(TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                let _ = f.read_to_string(&mut pid);
+                let pid = pid.trim();
+                let pid = if pid.is_empty() { "unknown".to_owned() } else { pid.to_owned() };
+                return Err(StoreError::Locked { dir: dir.to_owned(), pid });
+            }
+            Err(TryLockError::Error(e)) => {
+                return Err(StoreError::Io { op: "locking", path, source: e })
+            }
+        }
+        f.set_len(0).map_err(io("writing", &path))?;
+        f.rewind().map_err(io("writing", &path))?;
+        writeln!(f, "{}", std::process::id()).map_err(io("writing", &path))?;
+        Ok(f)
     }
 
     pub fn dir(&self) -> &Path {
@@ -310,6 +354,10 @@ mod tests {
         fs::write(dir.path().join("crashed.session.tmp"), b"half").unwrap();
         fs::copy(dir.path().join("other.session"), dir.path().join("renamed.session")).unwrap();
 
+        // One holder at a time, and the refusal names the holder.
+        let again = Store::open(dir.path()).unwrap_err().to_string();
+        assert!(again.contains(&format!("pid {}", std::process::id())), "{again}");
+        drop(store);
         let store = Store::open(dir.path()).unwrap();
         let loaded = store.load_all::<Note>().unwrap();
         let ids: Vec<_> = loaded.iter().map(|(_, r)| r.id.as_str()).collect();
@@ -320,10 +368,11 @@ mod tests {
             .map(|e| e.unwrap().file_name().into_string().unwrap())
             .collect();
         names.sort();
-        assert_eq!(names.len(), 4, "{names:?}");
-        assert!(names[0].starts_with("bad.session.corrupt-"), "{names:?}");
-        assert_eq!(&names[1..3], ["good.session", "other.session"]);
-        assert!(names[3].starts_with("renamed.session.corrupt-"), "{names:?}");
+        assert_eq!(names.len(), 5, "{names:?}");
+        assert_eq!(names[0], LOCK_FILE);
+        assert!(names[1].starts_with("bad.session.corrupt-"), "{names:?}");
+        assert_eq!(&names[2..4], ["good.session", "other.session"]);
+        assert!(names[4].starts_with("renamed.session.corrupt-"), "{names:?}");
 
         store.remove("good").unwrap();
         store.remove("good").unwrap();

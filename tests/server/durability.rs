@@ -2,11 +2,11 @@
 //! swapped sets are all back (a swapped set is durable before it is visible) and only
 //! counters since the last write are lost; a graceful shutdown also writes what no swap
 //! did (policy changes, counters); a corrupt session file is moved aside and the others
-//! still load.
+//! still load; a lower limit on restart drops nothing; one server per data directory.
 
-use adaspace_proto::v1 as pb;
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 use rand::{rngs::StdRng, SeedableRng};
-use tonic::Code;
+use tonic::{transport::Channel, Code};
 
 use crate::harness::*;
 
@@ -120,4 +120,93 @@ async fn a_corrupt_session_file_is_moved_aside_and_the_others_load() {
     assert_eq!(moved, 1);
     // Logged while restoring, before the listening line; waits for the stderr reader.
     server.wait_for_log("moved aside");
+}
+
+/// Three stored sessions and a restart with `--max-sessions 2` and a memory budget below
+/// what they hold: all three serve (a limit governs creation, never stored data), no file
+/// is moved aside, creation is refused with the limit named; back at the defaults, still
+/// three.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lower_limit_on_restart_keeps_every_stored_session() {
+    let dir = temp_dir();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let mut want = Vec::new();
+    for size in [31, 40, 50] {
+        let s = c.create_session(spec(vec![0.0], vec![1.0], size, MANUAL, 0)).await.unwrap();
+        want.push(action_set(&mut c, &s.into_inner().id).await);
+    }
+    want.sort_by(|a, b| a.session_id.cmp(&b.session_id));
+    drop(c);
+    assert!(server.terminate().success());
+
+    let check = |c: ActionSpaceClient<Channel>, want: Vec<pb::ActionSet>| async move {
+        let mut c = c;
+        let mut got = Vec::new();
+        for s in list(&mut c).await {
+            got.push(action_set(&mut c, &s.id).await);
+        }
+        got.sort_by(|a, b| a.session_id.cmp(&b.session_id));
+        assert_eq!(got, want, "every stored session serves, unchanged");
+        c
+    };
+    for flags in [&["--max-sessions", "2"][..], &["--max-total-points", "100"][..]] {
+        let server = Server::start(dir.path(), flags);
+        let mut c = check(server.client().await, want.clone()).await;
+        assert!(
+            !file_names(dir.path()).iter().any(|n| n.contains(".corrupt-")),
+            "{flags:?}: {:?}",
+            file_names(dir.path())
+        );
+        let err = c.create_session(spec(vec![0.0], vec![1.0], 7, MANUAL, 0)).await.unwrap_err();
+        assert_eq!(err.code(), Code::ResourceExhausted, "{flags:?}: {err:?}");
+        let named = if flags[0] == "--max-sessions" {
+            "sessions limit reached: at most 2 live sessions".to_owned()
+        } else {
+            "memory budget reached: --max-total-points 100, 121 points in use by 3 sessions, \
+             this session asks for 7"
+                .to_owned()
+        };
+        assert_eq!(err.message(), named);
+        server.wait_for_log("no new session can be created until some are deleted");
+        drop(c);
+        assert!(server.terminate().success());
+    }
+    let server = Server::start(dir.path(), &[]);
+    let c = check(server.client().await, want).await;
+    drop(c);
+}
+
+/// A second server on a data directory in use refuses to start, naming the directory
+/// and the first one's pid; the first keeps serving, and once it is gone the directory
+/// is free again (kill -9 included: the OS drops the lock with the process).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_server_on_one_data_directory_refuses_to_start() {
+    let dir = temp_dir();
+    let first = Server::start(dir.path(), &[]);
+    let mut c = first.client().await;
+    let s = c.create_session(spec(vec![0.0], vec![1.0], 31, MANUAL, 0)).await.unwrap();
+    let s = s.into_inner();
+    let pid = std::fs::read_to_string(dir.path().join("adaspace.lock")).unwrap();
+    let second = std::process::Command::new(env!("CARGO_BIN_EXE_adaspace"))
+        .args(["serve", "--listen", "127.0.0.1:0", "--metrics-listen", "off", "--data-dir"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!second.status.success(), "the second server started: {second:?}");
+    assert!(second.stdout.is_empty(), "it printed a listening line: {second:?}");
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    let want = format!(
+        "{} is in use by another adaspace process (pid {}, per adaspace.lock)",
+        dir.path().display(),
+        pid.trim()
+    );
+    assert!(stderr.contains(&want), "{stderr}");
+    // The first one still serves its session, and it still holds the lock.
+    assert_eq!(action_set(&mut c, &s.id).await.version, 1);
+    drop(c);
+    first.kill_9();
+    let again = Server::start(dir.path(), &[]);
+    let mut c = again.client().await;
+    assert_eq!(list(&mut c).await.len(), 1);
 }

@@ -424,3 +424,98 @@ async fn bad_stream_messages_get_in_band_statuses_and_the_stream_stays_open() {
     assert_eq!((st.queries, st.recorded_samples, st.buffer_fill, st.version), (11, 11, 11, 1));
     assert_eq!(ids(&mut c).await, [s.id.clone(), t.id.clone()]);
 }
+
+/// What a hostile client sends is echoed short: a 100 000-character session id gets
+/// INVALID_ARGUMENT with a bounded message on a unary call and in band; a box of ±1e308
+/// is refused without printing 309 digits. Ids are compared in canonical form: the
+/// upper-case (or simple, or braced) form of a live id finds it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_values_get_short_messages_and_ids_match_in_canonical_form() {
+    let Limited { _dir, _server, mut c, s, t } = limited().await;
+    // The id alone is over the limited server's message limit: ask a default one.
+    let wide_dir = temp_dir();
+    let wide = Server::start(wide_dir.path(), &[]);
+    let mut w = wide.client().await;
+    let huge = "a".repeat(100_000);
+    let short =
+        format!("session_id \"{}\"… (100000 chars) is not a session id (a UUID)", "a".repeat(64));
+    let err = w.get_session(pb::GetSessionRequest { session_id: huge.clone() }).await.unwrap_err();
+    assert_eq!((err.code(), err.message()), (Code::InvalidArgument, short.as_str()));
+    let mut wide_stream = Stream::open(&mut w).await;
+    let resp = wide_stream.ask(query(&huge, vec![0.1, 0.1], 1)).await;
+    let e = resp.error.unwrap();
+    assert_eq!((e.code, e.message.as_str()), (Code::InvalidArgument as i32, short.as_str()));
+    drop((wide_stream, w, wide));
+    let mut stream = Stream::open(&mut c).await;
+    let mut name = base();
+    name.name = "b".repeat(5000);
+    let err = c.create_session(name).await.unwrap_err();
+    assert_eq!(
+        err.message(),
+        format!(
+            "name must be 1..=128 characters of [A-Za-z0-9._-], got \"{}\"… (5000 chars)",
+            "b".repeat(64)
+        )
+    );
+
+    // Boxes float32 cannot carry: named axis and limit, short numbers.
+    let why = "beyond float32 (|value| <= 3.4028234663852886e38), which actions travel as";
+    for (low, high, msg) in [
+        (vec![-1e39, 0.0], vec![1e39, 1.0], format!("low[0] = -1e39: {why}")),
+        (vec![0.0, -1e308], vec![1.0, 1e308], format!("low[1] = -1e308: {why}")),
+        (
+            vec![0.0, 0.0],
+            vec![1.0, 1e-300],
+            "high[1] = 1e-300: low = 0 and high are the same float32 value, which actions \
+             travel as"
+                .to_owned(),
+        ),
+    ] {
+        let err = c.create_session(pb::CreateSessionRequest { low, high, ..base() }).await;
+        let err = err.unwrap_err();
+        assert_eq!((err.code(), err.message()), (Code::InvalidArgument, msg.as_str()));
+    }
+
+    // UpdateSession without a policy is refused, and the manual session stays manual.
+    let err = c
+        .update_session(pb::UpdateSessionRequest { session_id: s.id.clone(), policy: None })
+        .await
+        .unwrap_err();
+    assert_eq!((err.code(), err.message()), (Code::InvalidArgument, "policy is required"));
+    let got = c.get_session(pb::GetSessionRequest { session_id: s.id.clone() }).await.unwrap();
+    assert_eq!(got.into_inner().spec, s.spec);
+
+    // Canonical ids: other spellings of a live id find it and answer with its own form.
+    let u = uuid::Uuid::parse_str(&t.id).unwrap();
+    for spelling in [t.id.to_uppercase(), u.simple().to_string(), u.braced().to_string()] {
+        let got = c.get_session(pb::GetSessionRequest { session_id: spelling.clone() }).await;
+        assert_eq!(got.unwrap().into_inner().id, t.id, "{spelling}");
+        let resp = stream.ask(query(&spelling, vec![0.1, 0.1], 1)).await;
+        assert_eq!((resp.error, resp.keys.len()), (None, 1), "{spelling}");
+    }
+    c.delete_session(pb::DeleteSessionRequest { session_id: t.id.to_uppercase() }).await.unwrap();
+    assert_eq!(ids(&mut c).await, std::slice::from_ref(&s.id));
+}
+
+/// The memory budget: a creation that would take the sum of sizes past
+/// `--max-total-points` is RESOURCE_EXHAUSTED naming the budget and the use; deleting
+/// frees the room.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_memory_budget_refuses_a_creation_beyond_it() {
+    let dir = temp_dir();
+    let server = Server::start(dir.path(), &["--max-total-points", "100"]);
+    let mut c = server.client().await;
+    let a = c.create_session(spec(vec![0.0], vec![1.0], 60, MANUAL, 0)).await.unwrap();
+    let err = c.create_session(spec(vec![0.0], vec![1.0], 41, MANUAL, 0)).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted);
+    assert_eq!(
+        err.message(),
+        "memory budget reached: --max-total-points 100, 60 points in use by 1 sessions, this \
+         session asks for 41"
+    );
+    c.create_session(spec(vec![0.0], vec![1.0], 40, MANUAL, 0)).await.unwrap();
+    let err = c.create_session(spec(vec![0.0], vec![1.0], 1, MANUAL, 0)).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted);
+    c.delete_session(pb::DeleteSessionRequest { session_id: a.into_inner().id }).await.unwrap();
+    c.create_session(spec(vec![0.0], vec![1.0], 60, MANUAL, 0)).await.unwrap();
+}

@@ -154,6 +154,24 @@ impl Drop for Server {
     }
 }
 
+/// The `*.session` files in a data directory.
+pub fn session_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "session"))
+        .count()
+}
+
+/// Every file name in a data directory, sorted.
+pub fn file_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
 /// One NearestActions stream, used request by request.
 pub struct Stream {
     tx: mpsc::Sender<pb::NearestActionsRequest>,

@@ -74,15 +74,20 @@ async fn delete_ends_lookups_watches_and_streams_and_removes_the_file() {
     let mut stream = Stream::open(&mut c).await;
     let resp = stream.ask(query(&s.id, vec![1.5, 8.5], 3)).await;
     assert_eq!((resp.error, resp.keys.len()), (None, 3));
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "the session's file");
+    assert_eq!(session_files(dir.path()), 1, "the session's file");
 
-    // Delete: gone for lookups, the watch ends, the stream answers NOT_FOUND in band.
+    // Delete: gone for lookups, the watch ends with NOT_FOUND (a client can tell it from
+    // a clean end), the stream answers NOT_FOUND in band.
     c.delete_session(pb::DeleteSessionRequest { session_id: s.id.clone() }).await.unwrap();
-    assert!(guard("watch end", tokio_stream::StreamExt::next(&mut watch)).await.is_none());
+    let end = guard("watch end", tokio_stream::StreamExt::next(&mut watch)).await;
+    let err = end.expect("the watch ended without a status").unwrap_err();
+    assert_eq!(err.code(), Code::NotFound, "{err:?}");
+    assert_eq!(err.message(), format!("session {} was deleted", s.id));
+    assert!(guard("watch closed", tokio_stream::StreamExt::next(&mut watch)).await.is_none());
     let resp = stream.ask(query(&s.id, vec![0.0, 0.0], 1)).await;
     assert_eq!(resp.error.unwrap().code, Code::NotFound as i32);
     let err = c.get_session(pb::GetSessionRequest { session_id: s.id.clone() }).await.unwrap_err();
     assert_eq!(err.code(), Code::NotFound);
     assert!(list(&mut c).await.is_empty());
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the file is gone");
+    assert_eq!(session_files(dir.path()), 0, "the file is gone");
 }

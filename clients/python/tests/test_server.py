@@ -265,10 +265,11 @@ def test_watch_ends_when_the_session_is_deleted(real_client):
     w = s.watch()
     real_client.delete(s.id)
     try:
+        # The server ends the stream with NOT_FOUND, which the client raises typed.
+        with pytest.raises(adaspace.NotFound, match="was deleted"):
+            w.next(timeout=30)
         with pytest.raises(StopIteration):
             w.next(timeout=30)
-    except adaspace.NotFound:
-        pass  # ending with NOT_FOUND also honours "until the session is deleted"
     finally:
         w.close()
 

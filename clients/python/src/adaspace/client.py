@@ -158,9 +158,11 @@ class Watch:
     """An iterator of `SwapEvent`s for one session, over a WatchActionSet call.
 
     A background thread reads the server stream into a queue, so `next(timeout=...)` can
-    wait with a time limit. Iteration ends when the session is deleted or the watch is
-    closed; a broken call raises the typed error. Use as a context manager or call
-    `close()` to hang up.
+    wait with a time limit. When the session is deleted the server ends the stream with
+    NOT_FOUND and the next read raises `adaspace.NotFound` (a `KeyError`), so a loop over
+    the watch learns that its session is gone rather than seeing a quiet end; after
+    `close()` iteration just stops. Any other broken call raises its typed error. Use as
+    a context manager or call `close()` to hang up.
     """
 
     def __init__(self, call: Any, start_timeout: Optional[float]):
