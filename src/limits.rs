@@ -24,10 +24,11 @@ impl ServerLimits {
     /// Points per session by default: 2^20 (the core itself accepts up to 2^21).
     pub const DEFAULT_MAX_SIZE: u64 = 1 << 20;
 
-    /// Resident bytes per point of a session while it adapts, the larger of the two
-    /// figures measured (README, "Memory"): a steady session holds less, and the budget
-    /// is charged at this rate so that every session adapting at once still fits.
-    pub const PEAK_BYTES_PER_POINT: u64 = 256;
+    /// Resident bytes per point of a session while it adapts, rounded up from the
+    /// measured peak (456 B per point of size for a 3-D session of 2^20 points adapting
+    /// on 100 000 samples; 388 B steady once adapted; README, "Memory"). The budget is
+    /// charged at this rate so that every session adapting at once still fits.
+    pub const PEAK_BYTES_PER_POINT: u64 = 512;
 
     /// The default `--max-total-points`: half the machine's memory at
     /// [`Self::PEAK_BYTES_PER_POINT`], leaving the other half to the buffers, the

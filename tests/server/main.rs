@@ -8,6 +8,7 @@ mod adaptation;
 mod concurrency;
 mod durability;
 mod errors;
+mod faults;
 mod lifecycle;
 mod loadtest;
 mod metrics;
