@@ -27,3 +27,6 @@ pub mod server;
 pub mod session;
 pub mod store;
 pub mod telemetry;
+
+#[cfg(test)]
+mod fuzz_tests;
