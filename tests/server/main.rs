@@ -9,6 +9,7 @@ mod concurrency;
 mod discovery;
 mod durability;
 mod errors;
+mod faults;
 mod lifecycle;
 mod loadtest;
 mod metrics;
