@@ -267,7 +267,16 @@ impl GrpcActionSpace {
 
     /// Runs an adaptation on the buffered proto-actions now and waits for its report.
     pub fn adapt_now(&mut self) -> Result<pb::AdaptReport, ActionSpaceError> {
-        let req = pb::AdaptRequest { session_id: self.session_id.clone(), max_iterations: 0 };
+        self.adapt_iterations(0)
+    }
+
+    /// [`Self::adapt_now`] with at most `max_iterations` tree updates (0: the server's
+    /// default; 1: the thesis's one update per adaptation).
+    pub fn adapt_iterations(
+        &mut self,
+        max_iterations: u32,
+    ) -> Result<pb::AdaptReport, ActionSpaceError> {
+        let req = pb::AdaptRequest { session_id: self.session_id.clone(), max_iterations };
         let report = self
             .runtime
             .block_on(self.grpc()?.adapt(req))

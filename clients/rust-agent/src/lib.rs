@@ -6,6 +6,7 @@
 //! - [`grpc_space`]: that seam over the adaspace server's gRPC API (remote or embedded);
 //! - [`ddpg`], [`replay`], [`noise`]: the DDPG learner on candle;
 //! - [`agent`]: the Wolpertinger agent, its training loop and evaluation;
+//! - [`multi`]: issue 13's n-D cart-pole experiment with a composite of 1-D agents;
 //! - [`experiment`]: the thesis's uniform-vs-adaptive evaluation (5.2.1), tables and figures.
 
 pub mod action_space;
@@ -14,6 +15,7 @@ pub mod ddpg;
 pub mod env;
 pub mod experiment;
 pub mod grpc_space;
+pub mod multi;
 pub mod noise;
 pub mod replay;
 pub mod simulate;

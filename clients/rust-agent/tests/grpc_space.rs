@@ -180,3 +180,25 @@ fn coverage_points_are_recorded_beside_the_agents_and_keep_the_set_spread() {
     crowd(&mut covered, &mut StdRng::seed_from_u64(2));
     assert_eq!(covered.adapt_now().unwrap().samples, 0);
 }
+
+#[test]
+fn adapt_iterations_caps_the_tree_updates() {
+    // The same crowded proto-actions on two 2-D sessions: the default adaptation runs
+    // several tree updates, `adapt_iterations(1)` exactly one (the thesis's schedule).
+    let (low, high) = (vec![-10.0, -10.0], vec![10.0, 10.0]);
+    let mut cfg = SessionConfig::uniform(&low, &high, 341);
+    cfg.policy = adaspace_agent::grpc_space::policy_manual();
+    let mut reports = Vec::new();
+    for one in [false, true] {
+        let mut space = GrpcActionSpace::embedded(&cfg).unwrap();
+        let mut rng = StdRng::seed_from_u64(9);
+        for _ in 0..2000 {
+            let p = [3.0 + rng.random_range(-0.5f32..0.5), rng.random_range(-0.5f32..0.5)];
+            space.nearest(&p, 1).unwrap();
+        }
+        reports.push(if one { space.adapt_iterations(1) } else { space.adapt_now() }.unwrap());
+    }
+    assert!(reports[0].iterations.len() > 1, "{:?}", reports[0]);
+    assert_eq!(reports[1].iterations.len(), 1, "{:?}", reports[1]);
+    assert!(reports[1].swapped && reports[1].mean_error_after < reports[1].mean_error_before);
+}

@@ -11,6 +11,7 @@
 
 pub mod cartpole;
 pub mod cartpole2d;
+pub mod multicart;
 pub mod pendulum;
 
 use std::fmt;
