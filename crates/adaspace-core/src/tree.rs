@@ -1,4 +1,4 @@
-//! The adaptive 2^n-ary tree over the unit cube (thesis 4.1; `shared/ALGORITHM.md`).
+//! The adaptive 2^n-ary tree over the unit cube (thesis 4.1; `docs/ALGORITHM.md`).
 //!
 //! Every node is a discrete point: the centre of its cube. A node is identified by its
 //! level `l` and integer lattice coordinates `c` (`0 <= c[j] < 2^l`); its point is
