@@ -7,6 +7,8 @@
 
 mod buffer;
 mod error;
+mod recent;
+mod record;
 mod registry;
 mod worker;
 
@@ -23,9 +25,11 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
 pub use buffer::SampleBuffer;
-pub use error::SessionError;
+pub use error::{echo, echo_f64, SessionError, ECHO_CHARS};
+pub use recent::{DistanceMedians, RecentDistances};
+pub use record::SessionRecord;
 pub use registry::{NewSession, Registry};
-pub use worker::{decide_swap, AdaptReport, SwapDecision};
+pub use worker::{decide_swap, AdaptReport, AdaptStop, SwapDecision};
 
 use crate::store::Store;
 use adaspace_core::{Bounds, ErrorFn, PointSet, TreeConfig};
@@ -177,6 +181,8 @@ pub struct StatsView {
     pub buffer_capacity: u64,
     pub version: u64,
     pub points: u64,
+    /// Over recent queries: median distance to the nearest action and to the K-th.
+    pub distances: DistanceMedians,
 }
 
 pub(crate) fn now_ms() -> u64 {
@@ -193,6 +199,8 @@ pub struct Session {
     set: ArcSwap<PointSet>,
     buffer: SampleBuffer,
     stats: Stats,
+    /// Recent (nearest, K-th) distances, for resolution and reach.
+    recent: RecentDistances,
     /// Samples buffered since the last adaptation started (the auto trigger's count).
     since_adapt: AtomicU64,
     /// Wakes the worker: auto threshold crossed or policy changed.
@@ -244,6 +252,12 @@ impl Session {
         self.events.subscribe()
     }
 
+    /// Where the hot path records each answered row's nearest and K-th distance.
+    #[inline]
+    pub fn recent_distances(&self) -> &RecentDistances {
+        &self.recent
+    }
+
     /// Counts answered proto-actions.
     #[inline]
     pub fn count_queries(&self, n: u64) {
@@ -293,6 +307,7 @@ impl Session {
             buffer_capacity: self.buffer.capacity() as u64,
             version: set.version(),
             points: set.len() as u64,
+            distances: self.recent.medians(),
         }
     }
 
@@ -331,7 +346,7 @@ impl Session {
     }
 
     /// Writes `rec` unless the session was deleted. Blocking: call off the runtime.
-    fn save(&self, rec: &crate::store::SessionRecord) -> Result<(), crate::store::StoreError> {
+    fn save(&self, rec: &SessionRecord) -> Result<(), crate::store::StoreError> {
         let deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
         if *deleted {
             return Ok(());

@@ -13,15 +13,30 @@ use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, Notify};
 
 use super::{
-    now_ms, worker::Worker, Counters, Policy, SampleBuffer, Session, SessionError, SessionSpec,
-    Stats,
+    now_ms, worker::Worker, Counters, Policy, RecentDistances, SampleBuffer, Session, SessionError,
+    SessionRecord, SessionSpec, Stats,
 };
 use crate::{
-    config::ServerLimits,
-    store::{SessionRecord, Store, StoreError},
+    limits::ServerLimits,
+    store::{Store, StoreError},
     telemetry::metric,
 };
 use adaspace_core::{adapt, PointSet, Tree};
+
+/// Why a stored session that decoded is still not restored (the file is moved aside).
+#[derive(Debug, thiserror::Error)]
+enum RestoreError {
+    #[error("its id is not a UUID in canonical (hyphenated lower-case) form")]
+    NotAUuid,
+    #[error("its spec or tree is refused by this server's limits: {0}")]
+    Space(#[from] adaspace_core::SpaceError),
+    #[error("the tree does not match the session spec")]
+    TreeMismatch,
+    #[error("its action-set version is 0")]
+    VersionZero,
+    #[error("its name {name:?} is used by another restored session")]
+    NameTaken { name: String },
+}
 
 /// A validated CreateSession request.
 #[derive(Debug, Clone)]
@@ -39,6 +54,9 @@ struct Inner {
     names: HashMap<String, Option<String>>,
     /// Creations in flight, counted against the sessions limit.
     reserved: usize,
+    /// The sum of live sessions' sizes and of creations in flight: what the memory
+    /// budget (`--max-total-points`) is measured against.
+    points: u64,
 }
 
 #[derive(Debug)]
@@ -55,6 +73,7 @@ pub struct Registry {
 struct Reservation<'a> {
     registry: &'a Registry,
     name: String,
+    points: u64,
     done: bool,
 }
 
@@ -63,6 +82,7 @@ impl Drop for Reservation<'_> {
         if !self.done {
             let mut inner = self.registry.write();
             inner.reserved -= 1;
+            inner.points -= self.points;
             if !self.name.is_empty() {
                 inner.names.remove(&self.name);
             }
@@ -89,21 +109,45 @@ impl Registry {
             shutting_down: AtomicBool::new(false),
             next_hint: AtomicU64::new(0),
         });
-        for (path, rec) in store.load_all()? {
+        for (path, rec) in store.load_all::<SessionRecord>()? {
             match registry.restore_one(rec) {
                 Ok(()) => {}
                 Err(reason) => store.quarantine(&path, &reason),
             }
         }
-        let n = registry.read().sessions.len();
+        let (n, points) = {
+            let inner = registry.read();
+            (inner.sessions.len(), inner.points)
+        };
+        if points > limits.max_total_points {
+            // As with the sessions limit: the budget governs creation, and stored sessions
+            // are the user's data. They all serve; creation waits for deletions.
+            tracing::warn!(
+                points,
+                max_total_points = limits.max_total_points,
+                "restored sessions hold more points than --max-total-points allows; no new \
+                 session can be created until some are deleted"
+            );
+        }
+        if n > limits.max_sessions {
+            // The limit governs creation; a stored session is the user's data and is never
+            // dropped because a flag changed.
+            tracing::warn!(
+                sessions = n,
+                max_sessions = limits.max_sessions,
+                "restored more sessions than --max-sessions allows; no new session can be \
+                 created until some are deleted"
+            );
+        }
         metrics::gauge!(metric::SESSIONS).set(n as f64);
         tracing::info!(sessions = n, dir = %store.dir().display(), "restored sessions");
         Ok(registry)
     }
 
-    fn restore_one(&self, rec: SessionRecord) -> Result<(), String> {
-        if uuid::Uuid::parse_str(&rec.id).is_err() {
-            return Err(format!("id {:?} is not a UUID", rec.id));
+    fn restore_one(&self, rec: SessionRecord) -> Result<(), RestoreError> {
+        // Live ids are keyed in canonical form; this build only ever wrote that form.
+        if canonical(&rec.id).as_deref() != Some(rec.id.as_str()) {
+            return Err(RestoreError::NotAUuid);
         }
         let l = &self.limits.space;
         // Serde skipped the constructors' checks: run them again.
@@ -111,21 +155,17 @@ impl Registry {
             rec.spec.bounds.low().to_vec(),
             rec.spec.bounds.high().to_vec(),
             l,
-        )
-        .map_err(|e| e.to_string())?;
-        let tree = Tree::from_snapshot(&rec.tree, l).map_err(|e| e.to_string())?;
+        )?;
+        let tree = Tree::from_snapshot(&rec.tree, l)?;
         if *tree.config() != rec.spec.tree_config() || bounds != rec.spec.bounds {
-            return Err("the tree does not match the session spec".into());
+            return Err(RestoreError::TreeMismatch);
         }
         if rec.version == 0 {
-            return Err("version 0".into());
+            return Err(RestoreError::VersionZero);
         }
         let mut inner = self.write();
-        if inner.sessions.len() >= self.limits.max_sessions {
-            return Err(format!("over the sessions limit ({})", self.limits.max_sessions));
-        }
         if !rec.spec.name.is_empty() && inner.names.contains_key(&rec.spec.name) {
-            return Err(format!("name {:?} is used by another restored session", rec.spec.name));
+            return Err(RestoreError::NameTaken { name: rec.spec.name });
         }
         let set = PointSet::from_tree(&tree, &bounds, rec.version);
         let session =
@@ -133,6 +173,8 @@ impl Registry {
         if !session.spec.name.is_empty() {
             inner.names.insert(session.spec.name.clone(), Some(session.id.clone()));
         }
+        // Counted against the budget, never refused for it: see `restore`.
+        inner.points += session.spec.size as u64;
         inner.sessions.insert(session.id.clone(), session);
         Ok(())
     }
@@ -158,6 +200,7 @@ impl Registry {
             policy: ArcSwap::from_pointee(policy),
             set: ArcSwap::from_pointee(set),
             stats: Stats::from_counters(counters),
+            recent: RecentDistances::default(),
             since_adapt: AtomicU64::new(0),
             trigger: Notify::new(),
             policy_dirty: AtomicBool::new(false),
@@ -180,16 +223,19 @@ impl Registry {
         self.next_hint.fetch_add(1, Ordering::Relaxed) as usize
     }
 
-    fn check_id(id: &str) -> Result<(), SessionError> {
-        uuid::Uuid::parse_str(id).map(|_| ()).map_err(|_| SessionError::BadId { id: id.to_owned() })
+    /// The registry key of a client's session id: the id parsed as a UUID (any form the
+    /// uuid crate reads: hyphenated, simple, braced, urn; any case) in hyphenated
+    /// lower-case form, the form ids are issued in. Not a UUID: INVALID_ARGUMENT.
+    fn key(id: &str) -> Result<String, SessionError> {
+        canonical(id).ok_or_else(|| SessionError::BadId { id: super::echo(id) })
     }
 
     pub fn get(&self, id: &str) -> Result<Arc<Session>, SessionError> {
-        if let Some(s) = self.read().sessions.get(id) {
-            return Ok(s.clone());
+        let key = Self::key(id)?;
+        match self.read().sessions.get(&key) {
+            Some(s) => Ok(s.clone()),
+            None => Err(SessionError::NotFound { id: key }),
         }
-        Self::check_id(id)?;
-        Err(SessionError::NotFound { id: id.to_owned() })
     }
 
     /// Live sessions, oldest first.
@@ -199,13 +245,22 @@ impl Registry {
         all
     }
 
-    fn reserve(&self, name: &str) -> Result<Reservation<'_>, SessionError> {
+    fn reserve(&self, name: &str, size: u64) -> Result<Reservation<'_>, SessionError> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Err(SessionError::ShuttingDown);
         }
         let mut inner = self.write();
         if inner.sessions.len() + inner.reserved >= self.limits.max_sessions {
             return Err(SessionError::TooManySessions { max: self.limits.max_sessions });
+        }
+        let budget = self.limits.max_total_points;
+        if inner.points.saturating_add(size) > budget {
+            return Err(SessionError::OverBudget {
+                budget,
+                used: inner.points,
+                sessions: inner.sessions.len() + inner.reserved,
+                asked: size,
+            });
         }
         if !name.is_empty() {
             if let Some(holder) = inner.names.get(name) {
@@ -217,13 +272,14 @@ impl Registry {
             inner.names.insert(name.to_owned(), None);
         }
         inner.reserved += 1;
-        Ok(Reservation { registry: self, name: name.to_owned(), done: false })
+        inner.points += size;
+        Ok(Reservation { registry: self, name: name.to_owned(), points: size, done: false })
     }
 
     /// Creates a session: the initial uniform tree, adapted to the preset samples if
     /// there are any, persisted before it is visible.
     pub async fn create(&self, new: NewSession) -> Result<Arc<Session>, SessionError> {
-        let mut reservation = self.reserve(&new.spec.name)?;
+        let mut reservation = self.reserve(&new.spec.name, new.spec.size as u64)?;
         let cfg = new.spec.tree_config();
         let limits = self.limits.space;
         let max_iterations = new.policy.max_iterations;
@@ -236,7 +292,7 @@ impl Registry {
             Ok::<_, SessionError>(tree)
         })
         .await
-        .map_err(|e| SessionError::Worker { reason: e.to_string() })??;
+        .map_err(SessionError::Worker)??;
         let id = uuid::Uuid::new_v4().to_string();
         let rec = SessionRecord {
             id: id.clone(),
@@ -250,7 +306,7 @@ impl Registry {
         let store = self.store.clone();
         let rec = tokio::task::spawn_blocking(move || store.save(&rec).map(|()| rec))
             .await
-            .map_err(|e| SessionError::Worker { reason: e.to_string() })?
+            .map_err(SessionError::Worker)?
             .map_err(|source| SessionError::Persist { id: id.clone(), source })?;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, 1);
         let mut inner = self.write();
@@ -272,13 +328,15 @@ impl Registry {
     /// Deletes a session: gone from the registry and the disk at once; its streams get
     /// NOT_FOUND from their next request, its watchers end.
     pub async fn delete(&self, id: &str) -> Result<(), SessionError> {
+        let key = Self::key(id)?;
+        let id = key.as_str();
         let session = {
             let mut inner = self.write();
             let Some(session) = inner.sessions.remove(id) else {
                 drop(inner);
-                Self::check_id(id)?;
-                return Err(SessionError::NotFound { id: id.to_owned() });
+                return Err(SessionError::NotFound { id: key });
             };
+            inner.points -= session.spec.size as u64;
             if !session.spec.name.is_empty() {
                 inner.names.remove(&session.spec.name);
             }
@@ -288,7 +346,7 @@ impl Registry {
         let s = session.clone();
         let removed = tokio::task::spawn_blocking(move || s.delete_file())
             .await
-            .map_err(|e| SessionError::Worker { reason: e.to_string() })?;
+            .map_err(SessionError::Worker)?;
         let _ = session.events.send(super::SessionEvent::Deleted);
         metrics::gauge!(metric::BUFFER_FILL).decrement(session.buffer.fill() as f64);
         session.stop(false).await;
@@ -306,4 +364,9 @@ impl Registry {
         }
         tracing::info!(sessions = all.len(), "sessions persisted");
     }
+}
+
+/// `id` as a UUID in hyphenated lower-case form, or `None` if it is not a UUID.
+fn canonical(id: &str) -> Option<String> {
+    uuid::Uuid::parse_str(id).ok().map(|u| u.hyphenated().to_string())
 }

@@ -200,6 +200,28 @@ def test_manual_adapt_moves_points_to_the_samples(real_client):
     s.delete()
 
 
+def test_resolution_and_reach_shrink_as_the_set_adapts(real_client):
+    # Queries cluster near 0.5 in [-2, 2]; the uniform set of 31 points is ~0.13 apart
+    # there. Adapting moves points to the cluster, so the nearest and the 4th nearest
+    # both come closer: resolution and reach (thesis 5.2's saturation) fall.
+    s = real_client.create_session([-2.0], [2.0], 31, adaptation="manual")
+    assert (s.stats().resolution_p50, s.stats().reach_p50) == (0.0, 0.0)
+    rng = np.random.default_rng(7)
+
+    def query(record):
+        x = np.clip(rng.normal(0.5, 0.05, size=(4096, 1)), -2, 2)
+        for rows in np.split(x, 64):  # 64 rows a request: every row enters the window
+            s.nearest(rows, k=4, record=record)
+        return s.stats()
+
+    before = query(record=True)
+    assert 0 < before.resolution_p50 < before.reach_p50
+    assert s.adapt().swapped
+    after = query(record=False)
+    assert after.resolution_p50 < 0.5 * before.resolution_p50, (before, after)
+    assert after.reach_p50 < 0.5 * before.reach_p50, (before, after)
+
+
 def test_adapt_without_samples_does_not_swap(real_client):
     s = real_client.create_session([0.0], [1.0], 15, adaptation="manual")
     report = s.adapt(max_iterations=2)
@@ -243,10 +265,11 @@ def test_watch_ends_when_the_session_is_deleted(real_client):
     w = s.watch()
     real_client.delete(s.id)
     try:
+        # The server ends the stream with NOT_FOUND, which the client raises typed.
+        with pytest.raises(adaspace.NotFound, match="was deleted"):
+            w.next(timeout=30)
         with pytest.raises(StopIteration):
             w.next(timeout=30)
-    except adaspace.NotFound:
-        pass  # ending with NOT_FOUND also honours "until the session is deleted"
     finally:
         w.close()
 
@@ -449,9 +472,9 @@ def test_tls_with_a_root_certificate(start_server, tmp_path):
 
 def test_gym_wrapper_snaps_actions_onto_the_set(real_client):
     gym = pytest.importorskip("gymnasium")
-    from adaspace.gym import ActionMapper, DiscreteActionWrapper, session_from_box
+    from adaspace.gym import ActionMapper, SnapToActionSet, session_from_box
 
-    env = DiscreteActionWrapper(gym.make("Pendulum-v1"), real_client, 15, adaptation="manual")
+    env = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 15, adaptation="manual")
     try:
         points = set(env.session.action_set().points[:, 0].astype(np.float32).tolist())
         env.reset(seed=0)
@@ -461,8 +484,7 @@ def test_gym_wrapper_snaps_actions_onto_the_set(real_client):
             assert float(env.mapper.last.actions[0, 0, 0]) in points
         assert env.session.stats().recorded_samples == 20
     finally:
-        env.session.delete()
-        env.close()
+        env.close()  # deletes the session it created (tests/test_gym.py)
 
     box = gym.spaces.Box(low=-1.0, high=1.0, shape=(2, 2), dtype=np.float32)
     s = session_from_box(real_client, box, 300, adaptation="off")
@@ -492,6 +514,12 @@ def test_pendulum_example_shows_a_swap(real_server, tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert "swap -> version 2" in out.stdout, out.stdout + "\n--- server log ---\n" + real_server.log_tail()
+    # The text states what the set can hold: 15 uniform points top out at 1.75, and the
+    # default depth limit (24) at 2 - 4/2^25, never 2.
+    assert "the largest 1.75;" in out.stdout and "representable torque is 1.99999988, never 2" in out.stdout
+    session_id = out.stdout.split("session ", 1)[1].split(":", 1)[0]
+    with adaspace.Client(real_server.target) as client:  # env.close() deleted it
+        assert session_id not in {s.id for s in client.list_sessions()}
 
 
 def test_latency_bench_runs(real_server):

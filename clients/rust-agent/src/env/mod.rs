@@ -11,10 +11,10 @@
 
 pub mod cartpole;
 pub mod cartpole2d;
+pub mod multicart;
 pub mod pendulum;
 
 use std::fmt;
-use std::str::FromStr;
 
 use nalgebra::SVector;
 use rand::rngs::StdRng;
@@ -35,10 +35,6 @@ pub enum EnvError {
     StateDim { expected: usize, got: usize, names: String },
     #[error("state component {name} is not finite ({value})")]
     NonFiniteState { name: &'static str, value: f64 },
-    #[error("unknown environment {0:?} (expected cartpole, cartpole2d or pendulum)")]
-    UnknownEnv(String),
-    #[error("unknown reward {0:?} (expected survival or precision)")]
-    UnknownReward(String),
 }
 
 /// What one [`Env::step`] returns, gymnasium-style.
@@ -63,26 +59,6 @@ pub enum RewardKind {
     /// agent that swings the pole inside the allowed range earns less than one that
     /// holds it still.
     Precision,
-}
-
-impl FromStr for RewardKind {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "survival" => Ok(Self::Survival),
-            "precision" => Ok(Self::Precision),
-            other => Err(EnvError::UnknownReward(other.to_owned())),
-        }
-    }
-}
-
-impl fmt::Display for RewardKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::Survival => "survival",
-            Self::Precision => "precision",
-        })
-    }
 }
 
 /// The precision reward of thesis 5.2.1 for a tilt `angle` and the termination angle.
@@ -135,28 +111,6 @@ pub enum EnvKind {
     CartPole,
     CartPole2d,
     Pendulum,
-}
-
-impl FromStr for EnvKind {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "cartpole" => Ok(Self::CartPole),
-            "cartpole2d" => Ok(Self::CartPole2d),
-            "pendulum" => Ok(Self::Pendulum),
-            other => Err(EnvError::UnknownEnv(other.to_owned())),
-        }
-    }
-}
-
-impl fmt::Display for EnvKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::CartPole => "cartpole",
-            Self::CartPole2d => "cartpole2d",
-            Self::Pendulum => "pendulum",
-        })
-    }
 }
 
 /// Options shared by all environments, as the command line exposes them.
@@ -221,6 +175,70 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
             c.max_steps = max_steps(c.max_steps);
             Box::new(InvertedPendulum::new(c))
         }
+    }
+}
+
+/// What every simulator keeps besides its physics and rules: the action box, the state,
+/// the episode's step count and the reset generator, with the [`Env`] methods that touch
+/// only those. Each simulator's `Env` impl forwards to it, so resets, state checks and
+/// truncation behave the same in all of them.
+#[derive(Debug)]
+pub(crate) struct Episode<const N: usize, const A: usize> {
+    low: [f64; A],
+    high: [f64; A],
+    names: &'static [&'static str],
+    /// The physical state, advanced by the simulator's own integrator.
+    pub(crate) state: SVector<f64, N>,
+    steps: u32,
+    rng: StdRng,
+}
+
+impl<const N: usize, const A: usize> Episode<N, A> {
+    /// An episode at the zero state, with a generator from the OS until a seeded reset.
+    pub(crate) fn new(low: [f64; A], high: [f64; A], names: &'static [&'static str]) -> Self {
+        Self { low, high, names, state: SVector::zeros(), steps: 0, rng: new_rng(None) }
+    }
+
+    pub(crate) fn action_low(&self) -> &[f64] {
+        &self.low
+    }
+
+    pub(crate) fn action_high(&self) -> &[f64] {
+        &self.high
+    }
+
+    /// [`Env::reset`] to every component uniform in `[-bound, bound]`.
+    pub(crate) fn reset(&mut self, seed: Option<u64>, bound: f64) -> Vec<f64> {
+        if seed.is_some() {
+            self.rng = new_rng(seed);
+        }
+        self.state = uniform_state(&mut self.rng, bound);
+        self.steps = 0;
+        self.state()
+    }
+
+    pub(crate) fn state(&self) -> Vec<f64> {
+        self.state.as_slice().to_vec()
+    }
+
+    /// [`Env::set_state`]: checked against the state's names, and the step count restarts.
+    pub(crate) fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        self.state = check_state::<N>(state, self.names)?;
+        self.steps = 0;
+        Ok(())
+    }
+
+    /// `action` checked and clamped into the box.
+    pub(crate) fn action(&self, action: &[f64]) -> Result<[f64; A], EnvError> {
+        clamp_action(action, &self.low, &self.high)
+    }
+
+    /// Closes a step the simulator has integrated: counts it, and truncates at
+    /// `max_steps` unless it `terminated`.
+    pub(crate) fn finish(&mut self, reward: f64, terminated: bool, max_steps: Option<u32>) -> Step {
+        self.steps = self.steps.saturating_add(1);
+        let truncated = !terminated && max_steps.is_some_and(|n| self.steps >= n);
+        Step { obs: self.state(), reward, terminated, truncated }
     }
 }
 
@@ -340,18 +358,10 @@ mod tests {
             env.reset(Some(1));
             let zero = vec![0.0; env.action_dim()];
             let steps: Vec<Step> = (0..3).map(|_| env.step(&zero).unwrap()).collect();
-            assert!(!steps[1].truncated, "{kind}");
-            assert!(steps[2].truncated || steps[2].terminated, "{kind}");
+            assert!(!steps[1].truncated, "{kind:?}");
+            assert!(steps[2].truncated || steps[2].terminated, "{kind:?}");
             // Precision reward is below 1 once the pole is off vertical.
-            assert!(steps[0].reward < 1.0 && steps[0].reward > 0.0, "{kind}");
+            assert!(steps[0].reward < 1.0 && steps[0].reward > 0.0, "{kind:?}");
         }
-    }
-
-    #[test]
-    fn env_kind_round_trips_through_strings() {
-        for kind in [EnvKind::CartPole, EnvKind::CartPole2d, EnvKind::Pendulum] {
-            assert_eq!(kind.to_string().parse::<EnvKind>(), Ok(kind));
-        }
-        assert!("cartpole3d".parse::<EnvKind>().is_err());
     }
 }
