@@ -150,7 +150,9 @@ class ActionSpaceServicer(object):
 
     def WatchActionSet(self, request, context):
         """One event per swap of the session's action set, until the client hangs up or the
-        session is deleted.
+        session is deleted. A deletion ends the stream with NOT_FOUND ("session ID was
+        deleted"), never OK, so a client can tell it from a normal end; a server shutting
+        down ends it with UNAVAILABLE.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
