@@ -1,7 +1,11 @@
 //! `adaspace adapt`: adapt a discrete set to a CSV file of samples, offline. Other tools
 //! script this command, so its flags and output lines are an interface: one line per
-//! iteration (`iteration`, `size`, `pruned`, `expanded`, `sample ME`), or one JSON object
-//! per line with `--json`.
+//! iteration (`iteration`, `size`, `pruned`, `expanded`, `sample ME`, and `held-out ME`
+//! with validation), or one JSON object per line with `--json`.
+//!
+//! Every exact error here comes from the tree's own nearest-point search and the grid's
+//! closed form; a k-d tree is built only for `--out` or `--plot`, so a run costs little
+//! more than parsing its files.
 
 use std::{fs, path::PathBuf, time::Instant};
 
@@ -10,10 +14,17 @@ use serde::Serialize;
 
 #[cfg(feature = "plot")]
 use crate::plot;
+use adaspace_core::baseline::UniformGrid;
 use adaspace_core::samples::{self, SamplesError};
 use adaspace_core::{
-    self as space, Bounds, ErrorFn, Limits, PointSet, SpaceError, Tree, TreeConfig,
+    self as space, AdaptOptions, Bounds, ErrorFn, Expansion, Holdout, Limits, PointSet, SpaceError,
+    Tree, TreeConfig, UpdateRules,
 };
+
+fn parse_holdout(s: &str) -> Result<Holdout, SpaceError> {
+    // A text that is no number at all gets the same message as an out-of-range one.
+    Holdout::new(s.trim().parse::<f64>().unwrap_or(f64::NAN))
+}
 
 /// Flags of `adaspace adapt`.
 #[derive(Debug, Clone, Args)]
@@ -33,6 +44,17 @@ pub struct AdaptArgs {
     /// Adaptation iterations over the same samples.
     #[arg(long, default_value_t = 10)]
     pub iterations: u32,
+    /// Fraction of the samples held out (every 1/F-th) to choose the shape on, in
+    /// [0, 0.9]; 0 adapts on all samples and chooses by their error.
+    #[arg(long, default_value = "0.2", value_parser = parse_holdout)]
+    pub holdout: Holdout,
+    /// Coverage floor: no node at this level or above is pruned (0 = none).
+    #[arg(long, default_value_t = 0)]
+    pub min_level: u32,
+    /// demand (grow where samples fell, the size stays k) or thesis (the thesis's update
+    /// exactly, as its reference implementation runs it).
+    #[arg(long, default_value = "demand")]
+    pub expansion: Expansion,
     /// Lower corner of the box the samples are in (comma-separated).
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true, requires = "high")]
     pub low: Option<Vec<f64>>,
@@ -102,10 +124,20 @@ struct Summary {
     iterations: usize,
     stop: space::StopReason,
     best_iteration: u32,
+    expansion: Expansion,
+    min_level: u32,
+    size: usize,
     initial_size: usize,
     initial_mean_error: f64,
     final_size: usize,
     final_mean_error: f64,
+    /// `size - final_size`: points the depth limit (or the thesis mode) left unplaced.
+    unplaced: usize,
+    holdout_fraction: f64,
+    holdout_samples: usize,
+    holdout_error_before: f64,
+    holdout_error_after: f64,
+    holdout_comparison: Option<space::PairedComparison>,
     uniform_grid_size: usize,
     uniform_grid_mean_error: f64,
     test_mean_error: Option<f64>,
@@ -137,17 +169,22 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
     if bounds.dims() != args.dims {
         return Err(SpaceError::Dims { got: bounds.dims(), max: args.dims }.into());
     }
-    let train = load(&args.samples, args.dims, &bounds)?;
     let cfg = TreeConfig {
         dims: args.dims,
         size: args.size,
         error_fn: args.error_fn,
         max_depth: args.max_depth,
     };
-    let mut tree = Tree::new(cfg, &limits)?;
-    let initial = PointSet::from_tree(&tree, &bounds, 0);
-    let outcome = space::adapt(&mut tree, &train, args.iterations);
-    let set = PointSet::from_tree(&tree, &bounds, 1);
+    let rules = UpdateRules { expansion: args.expansion, min_level: args.min_level };
+    // Refuse a bad tree before reading any file.
+    let mut tree = Tree::with_rules(cfg, rules, &limits)?;
+    let grid = UniformGrid::new(args.dims, args.size, &limits)?;
+    let train = load(&args.samples, args.dims, &bounds)?;
+    let test = args.test.as_ref().map(|p| load(p, args.dims, &bounds)).transpose()?;
+    let test_uniform_tree_mean_error = test.as_ref().map(|t| tree.mean_error(t));
+    let options = AdaptOptions { max_iterations: args.iterations, holdout: args.holdout };
+    let run = space::adapt_with(&mut tree, &train, &options);
+    let outcome = &run.outcome;
 
     for r in &outcome.iterations {
         if args.json {
@@ -155,53 +192,51 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
                 .expect("reports serialize");
             println!("{line}");
         } else {
+            let held = r.holdout_mean_error.map(|h| format!("  held-out ME {h:.7}"));
             println!(
-                "iteration {:>3}  size {:>7}  pruned {:>7}  expanded {:>7}  sample ME {:.7}",
-                r.iteration, r.size, r.pruned, r.expanded, r.sample_mean_error
+                "iteration {:>3}  size {:>7}  pruned {:>7}  expanded {:>7}  sample ME {:.7}{}",
+                r.iteration,
+                r.size,
+                r.pruned,
+                r.expanded,
+                r.sample_mean_error,
+                held.unwrap_or_default()
             );
         }
     }
-    let grid = space::baseline::uniform_grid(args.dims, args.size, &limits)?;
-    let test = args.test.as_ref().map(|p| load(p, args.dims, &bounds)).transpose()?;
     let summary = Summary {
         event: "summary",
         samples: outcome.samples,
         iterations: outcome.iterations.len(),
         stop: outcome.stop,
         best_iteration: outcome.best_iteration,
+        expansion: args.expansion,
+        min_level: args.min_level,
+        size: args.size,
         initial_size: outcome.initial_size,
         initial_mean_error: outcome.initial_mean_error,
         final_size: outcome.final_size,
         final_mean_error: outcome.final_mean_error,
+        unplaced: args.size - outcome.final_size,
+        holdout_fraction: run.holdout.fraction,
+        holdout_samples: run.holdout.samples,
+        holdout_error_before: run.holdout.error_before,
+        holdout_error_after: run.holdout.error_after,
+        holdout_comparison: run.holdout.comparison,
         uniform_grid_size: grid.len(),
         uniform_grid_mean_error: grid.mean_error(&train, args.error_fn),
-        test_mean_error: test.as_ref().map(|t| set.mean_error(t, args.error_fn)),
-        test_uniform_tree_mean_error: test.as_ref().map(|t| initial.mean_error(t, args.error_fn)),
+        test_mean_error: test.as_ref().map(|t| tree.mean_error(t)),
+        test_uniform_tree_mean_error,
         seconds: started.elapsed().as_secs_f64(),
     };
     if args.json {
         println!("{}", serde_json::to_string(&summary).expect("summary serializes"));
     } else {
-        println!(
-            "stopped: {} after {} iterations; best iteration {}; size {} -> {}; sample ME {:.7} -> {:.7} (uniform grid of {}: {:.7})",
-            outcome.stop.as_str(),
-            summary.iterations,
-            summary.best_iteration,
-            summary.initial_size,
-            summary.final_size,
-            summary.initial_mean_error,
-            summary.final_mean_error,
-            summary.uniform_grid_size,
-            summary.uniform_grid_mean_error,
-        );
-        if let (Some(t), Some(u)) = (summary.test_mean_error, summary.test_uniform_tree_mean_error)
-        {
-            println!("test ME {t:.7} (uniform tree {u:.7})");
-        }
+        print_summary(&summary, args);
     }
     if let Some(path) = &args.out {
-        let exported: Vec<f64> = set.box_points().to_vec();
-        fs::write(path, samples::to_csv(&exported, args.dims))
+        let set = PointSet::from_tree(&tree, &bounds, 1);
+        fs::write(path, samples::to_csv(set.box_points(), args.dims))
             .map_err(|source| AdaptCmdError::Write { path: path.clone(), source })?;
     }
     #[cfg(feature = "plot")]
@@ -212,11 +247,60 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
                 dims: args.dims,
                 samples: &train,
                 set: &PointSet::from_tree(&tree, &Bounds::unit(args.dims, &limits)?, 1),
-                outcome: &outcome,
+                outcome,
+                holdout_before: (run.holdout.samples > 0).then_some(run.holdout.error_before),
                 uniform_grid_mean_error: summary.uniform_grid_mean_error,
             },
         )
         .map_err(|reason| AdaptCmdError::Plot { path: path.clone(), reason })?;
     }
     Ok(())
+}
+
+fn print_summary(s: &Summary, args: &AdaptArgs) {
+    println!(
+        "stopped: {} after {} iterations; best iteration {}; size {} -> {}; sample ME {:.7} -> {:.7} (uniform grid of {}: {:.7})",
+        s.stop.as_str(),
+        s.iterations,
+        s.best_iteration,
+        s.initial_size,
+        s.final_size,
+        s.initial_mean_error,
+        s.final_mean_error,
+        s.uniform_grid_size,
+        s.uniform_grid_mean_error,
+    );
+    if s.holdout_samples > 0 {
+        let test = s.holdout_comparison.map(|c| {
+            format!(
+                "; best shape's improvement {:.3e} ± {:.3e} (SE): {}",
+                c.mean_improvement,
+                c.standard_error,
+                if c.better { "taken" } else { "not better than noise, kept the start" }
+            )
+        });
+        println!(
+            "held-out: {} samples ({}), ME {:.7} -> {:.7}{}",
+            s.holdout_samples,
+            s.holdout_fraction,
+            s.holdout_error_before,
+            s.holdout_error_after,
+            test.unwrap_or_default()
+        );
+    } else {
+        println!("held-out: none (--holdout {})", s.holdout_fraction);
+    }
+    if s.unplaced > 0 {
+        let why = if s.best_iteration == 0 {
+            format!("the starting tree of {} points was kept", s.initial_size)
+        } else if s.expansion == Expansion::Thesis {
+            "the thesis mode leaves the tree short when its suggestions run out".to_owned()
+        } else {
+            format!("every cell that could take them is at --max-depth {}", args.max_depth)
+        };
+        println!("{} of k = {} points could not be placed: {why}", s.unplaced, s.size);
+    }
+    if let (Some(t), Some(u)) = (s.test_mean_error, s.test_uniform_tree_mean_error) {
+        println!("test ME {t:.7} (uniform tree {u:.7})");
+    }
 }

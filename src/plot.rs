@@ -1,7 +1,8 @@
 //! Figures for `adaspace adapt --plot`: what a person wants to see of an adaptation.
 //! Left: the shape (1-D: the tree by level over the sample histogram and the point
 //! density; 2-D and up: the points over the samples, first two axes). Right: the sample
-//! mean error per iteration against the uniform grid. SVG or PNG by file extension.
+//! mean error per iteration, and the held-out one when the run validated, against the
+//! uniform grid. SVG or PNG by file extension.
 
 use std::path::Path;
 
@@ -17,6 +18,8 @@ pub struct AdaptFigure<'a> {
     pub samples: &'a [f64],
     pub set: &'a PointSet,
     pub outcome: &'a AdaptOutcome,
+    /// The starting shape's held-out mean error, when the run held samples out.
+    pub holdout_before: Option<f64>,
     pub uniform_grid_mean_error: f64,
 }
 
@@ -166,7 +169,20 @@ fn error_curve<DB: DrawingBackend>(
     let o = fig.outcome;
     let mut curve = vec![(0u32, o.initial_mean_error)];
     curve.extend(o.iterations.iter().map(|r| (r.iteration, r.sample_mean_error)));
-    let top = curve.iter().map(|c| c.1).fold(fig.uniform_grid_mean_error, f64::max) * 1.1;
+    let held: Vec<(u32, f64)> = fig
+        .holdout_before
+        .map(|h| {
+            std::iter::once((0, h))
+                .chain(o.iterations.iter().filter_map(|r| r.holdout_mean_error.map(|e| (r.iteration, e))))
+                .collect()
+        })
+        .unwrap_or_default();
+    let top = curve
+        .iter()
+        .chain(&held)
+        .map(|c| c.1)
+        .fold(fig.uniform_grid_mean_error, f64::max)
+        * 1.1;
     let last = curve.last().map_or(1, |c| c.0).max(1);
     let mut chart = ChartBuilder::on(area)
         .caption("sample mean error per iteration", ("sans-serif", 18))
@@ -180,6 +196,17 @@ fn error_curve<DB: DrawingBackend>(
         .label("adaptive tree")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
     chart.draw_series(curve.iter().map(|&(i, e)| Circle::new((i, e), 3, BLUE.filled())))?;
+    if !held.is_empty() {
+        let green = RGBColor(0, 140, 60);
+        chart
+            .draw_series(LineSeries::new(held.iter().copied(), green.stroke_width(2)))?
+            .label("held-out samples (the driver chooses by these)")
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], green));
+        let kept = o.best_iteration;
+        chart.draw_series(
+            held.iter().filter(|c| c.0 == kept).map(|&(i, e)| Circle::new((i, e), 5, green.filled())),
+        )?;
+    }
     chart
         .draw_series(LineSeries::new(
             [(0, fig.uniform_grid_mean_error), (last, fig.uniform_grid_mean_error)],

@@ -54,10 +54,16 @@ impl ErrorFn {
         }
     }
 
-    /// `EF(d)`.
+    /// `EF(d)`, evaluated from `d` itself (as the thesis's reference does, so the
+    /// thesis mode sums the very same values).
     #[inline]
     pub fn of_distance(self, d: f64) -> f64 {
-        self.of_squared(d * d)
+        match self {
+            Self::Direct => d,
+            Self::Square => d * d,
+            Self::Sqrt => d.sqrt(),
+            Self::Power(p) => d.powf(p),
+        }
     }
 }
 

@@ -18,7 +18,10 @@ pub mod samples;
 pub mod testing;
 mod tree;
 
-pub use adapt::{adapt, AdaptOutcome, IterationReport, StopReason};
+pub use adapt::{
+    adapt, adapt_with, compare_paired, compare_paired_at, AdaptOptions, AdaptOutcome, AdaptRun,
+    Holdout, HoldoutReport, IterationReport, PairedComparison, StopReason, SWAP_Z,
+};
 pub use bounds::Bounds;
 pub use error::{SnapshotReason, SpaceError};
 pub use error_fn::ErrorFn;

@@ -5,8 +5,8 @@
 use std::collections::HashSet;
 
 use adaspace_core::{
-    adapt, testing::brute_force_nearest, Bounds, ErrorFn, Limits, PointSet, Scratch, Tree,
-    TreeConfig,
+    adapt_with, full_tree_size, testing::brute_force_nearest, AdaptOptions, Bounds, ErrorFn,
+    Expansion, Holdout, Limits, PointSet, Scratch, Tree, TreeConfig, UpdateRules,
 };
 use proptest::prelude::*;
 
@@ -32,21 +32,41 @@ fn coord() -> impl Strategy<Value = f64> {
 #[derive(Debug, Clone)]
 struct Scenario {
     cfg: TreeConfig,
+    rules: UpdateRules,
     /// Each step feeds one batch of samples and then updates.
     batches: Vec<Vec<f64>>,
 }
 
+impl Scenario {
+    fn tree(&self) -> Tree {
+        Tree::with_rules(self.cfg, self.rules, &Limits::default()).unwrap()
+    }
+}
+
 fn scenario() -> impl Strategy<Value = Scenario> {
-    (1usize..=4, 1usize..300, error_fn(), 2u32..12, 1usize..5).prop_flat_map(
-        |(dims, size, error_fn, max_depth, steps)| {
+    let expansion = prop_oneof![Just(Expansion::Demand), Just(Expansion::Thesis)];
+    (1usize..=4, 1usize..300, error_fn(), 2u32..12, 1usize..5, expansion, 0u32..3).prop_flat_map(
+        |(dims, size, error_fn, max_depth, steps, expansion, min_level)| {
+            let cfg = TreeConfig { dims, size, error_fn, max_depth };
+            // A floor that does not fit is refused (tested elsewhere): use none then.
+            let mut rules = UpdateRules { expansion, min_level };
+            if rules.validate(&cfg).is_err() {
+                rules.min_level = 0;
+            }
             let batch = prop::collection::vec(prop::collection::vec(coord(), dims), 0..120)
                 .prop_map(|rows| rows.concat());
-            prop::collection::vec(batch, steps).prop_map(move |batches| Scenario {
-                cfg: TreeConfig { dims, size, error_fn, max_depth },
-                batches,
-            })
+            prop::collection::vec(batch, steps)
+                .prop_map(move |batches| Scenario { cfg, rules, batches })
         },
     )
+}
+
+/// Every node of levels `0..=min_level` is there.
+fn check_floor(tree: &Tree, min_level: u32) -> Result<(), TestCaseError> {
+    let mut at_or_above = 0u64;
+    tree.for_each_node(|n| at_or_above += u64::from(n.level() as u32 <= min_level));
+    prop_assert_eq!(at_or_above, full_tree_size(tree.dims(), min_level).unwrap());
+    Ok(())
 }
 
 fn check_tree_invariants(tree: &Tree) -> Result<(), TestCaseError> {
@@ -99,16 +119,52 @@ proptest! {
     #[test]
     fn feeds_and_updates_keep_the_tree_valid(s in scenario()) {
         let limits = Limits::default();
-        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        let mut tree = s.tree();
         check_tree_invariants(&tree)?;
+        // Where the depth limit allows k points, the demand mode holds exactly k after
+        // every update.
+        let room = full_tree_size(s.cfg.dims, s.cfg.max_depth).unwrap_or(u64::MAX);
+        let k = (s.cfg.size as u64).min(room) as usize;
         for batch in &s.batches {
+            let before = tree.len();
             tree.feed(batch);
             let report = tree.update();
             prop_assert_eq!(report.size, tree.len());
+            prop_assert_eq!(report.unplaced, s.cfg.size - tree.len());
+            prop_assert_eq!(before + report.expanded - report.pruned, tree.len());
+            if s.rules.expansion == Expansion::Demand {
+                prop_assert_eq!(tree.len(), k, "the demand mode must hold k points");
+            }
             check_tree_invariants(&tree)?;
-            let back = Tree::from_snapshot(&tree.snapshot(), &limits).unwrap();
+            check_floor(&tree, s.rules.min_level)?;
+            let back =
+                Tree::from_snapshot_with_rules(&tree.snapshot(), s.rules, &limits).unwrap();
             prop_assert_eq!(back.fingerprint(), tree.fingerprint());
             prop_assert_eq!(back.len(), tree.len());
+        }
+    }
+
+    #[test]
+    fn the_trees_exact_search_equals_brute_force(
+        s in scenario(), queries in prop::collection::vec(prop::collection::vec(coord(), 4), 1..40)
+    ) {
+        let limits = Limits::default();
+        let mut tree = s.tree();
+        for batch in &s.batches {
+            let set = PointSet::from_tree(&tree, &Bounds::unit(s.cfg.dims, &limits).unwrap(), 0);
+            let want = |rows: &[f64]| -> Vec<f64> {
+                rows.chunks_exact(s.cfg.dims)
+                    .map(|x| s.cfg.error_fn.of_squared(brute_force_nearest(set.unit_points(), s.cfg.dims, x, 1)[0].dist2))
+                    .collect()
+            };
+            let mut got = Vec::new();
+            // The exact errors a feed reports are those of the set it was fed to.
+            tree.feed_exact(batch, &mut got);
+            prop_assert_eq!(&got, &want(batch));
+            let q: Vec<f64> = queries.iter().flat_map(|q| q[..s.cfg.dims].to_vec()).collect();
+            tree.exact_errors(&q, &mut got);
+            prop_assert_eq!(&got, &want(&q));
+            tree.update();
         }
     }
 
@@ -123,6 +179,7 @@ proptest! {
             tree.update();
         }
         let x = &x[..s.cfg.dims];
+        // Demand mode (Tree::new): the nearest node on the walk takes the sample's error.
         let before = errors(&tree);
         let report = tree.feed(x);
         prop_assert_eq!(report.samples, 1);
@@ -137,12 +194,30 @@ proptest! {
     }
 
     #[test]
-    fn the_driver_never_ends_worse_than_it_started(s in scenario(), iterations in 1u32..6) {
+    fn the_driver_never_ends_worse_than_it_started(
+        s in scenario(), iterations in 1u32..6, fraction in prop_oneof![Just(0.0), 0.05f64..0.9]
+    ) {
         let limits = Limits::default();
-        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        let mut tree = s.tree();
+        let start = tree.fingerprint();
         let samples = s.batches.concat();
-        let out = adapt(&mut tree, &samples, iterations);
-        prop_assert!(out.final_mean_error <= out.initial_mean_error);
+        let options = AdaptOptions { max_iterations: iterations, holdout: Holdout::new(fraction).unwrap() };
+        let run = adapt_with(&mut tree, &samples, &options);
+        let out = &run.outcome;
+        if fraction == 0.0 {
+            // Without validation: never worse on the samples themselves.
+            prop_assert!(out.final_mean_error <= out.initial_mean_error);
+            prop_assert_eq!(run.holdout.samples, 0);
+        } else if out.changed {
+            // With validation, a new shape only when the held-out samples say it is
+            // better by more than their noise.
+            let test = run.holdout.comparison.unwrap();
+            prop_assert!(test.better && run.holdout.error_after < run.holdout.error_before);
+        } else {
+            prop_assert_eq!(tree.fingerprint(), start);
+            prop_assert_eq!(out.final_mean_error, out.initial_mean_error);
+            prop_assert_eq!(run.holdout.error_after, run.holdout.error_before);
+        }
         let set = PointSet::from_tree(&tree, &Bounds::unit(s.cfg.dims, &limits).unwrap(), 0);
         prop_assert!((set.mean_error(&samples, s.cfg.error_fn) - out.final_mean_error).abs() <= 1e-12);
         check_tree_invariants(&tree)?;
@@ -154,7 +229,7 @@ proptest! {
         k in 1usize..40,
     ) {
         let limits = Limits::default();
-        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        let mut tree = s.tree();
         for batch in &s.batches {
             tree.feed(batch);
             tree.update();

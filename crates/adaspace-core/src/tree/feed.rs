@@ -14,6 +14,16 @@
 use super::{Children, Expansion, FeedReport, Tree, NONE, ROOT};
 use crate::PointSet;
 
+/// Reused buffers of the exact search, so that a pass over many samples allocates once.
+#[derive(Debug, Default)]
+pub(super) struct SearchScratch {
+    stack: Vec<(u32, f64)>,
+    near: Vec<(u32, f64)>,
+    /// The last walk: each node and its clearance, the distance from `x` to the
+    /// nearest face of its cell.
+    pub(super) path: Vec<(u32, f64)>,
+}
+
 /// The walk of one sample in the demand mode.
 struct Walk {
     /// Where the walk stopped: the node whose child towards `x` is missing.
@@ -27,34 +37,46 @@ struct Walk {
 }
 
 impl Tree {
-    /// Branch of node `s` whose cell contains `x` (upper half on a split plane).
+    /// For node `s` and a point `x` in its cell: the squared distance to its point, the
+    /// branch whose cell holds `x` (upper half on a split plane) and the clearance of
+    /// `x` (distance to the cell's nearest face), in one pass over the axes.
     #[inline]
-    pub(super) fn branch_towards(&self, s: u32, x: &[f64]) -> usize {
-        let mut b = 0;
-        for (j, &xj) in x.iter().enumerate() {
-            if xj >= self.point_coord(s, j) {
+    pub(super) fn probe(&self, s: u32, x: &[f64]) -> (f64, usize, f64) {
+        let n = x.len();
+        let w = self.cell[self.level[s as usize] as usize];
+        let coords = &self.coords[s as usize * n..(s as usize + 1) * n];
+        let (mut d2, mut b, mut far) = (0.0, 0, 0.0f64);
+        for (j, (&c, &xj)) in coords.iter().zip(x).enumerate() {
+            // x - p >= 0 exactly when x >= p: the branch_towards rule.
+            let d = xj - (c as f64 + 0.5) * w;
+            if d >= 0.0 {
                 b |= 1 << j;
             }
+            d2 += d * d;
+            far = far.max(d.abs());
         }
-        b
+        (d2, b, 0.5 * w - far)
     }
 
+    /// The demand mode's walk; records the path in `path`.
     #[inline]
-    fn walk(&self, x: &[f64]) -> Walk {
+    fn walk(&self, x: &[f64], path: &mut Vec<(u32, f64)>) -> Walk {
+        path.clear();
         let mut node = ROOT;
-        let mut node_d2 = self.dist2(ROOT, x);
+        let (mut node_d2, mut b, clear) = self.probe(ROOT, x);
+        path.push((ROOT, clear));
         let (mut best, mut best_d2, mut best_parent_d2) = (ROOT, node_d2, f64::NAN);
         loop {
-            let b = self.branch_towards(node, x);
             let child = self.children.get(self.fanout, node, b);
             if child == NONE {
                 return Walk { end: node, missing: b, best, best_d2, best_parent_d2 };
             }
-            let d2 = self.dist2(child, x);
+            let (d2, next, clear) = self.probe(child, x);
+            path.push((child, clear));
             if d2 < best_d2 {
                 (best, best_d2, best_parent_d2) = (child, d2, node_d2);
             }
-            (node, node_d2) = (child, d2);
+            (node, node_d2, b) = (child, d2, next);
         }
     }
 
@@ -100,20 +122,20 @@ impl Tree {
     /// The demand mode's evaluation. The nearest node on the walk takes the error, its
     /// parent the pruning error; the walk's end records the demand for its missing child.
     /// When the nearest node is above the walk's end, the end is the only way to the
-    /// sample's cell: cutting it would cost nothing now but would lose the route, so the
-    /// sample's error counts towards its pruning error too (samples that all coincide
-    /// then still pull the tree towards them).
+    /// sample's cell: cutting it would cost nothing now but would lose the route. The
+    /// sample's error is recorded as the end's route error, which keeps it from being cut
+    /// when it carries a node's worth of error (see `prune_outer_layer`).
     fn feed_demand(&mut self, samples: &[f64], mut exact: Option<&mut Vec<f64>>) -> f64 {
         let ef = self.cfg.error_fn;
         let mut batch_error = 0.0;
-        let mut stack = Vec::new();
+        let mut scratch = SearchScratch::default();
         for x in samples.chunks_exact(self.cfg.dims) {
-            let w = self.walk(x);
+            let w = self.walk(x, &mut scratch.path);
             let e = ef.of_squared(w.best_d2);
             if self.can_grow(w.end) {
                 *self.demand.entry(Children::sparse_key(w.end, w.missing)).or_insert(0.0) += e;
                 if w.end != w.best {
-                    self.prune_error[w.end as usize] += e;
+                    self.route[w.end as usize] += e;
                 }
             }
             self.error[w.best as usize] += e;
@@ -122,62 +144,104 @@ impl Tree {
             }
             batch_error += e;
             if let Some(out) = exact.as_deref_mut() {
-                let level = self.level[w.end as usize];
-                out.push(ef.of_squared(self.deep_search(x, level, w.best_d2, &mut stack)));
+                out.push(ef.of_squared(self.deep_search(x, w.end, w.best_d2, &mut scratch)));
             }
         }
         batch_error
     }
 
     /// Squared distance from `x` to its exact nearest node, given the walk's nearest
-    /// (`best_d2`) and the level its walk stopped at. See the module docs.
+    /// (`best_d2`), the node its walk stopped at, and the walk's path in `scratch`. See
+    /// the module docs.
     pub(super) fn deep_search(
         &self,
         x: &[f64],
-        walk_level: u8,
+        walk_end: u32,
         mut best: f64,
-        stack: &mut Vec<(u32, f64)>,
+        scratch: &mut SearchScratch,
     ) -> f64 {
-        if self.deepest[ROOT as usize] <= walk_level {
+        let walk_level = self.level[walk_end as usize];
+        // Every candidate lies in the ball of radius sqrt(best) around x, so the search
+        // starts at the deepest node of the walk whose cell holds that ball (with a
+        // margin against rounding: a doubtful case starts higher).
+        let need = best * (1.0 + 1e-9);
+        let top = scratch
+            .path
+            .iter()
+            .rev()
+            .find(|&&(_, clear)| clear > 0.0 && clear * clear > need)
+            .map_or(ROOT, |&(s, _)| s);
+        if self.deepest[top as usize] <= walk_level {
             return best;
         }
+        let SearchScratch { stack, near, .. } = scratch;
         stack.clear();
-        stack.push((ROOT, 0.0));
+        stack.push((top, 0.0));
         while let Some((s, bound)) = stack.pop() {
             if bound >= best {
                 continue;
             }
             let child_level = self.level[s as usize] + 1;
             let w = self.cell[child_level as usize];
+            near.clear();
             let mut visit = |c: u32| {
                 if self.deepest[c as usize] <= walk_level {
                     return;
                 }
-                // Squared distance from x to c's closed cell: a lower bound for its subtree.
+                // Every point of c's subtree is the centre of a cell of c at a level down
+                // to deepest[c], so it keeps half that level's width off c's faces: the
+                // squared distance from x to c's cell shrunk by that much is a lower bound.
                 let base = c as usize * self.cfg.dims;
+                let margin = 0.5 * self.cell[self.deepest[c as usize] as usize];
                 let mut bd = 0.0;
                 for (j, &xj) in x.iter().enumerate() {
-                    let lo = self.coords[base + j] as f64 * w;
+                    let lo = self.coords[base + j] as f64 * w + margin;
+                    let hi = lo + w - 2.0 * margin;
                     let d = if xj < lo {
                         lo - xj
-                    } else if xj > lo + w {
-                        xj - lo - w
+                    } else if xj > hi {
+                        xj - hi
                     } else {
                         0.0
                     };
                     bd += d * d;
                 }
-                if bd >= best {
-                    return;
+                if bd < best {
+                    near.push((c, bd));
                 }
-                if child_level > walk_level {
-                    best = best.min(self.dist2(c, x));
-                }
-                stack.push((c, bd));
             };
             if let Some(block) = self.children.dense_block(self.fanout, s) {
-                for &c in block {
-                    if c != NONE {
+                // A cheap first cut for all children at once: the squared distance from x
+                // to each child's (unshrunk) cell is a sum of one per-axis term for the
+                // lower or upper half, so child b's is child (b without its lowest bit)'s
+                // plus one difference. Only the children that pass get the exact test.
+                let base = s as usize * self.cfg.dims;
+                let mut half = [(0.0f64, 0.0f64); 4];
+                let mut coarse = [0.0f64; 16];
+                for (j, &xj) in x.iter().enumerate() {
+                    let lo = self.coords[base + j] as f64 * (2.0 * w);
+                    let mid = lo + w;
+                    let gap = |a: f64, b: f64| {
+                        let d = if xj < a {
+                            a - xj
+                        } else if xj > b {
+                            xj - b
+                        } else {
+                            0.0
+                        };
+                        d * d
+                    };
+                    half[j] = (gap(lo, mid), gap(mid, mid + w));
+                    coarse[0] += half[j].0;
+                }
+                for b in 1..block.len() {
+                    let j = b.trailing_zeros() as usize;
+                    coarse[b] = coarse[b & (b - 1)] + (half[j].1 - half[j].0);
+                }
+                // Summed in another order than a direct sum: keep borderline cells.
+                let cut = best * (1.0 + 1e-12);
+                for (b, &c) in block.iter().enumerate() {
+                    if c != NONE && coarse[b] < cut {
                         visit(c);
                     }
                 }
@@ -185,6 +249,15 @@ impl Tree {
                 let mut kids = Vec::new();
                 self.for_each_child(s, |c| kids.push(c));
                 kids.into_iter().for_each(&mut visit);
+            }
+            // Nearest cell last on the stack, so it is searched first and the bound
+            // shrinks before the farther ones are looked at.
+            near.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
+            for &(c, bd) in near.iter() {
+                if child_level > walk_level {
+                    best = best.min(self.dist2(c, x));
+                }
+                stack.push((c, bd));
             }
         }
         best
@@ -206,11 +279,10 @@ impl Tree {
             errors.extend(samples.chunks_exact(n).map(|x| ef.of_squared(set.nearest_dist2(x))));
             return;
         }
-        let mut stack = Vec::new();
+        let mut scratch = SearchScratch::default();
         errors.extend(samples.chunks_exact(n).map(|x| {
-            let w = self.walk(x);
-            let level = self.level[w.end as usize];
-            ef.of_squared(self.deep_search(x, level, w.best_d2, &mut stack))
+            let w = self.walk(x, &mut scratch.path);
+            ef.of_squared(self.deep_search(x, w.end, w.best_d2, &mut scratch))
         }));
     }
 

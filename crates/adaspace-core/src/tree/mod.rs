@@ -200,6 +200,9 @@ pub struct Tree {
     child_count: Vec<u32>,
     error: Vec<f64>,
     prune_error: Vec<f64>,
+    /// Demand mode: error of the samples whose walk passed through this node to an
+    /// empty cell below it while their nearest node was above it (see `feed_demand`).
+    route: Vec<f64>,
     born: Vec<u32>,
     alive: Vec<bool>,
     /// Deepest level in each node's subtree, for the exact nearest-point search; kept
@@ -246,6 +249,7 @@ impl Tree {
             child_count: Vec::new(),
             error: Vec::new(),
             prune_error: Vec::new(),
+            route: Vec::new(),
             born: Vec::new(),
             alive: Vec::new(),
             deepest: Vec::new(),
@@ -380,6 +384,7 @@ impl Tree {
             + vec(&self.child_count)
             + vec(&self.error)
             + vec(&self.prune_error)
+            + vec(&self.route)
             + vec(&self.born)
             + vec(&self.alive)
             + vec(&self.deepest)
@@ -476,6 +481,7 @@ impl Tree {
                 self.child_count[i] = 0;
                 self.error[i] = 0.0;
                 self.prune_error[i] = 0.0;
+                self.route[i] = 0.0;
                 self.born[i] = self.epoch;
                 self.alive[i] = true;
                 self.deepest[i] = level;
@@ -489,6 +495,7 @@ impl Tree {
                 self.child_count.push(0);
                 self.error.push(0.0);
                 self.prune_error.push(0.0);
+                self.route.push(0.0);
                 self.born.push(self.epoch);
                 self.alive.push(true);
                 self.deepest.push(level);
@@ -579,9 +586,7 @@ impl NodeRef<'_> {
         self.tree.error[self.slot as usize]
     }
 
-    /// What cutting this node would cost, accumulated since the last reset: its parent's
-    /// error for the samples it served (thesis 4.1.2) and, in the demand mode, the
-    /// error of the samples that passed it on the way to an empty cell below it.
+    /// Accumulated error of the parent for the branch leading here (thesis 4.1.2).
     pub fn prune_error(&self) -> f64 {
         self.tree.prune_error[self.slot as usize]
     }

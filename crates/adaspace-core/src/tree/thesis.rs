@@ -83,15 +83,17 @@ impl Tree {
         let ef = self.cfg.error_fn;
         let mut batch_error = 0.0;
         let mut path: Vec<(u32, f64)> = Vec::new();
-        let mut stack = Vec::new();
+        let mut scratch = super::feed::SearchScratch::default();
         for x in samples.chunks_exact(self.cfg.dims) {
             path.clear();
             let mut node = ROOT;
             let mut best_d2 = f64::INFINITY;
             // The recursion's running minimum starts at 1.
             let mut min_above = 1.0f64;
+            scratch.path.clear();
             loop {
-                let d2 = self.dist2(node, x);
+                let (d2, _, clear) = self.probe(node, x);
+                scratch.path.push((node, clear));
                 best_d2 = best_d2.min(d2);
                 let d = d2.sqrt();
                 path.push((node, d));
@@ -120,8 +122,7 @@ impl Tree {
             }
             batch_error += ef.of_distance(below);
             if let Some(out) = exact.as_deref_mut() {
-                let level = self.level[leaf as usize];
-                out.push(ef.of_squared(self.deep_search(x, level, best_d2, &mut stack)));
+                out.push(ef.of_squared(self.deep_search(x, leaf, best_d2, &mut scratch)));
             }
         }
         batch_error

@@ -57,6 +57,7 @@ impl Tree {
     pub fn reset(&mut self) {
         self.error.iter_mut().for_each(|e| *e = 0.0);
         self.prune_error.iter_mut().for_each(|e| *e = 0.0);
+        self.route.iter_mut().for_each(|e| *e = 0.0);
         self.fed = 0;
         self.fed_walk_error = 0.0;
         self.demand.clear();
@@ -64,6 +65,13 @@ impl Tree {
 
     /// The outer layer's leaves whose cut costs less than `mean`, cut. Returns, per cut
     /// leaf, `(parent, branch) -> (pruning error, level)`.
+    ///
+    /// A leaf is kept, too, when the samples routed through it to an empty cell below
+    /// (their nearest node being above it) carry at least `mean`: at least a node's
+    /// worth of error waits behind it, and only through it can the next growth reach
+    /// them. Samples that all coincide are the extreme case: every cut leaf is free,
+    /// the one on their way included, and without this rule the tree would never move
+    /// towards them. (Route error is only recorded in the demand mode.)
     pub(super) fn prune_outer_layer(&mut self, mean: f64) -> FxHashMap<u64, (f64, u8)> {
         let doomed: Vec<u32> = (0..self.alive.len() as u32)
             .filter(|&s| {
@@ -72,6 +80,7 @@ impl Tree {
                     && self.child_count[i] == 0
                     && self.prunable(s)
                     && self.prune_error[i] < mean
+                    && self.route[i] < mean
             })
             .collect();
         let mut cut = FxHashMap::default();
@@ -89,16 +98,13 @@ impl Tree {
         let cut = self.prune_outer_layer(mean);
 
         // Expand, hungriest node first.
-        let mut order: Vec<u32> = (0..self.alive.len() as u32)
+        let mut keyed: Vec<(f64, u32)> = (0..self.alive.len() as u32)
             .filter(|&s| self.alive[s as usize] && self.error[s as usize] > 0.0)
+            .map(|s| (self.error[s as usize], s))
             .collect();
-        order.sort_unstable_by(|&a, &b| {
-            self.error[b as usize].total_cmp(&self.error[a as usize]).then(a.cmp(&b))
-        });
-        // Demand grouped by walk end, largest first, so each node finds its own quickly.
-        let mut wanted: Vec<(u32, u32, f64)> =
-            self.demand.iter().map(|(&k, &v)| ((k >> 32) as u32, k as u32, v)).collect();
-        wanted.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(b.2.total_cmp(&a.2)).then(a.1.cmp(&b.1)));
+        keyed.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let order: Vec<u32> = keyed.into_iter().map(|(_, s)| s).collect();
+        let wanted = Wanted::new(&self.demand, self.alive.len());
         let mut budget = self.cfg.size - self.len;
         // Pass 1 grows only cells that samples fell in; pass 2, the thesis's rule, spends
         // what is left on every suggestion.
@@ -129,11 +135,11 @@ impl Tree {
 
     /// Spends budget a tree below k still has: cells samples fell in, by their error,
     /// then missing children breadth-first (shallowest nodes first, in slot order).
-    fn fill(&mut self, wanted: &[(u32, u32, f64)], budget: &mut usize) {
-        let mut by_error: Vec<&(u32, u32, f64)> = wanted.iter().collect();
+    fn fill(&mut self, wanted: &Wanted, budget: &mut usize) {
+        let mut by_error: Vec<(u32, u32, f64)> = wanted.all().collect();
         by_error
             .sort_unstable_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(&b.0)).then(a.1.cmp(&b.1)));
-        for &&(d, b, _) in &by_error {
+        for &(d, b, _) in &by_error {
             if *budget == 0 {
                 return;
             }
@@ -175,14 +181,11 @@ impl Tree {
     fn expand_pass(
         &mut self,
         order: &[u32],
-        wanted: &[(u32, u32, f64)],
+        wanted: &Wanted,
         demand_driven: bool,
         budget: &mut usize,
     ) {
-        let demand_of = |d: u32, b: usize| {
-            let lo = wanted.partition_point(|w| w.0 < d);
-            wanted[lo..].iter().take_while(|w| w.0 == d).any(|w| w.1 as usize == b)
-        };
+        let demand_of = |d: u32, b: usize| wanted.of(d).iter().any(|w| w.0 as usize == b);
         let mut kids = Vec::new();
         let mut target = vec![0.0; self.cfg.dims];
         for &s in order {
@@ -194,13 +197,12 @@ impl Tree {
             }
             if self.can_grow(s) && (self.child_count[s as usize] as usize) < self.fanout {
                 if demand_driven {
-                    let lo = wanted.partition_point(|w| w.0 < s);
-                    for w in wanted[lo..].iter().take_while(|w| w.0 == s) {
+                    for w in wanted.of(s) {
                         if *budget == 0 {
                             break;
                         }
-                        if self.children.get(self.fanout, s, w.1 as usize) == NONE {
-                            self.grow_child(s, w.1 as usize);
+                        if self.children.get(self.fanout, s, w.0 as usize) == NONE {
+                            self.grow_child(s, w.0 as usize);
                             *budget -= 1;
                         }
                     }
@@ -263,5 +265,50 @@ impl Tree {
             }
         }
         b
+    }
+}
+
+/// The demand of a feed grouped by walk end (a counting sort by slot), each group
+/// hungriest first, so a node finds its own in O(1).
+struct Wanted {
+    /// Group of slot `s`: `entries[start[s]..start[s + 1]]`.
+    start: Vec<u32>,
+    /// `(branch, error)`.
+    entries: Vec<(u32, f64)>,
+}
+
+impl Wanted {
+    fn new(demand: &FxHashMap<u64, f64>, slots: usize) -> Self {
+        let mut start = vec![0u32; slots + 1];
+        for &k in demand.keys() {
+            start[(k >> 32) as usize + 1] += 1;
+        }
+        for s in 0..slots {
+            start[s + 1] += start[s];
+        }
+        let mut next = start.clone();
+        let mut entries = vec![(0u32, 0.0f64); demand.len()];
+        for (&k, &v) in demand {
+            let s = (k >> 32) as usize;
+            entries[next[s] as usize] = (k as u32, v);
+            next[s] += 1;
+        }
+        for s in 0..slots {
+            let group = &mut entries[start[s] as usize..start[s + 1] as usize];
+            if group.len() > 1 {
+                group.sort_unstable_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            }
+        }
+        Self { start, entries }
+    }
+
+    fn of(&self, s: u32) -> &[(u32, f64)] {
+        &self.entries[self.start[s as usize] as usize..self.start[s as usize + 1] as usize]
+    }
+
+    /// Every entry as `(walk end, branch, error)`.
+    fn all(&self) -> impl Iterator<Item = (u32, u32, f64)> + '_ {
+        (0..self.start.len() - 1)
+            .flat_map(move |s| self.of(s as u32).iter().map(move |&(b, v)| (s as u32, b, v)))
     }
 }
