@@ -173,16 +173,16 @@ fn error_curve<DB: DrawingBackend>(
         .holdout_before
         .map(|h| {
             std::iter::once((0, h))
-                .chain(o.iterations.iter().filter_map(|r| r.holdout_mean_error.map(|e| (r.iteration, e))))
+                .chain(
+                    o.iterations
+                        .iter()
+                        .filter_map(|r| r.holdout_mean_error.map(|e| (r.iteration, e))),
+                )
                 .collect()
         })
         .unwrap_or_default();
-    let top = curve
-        .iter()
-        .chain(&held)
-        .map(|c| c.1)
-        .fold(fig.uniform_grid_mean_error, f64::max)
-        * 1.1;
+    let top =
+        curve.iter().chain(&held).map(|c| c.1).fold(fig.uniform_grid_mean_error, f64::max) * 1.1;
     let last = curve.last().map_or(1, |c| c.0).max(1);
     let mut chart = ChartBuilder::on(area)
         .caption("sample mean error per iteration", ("sans-serif", 18))
@@ -204,7 +204,9 @@ fn error_curve<DB: DrawingBackend>(
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], green));
         let kept = o.best_iteration;
         chart.draw_series(
-            held.iter().filter(|c| c.0 == kept).map(|&(i, e)| Circle::new((i, e), 5, green.filled())),
+            held.iter()
+                .filter(|c| c.0 == kept)
+                .map(|&(i, e)| Circle::new((i, e), 5, green.filled())),
         )?;
     }
     chart

@@ -430,7 +430,8 @@ mod tests {
         let after = vec![0.999; 50];
         assert!(compare_paired(&before, &after).better);
         // A lower mean whose differences scatter around it does not.
-        let before: Vec<f64> = (0..100).map(|i| 1.0 + if i % 2 == 0 { 0.5 } else { -0.5 }).collect();
+        let before: Vec<f64> =
+            (0..100).map(|i| 1.0 + if i % 2 == 0 { 0.5 } else { -0.5 }).collect();
         let after: Vec<f64> = (0..100).map(|i| 1.0 + if i % 3 == 0 { 0.5 } else { -0.3 }).collect();
         let c = compare_paired(&before, &after);
         assert!(c.mean_improvement > 0.0 && !c.better, "{c:?}");

@@ -112,7 +112,10 @@ fn the_coverage_floor_keeps_levels_0_to_3_under_a_narrow_peak() {
         }
         if min_level == 3 {
             assert_eq!(floor, 15, "{expansion}");
-            assert!(reach <= 1.0 / 16.0, "{expansion}: a point of [0, 1] is {reach} from every action");
+            assert!(
+                reach <= 1.0 / 16.0,
+                "{expansion}: a point of [0, 1] is {reach} from every action"
+            );
         } else if expansion == Expansion::Demand {
             assert!(floor < 15 && reach > 1.0 / 16.0, "without a floor: {floor} {reach}");
         }
@@ -127,9 +130,11 @@ fn the_benchmark_sets_keep_their_quality() {
         let path = format!("{}/../../benches/data/{set}/{file}", env!("CARGO_MANIFEST_DIR"));
         parse_csv(&std::fs::read_to_string(path).unwrap(), dims).unwrap()
     };
-    for (set, dims, size, readme) in
-        [("1d-bimodal", 1, 127, 0.0012979), ("2d-lobe", 2, 341, 0.0072991), ("4d-product", 4, 4369, 0.0383537)]
-    {
+    for (set, dims, size, readme) in [
+        ("1d-bimodal", 1, 127, 0.0012979),
+        ("2d-lobe", 2, 341, 0.0072991),
+        ("4d-product", 4, 4369, 0.0383537),
+    ] {
         let mut tree = Tree::new(cfg(dims, size), &Limits::default()).unwrap();
         adapt(&mut tree, &read(set, "train.csv", dims), 10);
         let me = tree.mean_error(&read(set, "test.csv", dims));

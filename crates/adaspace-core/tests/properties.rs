@@ -55,8 +55,11 @@ fn scenario() -> impl Strategy<Value = Scenario> {
             }
             let batch = prop::collection::vec(prop::collection::vec(coord(), dims), 0..120)
                 .prop_map(|rows| rows.concat());
-            prop::collection::vec(batch, steps)
-                .prop_map(move |batches| Scenario { cfg, rules, batches })
+            prop::collection::vec(batch, steps).prop_map(move |batches| Scenario {
+                cfg,
+                rules,
+                batches,
+            })
         },
     )
 }
