@@ -129,6 +129,9 @@ impl Tree {
         let ef = self.cfg.error_fn;
         let mut batch_error = 0.0;
         let mut scratch = SearchScratch::default();
+        // About one demand entry per sample at most; growing the map by rehashing cost
+        // more than reserving.
+        self.demand.reserve((samples.len() / self.cfg.dims).min(self.cfg.size * 4));
         for x in samples.chunks_exact(self.cfg.dims) {
             let w = self.walk(x, &mut scratch.path);
             let e = ef.of_squared(w.best_d2);
@@ -252,7 +255,9 @@ impl Tree {
             }
             // Nearest cell last on the stack, so it is searched first and the bound
             // shrinks before the farther ones are looked at.
-            near.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
+            if near.len() > 1 {
+                near.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
+            }
             for &(c, bd) in near.iter() {
                 if child_level > walk_level {
                     best = best.min(self.dist2(c, x));
