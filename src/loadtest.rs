@@ -450,6 +450,7 @@ async fn phases(
             adapt_every: args.adapt_every,
             warmup: 0,
             max_iterations: 0,
+            ..Default::default()
         };
         control
             .update_session(pb::UpdateSessionRequest { session_id: id.into(), policy: Some(auto) })

@@ -7,7 +7,9 @@ use prost::Message as _;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The proto files stay at the repository root, where every client generates from.
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../proto");
+    // Read at run time: a build script compiled in another checkout (a moved worktree,
+    // a copied target directory) must still look in this one.
+    let root = format!("{}/../../proto", env::var("CARGO_MANIFEST_DIR")?);
     let proto = format!("{root}/adaspace/v1/action_space.proto");
     println!("cargo:rerun-if-changed={root}");
     let fds = protox::compile([proto], [root])?;

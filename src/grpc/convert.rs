@@ -11,10 +11,13 @@ use crate::{
         SessionSpec,
     },
 };
-use adaspace_core::{Bounds, ErrorFn, PointSet, SpaceError};
+use adaspace_core::{Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, UpdateRules};
 use adaspace_proto::v1 as pb;
 
-use pb::{adaptation_policy::Mode, error_function::Kind};
+use pb::{
+    adaptation_policy::{Expansion as PbExpansion, Mode},
+    error_function::Kind,
+};
 
 /// Longest client-chosen session name.
 pub const MAX_NAME_LEN: usize = 128;
@@ -78,6 +81,16 @@ impl TryFrom<Option<&pb::AdaptationPolicy>> for Policy {
                 return Err(SessionError::UnknownEnum { field: "policy.mode", value: p.mode })
             }
         };
+        let expansion = match PbExpansion::try_from(p.expansion) {
+            Ok(PbExpansion::Unspecified | PbExpansion::Demand) => Expansion::Demand,
+            Ok(PbExpansion::Thesis) => Expansion::Thesis,
+            Err(_) => {
+                return Err(SessionError::UnknownEnum {
+                    field: "policy.expansion",
+                    value: p.expansion,
+                })
+            }
+        };
         Ok(Policy {
             mode,
             adapt_every: if p.adapt_every == 0 {
@@ -88,6 +101,8 @@ impl TryFrom<Option<&pb::AdaptationPolicy>> for Policy {
             warmup: p.warmup,
             max_iterations: max_iterations("policy.max_iterations", p.max_iterations)?
                 .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
+            holdout: p.holdout_fraction.map_or(Ok(Holdout::DEFAULT), Holdout::new)?,
+            rules: UpdateRules { expansion, min_level: p.min_level },
         })
     }
 }
@@ -104,6 +119,12 @@ impl From<Policy> for pb::AdaptationPolicy {
             adapt_every: p.adapt_every,
             warmup: p.warmup,
             max_iterations: p.max_iterations,
+            holdout_fraction: Some(p.holdout.fraction()),
+            min_level: p.rules.min_level,
+            expansion: match p.rules.expansion {
+                Expansion::Demand => PbExpansion::Demand,
+                Expansion::Thesis => PbExpansion::Thesis,
+            } as i32,
         }
     }
 }
@@ -137,6 +158,7 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
             other => other,
         })?;
         let policy = Policy::try_from(req.policy.as_ref())?;
+        policy.rules.validate(&spec.tree_config())?;
         let rows = req.preset_samples.len() / spec.dims();
         if rows > limits.max_preset_samples {
             return Err(SessionError::OutOfRange {
@@ -333,8 +355,13 @@ pub fn adapt_report(session_id: &str, r: AdaptReport) -> pb::AdaptReport {
                 changed: i.changed,
                 mean_node_error: i.mean_node_error,
                 sample_mean_error: i.sample_mean_error,
+                unplaced: i.unplaced as u64,
+                holdout_mean_error: i.holdout_mean_error,
             })
             .collect(),
+        holdout_samples: r.holdout_samples,
+        holdout_error_before: r.holdout_error_before,
+        holdout_error_after: r.holdout_error_after,
     }
 }
 
@@ -366,6 +393,9 @@ mod tests {
                 adapt_every: 5,
                 warmup: 7,
                 max_iterations: 3,
+                holdout_fraction: Some(0.5),
+                min_level: 2,
+                expansion: PbExpansion::Thesis as i32,
             });
             r.preset_samples = vec![0.0, 1.0, 3.0];
             r.name = "a-b.c_1".into();
@@ -374,8 +404,30 @@ mod tests {
         assert_eq!(s.spec.error_fn, ErrorFn::Power(1.5));
         assert_eq!(
             s.policy,
-            Policy { mode: PolicyMode::Manual, adapt_every: 5, warmup: 7, max_iterations: 3 }
+            Policy {
+                mode: PolicyMode::Manual,
+                adapt_every: 5,
+                warmup: 7,
+                max_iterations: 3,
+                holdout: Holdout::new(0.5).unwrap(),
+                rules: UpdateRules { expansion: Expansion::Thesis, min_level: 2 },
+            }
         );
+        let back = pb::AdaptationPolicy::from(s.policy);
+        assert_eq!(
+            (back.holdout_fraction, back.min_level, back.expansion),
+            (Some(0.5), 2, PbExpansion::Thesis as i32)
+        );
+        // Unset is the default fraction; 0 is off.
+        let holdout = |h: Option<f64>| {
+            create(|r| {
+                r.policy = Some(pb::AdaptationPolicy { holdout_fraction: h, ..Default::default() })
+            })
+            .unwrap()
+            .policy
+            .holdout
+        };
+        assert_eq!((holdout(None), holdout(Some(0.0))), (Holdout::DEFAULT, Holdout::OFF));
         assert_eq!(s.preset_unit, vec![0.5, 1.0, 1.0]);
         assert_eq!(pb::AdaptationPolicy::from(s.policy).mode, Mode::Manual as i32);
     }
@@ -397,6 +449,35 @@ mod tests {
         assert_eq!(
             msg(|r| r.policy = Some(pb::AdaptationPolicy { mode: 9, ..Default::default() })),
             "policy.mode: unknown enum value 9"
+        );
+        assert_eq!(
+            msg(|r| r.policy = Some(pb::AdaptationPolicy { expansion: 3, ..Default::default() })),
+            "policy.expansion: unknown enum value 3"
+        );
+        for bad in [f64::NAN, -0.1, 0.95] {
+            let err = create(|r| {
+                r.policy =
+                    Some(pb::AdaptationPolicy { holdout_fraction: Some(bad), ..Default::default() })
+            })
+            .unwrap_err();
+            assert_eq!(err.to_string(), format!("holdout_fraction must be in [0, 0.9], got {bad}"));
+        }
+        // 1-D, size 15: levels 0..=3 are exactly 15 points; level 4 would need 31.
+        assert!(create(
+            |r| r.policy = Some(pb::AdaptationPolicy { min_level: 3, ..Default::default() })
+        )
+        .is_ok());
+        assert_eq!(
+            msg(|r| r.policy = Some(pb::AdaptationPolicy { min_level: 4, ..Default::default() })),
+            "min_level = 4 keeps the full tree of levels 0..=4, 31 points, which does not fit in size = 15"
+        );
+        assert_eq!(
+            msg(|r| {
+                r.max_depth = 2;
+                r.size = 7;
+                r.policy = Some(pb::AdaptationPolicy { min_level: 3, ..Default::default() });
+            }),
+            "min_level = 3 must not exceed max_depth = 2"
         );
         assert_eq!(
             msg(|r| r.preset_samples = vec![f32::NAN]),

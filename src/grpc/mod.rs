@@ -265,6 +265,7 @@ impl ActionSpace for Service {
             return Err(SessionError::Missing { field: "policy" }.into());
         };
         let policy = Policy::try_from(Some(policy))?;
+        policy.rules.validate(&session.spec().tree_config()).map_err(SessionError::from)?;
         session.set_policy(policy);
         tracing::info!(id = %session.id(), ?policy, "policy updated");
         Ok(Response::new(pb::Session::from(&*session)))

@@ -32,7 +32,7 @@ pub use registry::{NewSession, Registry};
 pub use worker::{decide_swap, AdaptReport, AdaptStop, SwapDecision};
 
 use crate::store::Store;
-use adaspace_core::{Bounds, ErrorFn, PointSet, TreeConfig};
+use adaspace_core::{AdaptOptions, Bounds, ErrorFn, Holdout, PointSet, TreeConfig, UpdateRules};
 
 /// When a session adapts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -46,7 +46,7 @@ pub enum PolicyMode {
 }
 
 /// A session's adaptation policy, defaults already resolved.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Policy {
     pub mode: PolicyMode,
     pub adapt_every: u64,
@@ -54,6 +54,17 @@ pub struct Policy {
     /// session's whole life, which survives restarts).
     pub warmup: u64,
     pub max_iterations: u32,
+    /// The share of each adaptation's samples that judges it (the driver's and the
+    /// swap's paired test).
+    pub holdout: Holdout,
+    /// The coverage floor and the expansion mode; validated against the spec.
+    pub rules: UpdateRules,
+}
+
+impl Policy {
+    pub fn adapt_options(&self, max_iterations: u32) -> AdaptOptions {
+        AdaptOptions { max_iterations, holdout: self.holdout }
+    }
 }
 
 impl Policy {
@@ -71,6 +82,8 @@ impl Default for Policy {
             adapt_every: Self::DEFAULT_ADAPT_EVERY,
             warmup: 0,
             max_iterations: Self::DEFAULT_MAX_ITERATIONS,
+            holdout: Holdout::DEFAULT,
+            rules: UpdateRules::default(),
         }
     }
 }

@@ -3,9 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Counters, Policy, SessionSpec};
+use super::{Counters, Policy, PolicyMode, SessionSpec};
 use crate::store::{DecodeError, Record};
-use adaspace_core::TreeSnapshot;
+use adaspace_core::{Holdout, TreeSnapshot, UpdateRules};
 
 /// Everything that survives a restart of one session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -20,23 +20,77 @@ pub struct SessionRecord {
 }
 
 impl Record for SessionRecord {
-    const FORMAT_VERSION: u32 = 1;
+    /// 2: the policy gained the held-out fraction, the coverage floor and the expansion
+    /// mode. 1: the first format.
+    const FORMAT_VERSION: u32 = 2;
 
     fn id(&self) -> &str {
         &self.id
     }
 
-    fn decode_body(_version: u32, body: &[u8]) -> Result<Self, DecodeError> {
-        Ok(postcard::from_bytes(body)?)
+    fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError> {
+        match version {
+            1 => Ok(postcard::from_bytes::<v1::SessionRecord>(body)?.into()),
+            _ => Ok(postcard::from_bytes(body)?),
+        }
+    }
+}
+
+/// Format 1, field for field as it was written (postcard is not self-describing, so an
+/// old file decodes only through its own layout).
+mod v1 {
+    use super::*;
+
+    #[derive(Deserialize)]
+    pub(super) struct Policy {
+        mode: PolicyMode,
+        adapt_every: u64,
+        warmup: u64,
+        max_iterations: u32,
+    }
+
+    #[derive(Deserialize)]
+    pub(super) struct SessionRecord {
+        id: String,
+        created_at_ms: u64,
+        spec: SessionSpec,
+        policy: Policy,
+        version: u64,
+        tree: TreeSnapshot,
+        counters: Counters,
+    }
+
+    impl From<SessionRecord> for super::SessionRecord {
+        /// A format-1 session was adapted without validation, floor or the thesis mode;
+        /// it keeps adapting without the floor and in demand mode, and gets the default
+        /// held-out validation that every session now has.
+        fn from(r: SessionRecord) -> Self {
+            let p = r.policy;
+            Self {
+                id: r.id,
+                created_at_ms: r.created_at_ms,
+                spec: r.spec,
+                policy: super::Policy {
+                    mode: p.mode,
+                    adapt_every: p.adapt_every,
+                    warmup: p.warmup,
+                    max_iterations: p.max_iterations,
+                    holdout: Holdout::DEFAULT,
+                    rules: UpdateRules::default(),
+                },
+                version: r.version,
+                tree: r.tree,
+                counters: r.counters,
+            }
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::session::PolicyMode;
     use crate::store::{decode, encode};
-    use adaspace_core::{Bounds, ErrorFn, Limits, Tree, TreeConfig};
+    use adaspace_core::{Bounds, ErrorFn, Expansion, Limits, Tree, TreeConfig};
 
     fn record(id: &str) -> SessionRecord {
         let l = Limits::default();
@@ -56,6 +110,8 @@ mod tests {
                 adapt_every: 7,
                 warmup: 3,
                 max_iterations: 4,
+                holdout: Holdout::new(0.25).unwrap(),
+                rules: UpdateRules { expansion: Expansion::Thesis, min_level: 1 },
             },
             version: 9,
             tree: Tree::new(cfg, &l).unwrap().snapshot(),
@@ -85,6 +141,10 @@ mod tests {
             (rec.policy.adapt_every, rec.policy.warmup, rec.policy.max_iterations),
             (500, 10, 3)
         );
+        assert_eq!(
+            (rec.policy.holdout, rec.policy.rules),
+            (Holdout::DEFAULT, UpdateRules::default())
+        );
         assert_eq!(rec.version, 4);
         assert_eq!(rec.tree.levels.len(), 28);
         assert_eq!(rec.counters.queries, 12345);
@@ -96,6 +156,7 @@ mod tests {
     fn a_session_round_trips_through_the_store_format() {
         let rec = record("a");
         let bytes = encode(&rec).unwrap();
+        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
         assert_eq!(decode::<SessionRecord>(&bytes).unwrap(), rec);
     }
 }

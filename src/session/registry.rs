@@ -21,7 +21,7 @@ use crate::{
     store::{Store, StoreError},
     telemetry::metric,
 };
-use adaspace_core::{adapt, PointSet, Tree};
+use adaspace_core::{adapt_with, PointSet, Tree};
 
 /// Why a stored session that decoded is still not restored (the file is moved aside).
 #[derive(Debug, thiserror::Error)]
@@ -156,7 +156,7 @@ impl Registry {
             rec.spec.bounds.high().to_vec(),
             l,
         )?;
-        let tree = Tree::from_snapshot(&rec.tree, l)?;
+        let tree = Tree::from_snapshot_with_rules(&rec.tree, rec.policy.rules, l)?;
         if *tree.config() != rec.spec.tree_config() || bounds != rec.spec.bounds {
             return Err(RestoreError::TreeMismatch);
         }
@@ -282,12 +282,12 @@ impl Registry {
         let mut reservation = self.reserve(&new.spec.name, new.spec.size as u64)?;
         let cfg = new.spec.tree_config();
         let limits = self.limits.space;
-        let max_iterations = new.policy.max_iterations;
+        let policy = new.policy;
         let preset = new.preset_unit;
         let tree = tokio::task::spawn_blocking(move || {
-            let mut tree = Tree::new(cfg, &limits)?;
+            let mut tree = Tree::with_rules(cfg, policy.rules, &limits)?;
             if !preset.is_empty() {
-                adapt(&mut tree, &preset, max_iterations);
+                adapt_with(&mut tree, &preset, &policy.adapt_options(policy.max_iterations));
             }
             Ok::<_, SessionError>(tree)
         })

@@ -1,8 +1,9 @@
 //! The per-session adaptation worker. It alone owns the session's tree and writes its
 //! file, so adaptation needs no lock: it wakes on the auto trigger, a manual Adapt or a
 //! policy change; takes the buffered samples; runs the adapt driver and builds the next
-//! `PointSet` on a blocking thread; refuses a set whose sample mean error is worse than
-//! the current one's on the same samples; persists; swaps; notifies watchers.
+//! `PointSet` on a blocking thread; swaps only a set that beat the serving one on the
+//! held-out samples by more than their noise (the driver's paired test, whose start is
+//! the serving set); persists; swaps; notifies watchers.
 
 use std::{
     collections::HashSet,
@@ -16,7 +17,7 @@ use tracing::Instrument;
 use super::SessionRecord;
 use super::{now_ms, PolicyMode, Session, SessionError, SessionEvent, SwapEvent};
 use crate::telemetry::metric;
-use adaspace_core::{adapt, AdaptOutcome, IterationReport, PointSet, StopReason, Tree};
+use adaspace_core::{adapt_with, AdaptRun, IterationReport, PointSet, StopReason, Tree};
 
 pub(crate) enum Command {
     Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
@@ -41,6 +42,11 @@ pub struct AdaptReport {
     pub version_after: u64,
     pub seconds: f64,
     pub iterations: Vec<IterationReport>,
+    /// Held-out samples (0 without validation) and their mean error on the set serving
+    /// before and after.
+    pub holdout_samples: u64,
+    pub holdout_error_before: f64,
+    pub holdout_error_after: f64,
 }
 
 /// Why an adaptation ended: the driver's own reason, or the worker's refusal.
@@ -67,20 +73,27 @@ pub enum SwapDecision {
     Swap,
     NoSamples,
     Unchanged,
-    /// The new set's sample mean error is above the current set's on the same samples.
+    /// Updates changed the shape, but no shape was better than the serving set: on the
+    /// held-out samples by more than their noise, or (without validation) on the
+    /// samples.
     Refused,
 }
 
-/// The swap rule. The driver keeps the best shape it saw, so a refusal means the driver
-/// broke its promise; the server checks anyway, because serving a worse set is the one
-/// thing it must never do.
-pub fn decide_swap(outcome: &AdaptOutcome) -> SwapDecision {
+/// The swap rule. The driver starts from the serving set's tree and returns to it unless
+/// a shape passes its paired test, so a changed tree has passed; the worker checks the
+/// test's verdict again, because serving a worse set is the one thing it must never do.
+pub fn decide_swap(run: &AdaptRun) -> SwapDecision {
+    let outcome = &run.outcome;
+    let passed = match run.holdout.comparison {
+        Some(test) => test.better,
+        None => outcome.final_mean_error <= outcome.initial_mean_error,
+    };
     if outcome.samples == 0 {
         SwapDecision::NoSamples
+    } else if outcome.stop == StopReason::NotBetter || (outcome.changed && !passed) {
+        SwapDecision::Refused
     } else if !outcome.changed {
         SwapDecision::Unchanged
-    } else if outcome.final_mean_error > outcome.initial_mean_error {
-        SwapDecision::Refused
     } else {
         SwapDecision::Swap
     }
@@ -133,7 +146,12 @@ impl Worker {
     async fn on_trigger(&mut self) {
         let s = &self.session;
         if s.policy_dirty.swap(false, Ordering::AcqRel) {
-            if let Err(e) = self.persist(s.current_arc().version()).await {
+            let persisted = match self.sync_rules().await {
+                Ok(true) => Ok(()),
+                Ok(false) => self.persist(self.session.current_arc().version()).await,
+                Err(e) => Err(e),
+            };
+            if let Err(e) = persisted {
                 tracing::error!(error = %e, "persisting the policy change failed");
             }
         }
@@ -173,14 +191,63 @@ impl Worker {
         self.save(self.record(version, self.session.stats.counters())).await
     }
 
+    /// Brings the tree's update rules in line with the policy. A raised floor grows the
+    /// levels it keeps at once, which is a new set: persisted, then swapped in as the
+    /// next version (watchers hear it). Returns whether the session was persisted.
+    async fn sync_rules(&mut self) -> Result<bool, SessionError> {
+        let rules = self.session.policy().rules;
+        if rules == self.tree.rules() {
+            return Ok(false);
+        }
+        let mut tree = self.tree.clone();
+        // The handler validated the rules against this spec; a refusal here is a bug.
+        tree.set_rules(rules)?;
+        let s = self.session.clone();
+        let current = s.current_arc();
+        if tree.fingerprint() == self.tree.fingerprint() {
+            self.tree = tree;
+            self.persist(current.version()).await?;
+            return Ok(true);
+        }
+        let next = Arc::new(PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1));
+        let swapped_at_ms = now_ms();
+        let mut counters = s.stats.counters();
+        counters.last_swap_at_ms = swapped_at_ms;
+        let old_tree = std::mem::replace(&mut self.tree, tree);
+        if let Err(e) = self.save(self.record(next.version(), counters)).await {
+            self.tree = old_tree;
+            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+            return Err(e);
+        }
+        s.set.store(next.clone());
+        s.stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
+        tracing::info!(
+            version = next.version(),
+            points = next.len(),
+            min_level = rules.min_level,
+            "coverage floor completed"
+        );
+        let me = f64::from_bits(s.stats.last_me.load(Ordering::Relaxed));
+        let _ = s.events.send(SessionEvent::Swapped(Arc::new(SwapEvent {
+            set: next,
+            mean_error_before: me,
+            mean_error_after: me,
+            swapped_at_ms,
+        })));
+        Ok(true)
+    }
+
     async fn adapt(
         &mut self,
         max_iterations: Option<u32>,
         trigger: &'static str,
     ) -> Result<AdaptReport, SessionError> {
+        // A manual Adapt may overtake the policy change's wake-up.
+        self.sync_rules().await?;
         let started = Instant::now();
         let s = self.session.clone();
-        let max_iterations = max_iterations.unwrap_or_else(|| s.policy().max_iterations);
+        let policy = s.policy();
+        let options = policy.adapt_options(max_iterations.unwrap_or(policy.max_iterations));
         s.since_adapt.store(0, Ordering::Relaxed);
         let samples = s.buffer.take();
         metrics::gauge!(metric::BUFFER_FILL).decrement((samples.len() / s.spec.dims()) as f64);
@@ -188,16 +255,17 @@ impl Worker {
         let version_before = current.version();
         let bounds = s.spec.bounds.clone();
         let mut tree = self.tree.clone();
-        let (tree, outcome, next) = tokio::task::spawn_blocking(move || {
-            let outcome = adapt(&mut tree, &samples, max_iterations);
-            let next = (decide_swap(&outcome) == SwapDecision::Swap)
+        let (tree, run, next) = tokio::task::spawn_blocking(move || {
+            let run = adapt_with(&mut tree, &samples, &options);
+            let next = (decide_swap(&run) == SwapDecision::Swap)
                 .then(|| PointSet::from_tree(&tree, &bounds, version_before + 1));
-            (tree, outcome, next)
+            (tree, run, next)
         })
         .await
         .map_err(SessionError::Worker)?;
 
-        let decision = decide_swap(&outcome);
+        let decision = decide_swap(&run);
+        let outcome = &run.outcome;
         let stats = &s.stats;
         if outcome.samples > 0 {
             stats.adaptations.fetch_add(1, Ordering::Relaxed);
@@ -217,6 +285,9 @@ impl Worker {
             version_after: version_before,
             seconds: 0.0,
             iterations: outcome.iterations.clone(),
+            holdout_samples: run.holdout.samples as u64,
+            holdout_error_before: run.holdout.error_before,
+            holdout_error_after: run.holdout.error_before,
         };
         match (decision, next) {
             (SwapDecision::Swap, Some(next)) => {
@@ -249,6 +320,7 @@ impl Worker {
                 report.expanded = expanded;
                 report.swapped = true;
                 report.version_after = next.version();
+                report.holdout_error_after = run.holdout.error_after;
                 // No receivers is fine: nobody is watching.
                 let _ = s.events.send(SessionEvent::Swapped(Arc::new(SwapEvent {
                     set: next,
@@ -311,27 +383,53 @@ fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
 mod tests {
     use super::*;
 
-    fn outcome(samples: usize, changed: bool, before: f64, after: f64) -> AdaptOutcome {
-        AdaptOutcome {
-            samples,
-            initial_size: 3,
-            initial_mean_error: before,
-            final_mean_error: after,
-            final_size: 3,
-            best_iteration: 1,
-            iterations: Vec::new(),
-            stop: StopReason::Unchanged,
-            changed,
+    use adaspace_core::{compare_paired, AdaptOutcome, HoldoutReport};
+
+    fn run(
+        samples: usize,
+        changed: bool,
+        stop: StopReason,
+        held: Option<(&[f64], &[f64])>,
+    ) -> AdaptRun {
+        let (before, after) = (0.2, if changed { 0.1 } else { 0.2 });
+        AdaptRun {
+            outcome: AdaptOutcome {
+                samples,
+                initial_size: 3,
+                initial_mean_error: before,
+                final_mean_error: after,
+                final_size: 3,
+                best_iteration: 1,
+                iterations: Vec::new(),
+                stop,
+                changed,
+            },
+            holdout: HoldoutReport {
+                fraction: if held.is_some() { 0.2 } else { 0.0 },
+                samples: held.map_or(0, |(b, _)| b.len()),
+                error_before: 0.0,
+                error_after: 0.0,
+                comparison: held.map(|(b, a)| compare_paired(b, a)),
+            },
         }
     }
 
     #[test]
-    fn swaps_only_a_changed_set_that_is_not_worse() {
-        assert_eq!(decide_swap(&outcome(0, false, 0.0, 0.0)), SwapDecision::NoSamples);
-        assert_eq!(decide_swap(&outcome(10, false, 0.2, 0.2)), SwapDecision::Unchanged);
-        assert_eq!(decide_swap(&outcome(10, true, 0.2, 0.1)), SwapDecision::Swap);
-        assert_eq!(decide_swap(&outcome(10, true, 0.2, 0.2)), SwapDecision::Swap);
-        assert_eq!(decide_swap(&outcome(10, true, 0.2, 0.3)), SwapDecision::Refused);
+    fn swaps_only_a_changed_set_that_passed_the_paired_test() {
+        use StopReason::*;
+        let better: (&[f64], &[f64]) = (&[0.3, 0.2, 0.25, 0.3], &[0.1, 0.05, 0.1, 0.12]);
+        let noise: (&[f64], &[f64]) = (&[0.3, 0.2, 0.25, 0.3], &[0.2, 0.3, 0.2, 0.31]);
+        assert_eq!(decide_swap(&run(0, false, NoSamples, None)), SwapDecision::NoSamples);
+        assert_eq!(decide_swap(&run(10, false, Unchanged, None)), SwapDecision::Unchanged);
+        assert_eq!(decide_swap(&run(10, true, Unchanged, None)), SwapDecision::Swap);
+        assert_eq!(decide_swap(&run(10, true, MaxIterations, Some(better))), SwapDecision::Swap);
+        // The driver went back to the start: updates changed the shape, none was better.
+        assert_eq!(decide_swap(&run(10, false, NotBetter, Some(noise))), SwapDecision::Refused);
+        // A changed tree whose test failed is refused even if the driver kept it.
+        assert_eq!(decide_swap(&run(10, true, MaxIterations, Some(noise))), SwapDecision::Refused);
+        let mut worse = run(10, true, Unchanged, None);
+        worse.outcome.final_mean_error = 0.3;
+        assert_eq!(decide_swap(&worse), SwapDecision::Refused);
     }
 
     #[test]

@@ -52,8 +52,7 @@ async fn auto_then_manual_adaptation_move_the_set_towards_the_queries() {
     check_brute_force(&resp, &req, &v2, &bounds).unwrap();
 
     // Manual adaptation towards the opposite corner.
-    let manual =
-        pb::AdaptationPolicy { mode: MANUAL, adapt_every: 0, warmup: 0, max_iterations: 6 };
+    let manual = pb::AdaptationPolicy { mode: MANUAL, max_iterations: 6, ..Default::default() };
     let updated = c
         .update_session(pb::UpdateSessionRequest { session_id: s.id.clone(), policy: Some(manual) })
         .await
@@ -61,7 +60,12 @@ async fn auto_then_manual_adaptation_move_the_set_towards_the_queries() {
         .into_inner();
     assert_eq!(
         updated.spec.unwrap().policy.unwrap(),
-        pb::AdaptationPolicy { adapt_every: 10_000, ..manual }
+        pb::AdaptationPolicy {
+            adapt_every: 10_000,
+            holdout_fraction: Some(0.2),
+            expansion: pb::adaptation_policy::Expansion::Demand as i32,
+            ..manual
+        }
     );
     for _ in 0..40 {
         stream.ask(query(&s.id, cluster(&mut rng, &[-1.5, 1.5], 0.4, 100), 1)).await;
@@ -78,6 +82,9 @@ async fn auto_then_manual_adaptation_move_the_set_towards_the_queries() {
     assert!(report.swapped, "{report:?}");
     assert_eq!((report.version_before, report.version_after), (2, 3));
     assert!(report.mean_error_after < report.mean_error_before);
+    // Every fifth sample judged the swap, and the new set won on them.
+    assert_eq!(report.holdout_samples, 800);
+    assert!(report.holdout_error_after < report.holdout_error_before, "{report:?}");
     assert!(report.pruned > 0 && report.expanded > 0, "{report:?}");
     assert!(!report.iterations.is_empty() && report.iterations.len() <= 6);
     let v3 = action_set(&mut c, &s.id).await;

@@ -61,8 +61,15 @@ async fn restart_keeps_ids_versions_points_and_shutdown_persists() {
     assert_eq!(got_a.get_ref().created_at, a.created_at);
 
     // Graceful shutdown persists what no swap wrote: a policy change and counters.
-    let manual =
-        pb::AdaptationPolicy { mode: MANUAL, adapt_every: 123, warmup: 4, max_iterations: 5 };
+    let manual = pb::AdaptationPolicy {
+        mode: MANUAL,
+        adapt_every: 123,
+        warmup: 4,
+        max_iterations: 5,
+        holdout_fraction: Some(0.3),
+        min_level: 1,
+        expansion: pb::adaptation_policy::Expansion::Thesis as i32,
+    };
     c.update_session(pb::UpdateSessionRequest { session_id: b.id.clone(), policy: Some(manual) })
         .await
         .unwrap();

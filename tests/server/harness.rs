@@ -218,7 +218,7 @@ pub fn spec(
         low,
         high,
         size,
-        policy: Some(pb::AdaptationPolicy { mode, adapt_every, warmup: 0, max_iterations: 0 }),
+        policy: Some(pb::AdaptationPolicy { mode, adapt_every, ..Default::default() }),
         ..Default::default()
     }
 }

@@ -84,6 +84,7 @@ pub fn policy_auto(every: u64, warmup: u64) -> pb::AdaptationPolicy {
         adapt_every: every,
         warmup,
         max_iterations: 0,
+        ..Default::default()
     }
 }
 

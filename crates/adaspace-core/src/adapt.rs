@@ -28,7 +28,7 @@
 use std::borrow::Cow;
 
 use rustc_hash::FxHashSet;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::{SpaceError, Tree};
 
@@ -60,10 +60,25 @@ impl StopReason {
     }
 }
 
-/// The held-out fraction of a driver run: validated, in `[0, MAX]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-#[serde(transparent)]
+/// The held-out fraction of a driver run: validated, in `[0, MAX]`, also when
+/// deserialized (a stored policy goes through [`Holdout::new`] again).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(into = "f64", try_from = "f64")]
 pub struct Holdout(f64);
+
+impl TryFrom<f64> for Holdout {
+    type Error = SpaceError;
+
+    fn try_from(fraction: f64) -> Result<Self, SpaceError> {
+        Self::new(fraction)
+    }
+}
+
+impl From<Holdout> for f64 {
+    fn from(h: Holdout) -> f64 {
+        h.0
+    }
+}
 
 impl Holdout {
     /// No validation: today's driver.

@@ -31,7 +31,7 @@ class ErrorFunction(_message.Message):
     def __init__(self, kind: _Optional[_Union[ErrorFunction.Kind, str]] = ..., power: _Optional[float] = ...) -> None: ...
 
 class AdaptationPolicy(_message.Message):
-    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations")
+    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
     class Mode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         MODE_UNSPECIFIED: _ClassVar[AdaptationPolicy.Mode]
@@ -42,15 +42,29 @@ class AdaptationPolicy(_message.Message):
     MODE_AUTO: AdaptationPolicy.Mode
     MODE_MANUAL: AdaptationPolicy.Mode
     MODE_OFF: AdaptationPolicy.Mode
+    class Expansion(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        EXPANSION_UNSPECIFIED: _ClassVar[AdaptationPolicy.Expansion]
+        EXPANSION_DEMAND: _ClassVar[AdaptationPolicy.Expansion]
+        EXPANSION_THESIS: _ClassVar[AdaptationPolicy.Expansion]
+    EXPANSION_UNSPECIFIED: AdaptationPolicy.Expansion
+    EXPANSION_DEMAND: AdaptationPolicy.Expansion
+    EXPANSION_THESIS: AdaptationPolicy.Expansion
     MODE_FIELD_NUMBER: _ClassVar[int]
     ADAPT_EVERY_FIELD_NUMBER: _ClassVar[int]
     WARMUP_FIELD_NUMBER: _ClassVar[int]
     MAX_ITERATIONS_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
+    MIN_LEVEL_FIELD_NUMBER: _ClassVar[int]
+    EXPANSION_FIELD_NUMBER: _ClassVar[int]
     mode: AdaptationPolicy.Mode
     adapt_every: int
     warmup: int
     max_iterations: int
-    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ...) -> None: ...
+    holdout_fraction: float
+    min_level: int
+    expansion: AdaptationPolicy.Expansion
+    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("low", "high", "size", "error_function", "policy", "preset_samples", "name", "max_depth")
@@ -191,7 +205,7 @@ class AdaptRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., max_iterations: _Optional[int] = ...) -> None: ...
 
 class IterationReport(_message.Message):
-    __slots__ = ("iteration", "size", "pruned", "expanded", "changed", "mean_node_error", "sample_mean_error")
+    __slots__ = ("iteration", "size", "pruned", "expanded", "changed", "mean_node_error", "sample_mean_error", "unplaced", "holdout_mean_error")
     ITERATION_FIELD_NUMBER: _ClassVar[int]
     SIZE_FIELD_NUMBER: _ClassVar[int]
     PRUNED_FIELD_NUMBER: _ClassVar[int]
@@ -199,6 +213,8 @@ class IterationReport(_message.Message):
     CHANGED_FIELD_NUMBER: _ClassVar[int]
     MEAN_NODE_ERROR_FIELD_NUMBER: _ClassVar[int]
     SAMPLE_MEAN_ERROR_FIELD_NUMBER: _ClassVar[int]
+    UNPLACED_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_MEAN_ERROR_FIELD_NUMBER: _ClassVar[int]
     iteration: int
     size: int
     pruned: int
@@ -206,10 +222,12 @@ class IterationReport(_message.Message):
     changed: bool
     mean_node_error: float
     sample_mean_error: float
-    def __init__(self, iteration: _Optional[int] = ..., size: _Optional[int] = ..., pruned: _Optional[int] = ..., expanded: _Optional[int] = ..., changed: bool = ..., mean_node_error: _Optional[float] = ..., sample_mean_error: _Optional[float] = ...) -> None: ...
+    unplaced: int
+    holdout_mean_error: float
+    def __init__(self, iteration: _Optional[int] = ..., size: _Optional[int] = ..., pruned: _Optional[int] = ..., expanded: _Optional[int] = ..., changed: bool = ..., mean_node_error: _Optional[float] = ..., sample_mean_error: _Optional[float] = ..., unplaced: _Optional[int] = ..., holdout_mean_error: _Optional[float] = ...) -> None: ...
 
 class AdaptReport(_message.Message):
-    __slots__ = ("session_id", "samples", "mean_error_before", "mean_error_after", "size_before", "size_after", "pruned", "expanded", "swapped", "stop_reason", "version_before", "version_after", "seconds", "iterations")
+    __slots__ = ("session_id", "samples", "mean_error_before", "mean_error_after", "size_before", "size_after", "pruned", "expanded", "swapped", "stop_reason", "version_before", "version_after", "seconds", "iterations", "holdout_samples", "holdout_error_before", "holdout_error_after")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     MEAN_ERROR_BEFORE_FIELD_NUMBER: _ClassVar[int]
@@ -224,6 +242,9 @@ class AdaptReport(_message.Message):
     VERSION_AFTER_FIELD_NUMBER: _ClassVar[int]
     SECONDS_FIELD_NUMBER: _ClassVar[int]
     ITERATIONS_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_ERROR_BEFORE_FIELD_NUMBER: _ClassVar[int]
+    HOLDOUT_ERROR_AFTER_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     samples: int
     mean_error_before: float
@@ -238,7 +259,10 @@ class AdaptReport(_message.Message):
     version_after: int
     seconds: float
     iterations: _containers.RepeatedCompositeFieldContainer[IterationReport]
-    def __init__(self, session_id: _Optional[str] = ..., samples: _Optional[int] = ..., mean_error_before: _Optional[float] = ..., mean_error_after: _Optional[float] = ..., size_before: _Optional[int] = ..., size_after: _Optional[int] = ..., pruned: _Optional[int] = ..., expanded: _Optional[int] = ..., swapped: bool = ..., stop_reason: _Optional[str] = ..., version_before: _Optional[int] = ..., version_after: _Optional[int] = ..., seconds: _Optional[float] = ..., iterations: _Optional[_Iterable[_Union[IterationReport, _Mapping]]] = ...) -> None: ...
+    holdout_samples: int
+    holdout_error_before: float
+    holdout_error_after: float
+    def __init__(self, session_id: _Optional[str] = ..., samples: _Optional[int] = ..., mean_error_before: _Optional[float] = ..., mean_error_after: _Optional[float] = ..., size_before: _Optional[int] = ..., size_after: _Optional[int] = ..., pruned: _Optional[int] = ..., expanded: _Optional[int] = ..., swapped: bool = ..., stop_reason: _Optional[str] = ..., version_before: _Optional[int] = ..., version_after: _Optional[int] = ..., seconds: _Optional[float] = ..., iterations: _Optional[_Iterable[_Union[IterationReport, _Mapping]]] = ..., holdout_samples: _Optional[int] = ..., holdout_error_before: _Optional[float] = ..., holdout_error_after: _Optional[float] = ...) -> None: ...
 
 class GetActionSetRequest(_message.Message):
     __slots__ = ("session_id",)
