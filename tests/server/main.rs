@@ -13,5 +13,6 @@ mod faults;
 mod lifecycle;
 mod loadtest;
 mod metrics;
+mod safe_adaptation;
 mod security;
 mod shutdown;
