@@ -27,6 +27,7 @@ from ._proto import action_space_pb2_grpc as pb_grpc
 from .types import (
     ADAPTATION_MODES,
     ERROR_FUNCTIONS,
+    EXPANSIONS,
     ActionSet,
     AdaptReport,
     NearestResult,
@@ -97,20 +98,42 @@ def _error_function(error_fn: Union[str, float], power: Optional[float]) -> "pb.
     return pb.ErrorFunction(kind=kind)
 
 
-def _policy(adaptation: str, adapt_every: int, warmup: int, max_iterations: Optional[int]) -> "pb.AdaptationPolicy":
+def _policy(
+    adaptation: str,
+    adapt_every: int,
+    warmup: int,
+    max_iterations: Optional[int],
+    holdout_fraction: Optional[float] = None,
+    min_level: int = 0,
+    expansion: str = "demand",
+) -> "pb.AdaptationPolicy":
     mode = ADAPTATION_MODES.get(str(adaptation).lower())
     if mode is None:
         raise errors.InvalidArgument(f"adaptation must be one of {sorted(ADAPTATION_MODES)}; got {adaptation!r}")
+    kind = EXPANSIONS.get(str(expansion).lower())
+    if kind is None:
+        raise errors.InvalidArgument(f"expansion must be one of {sorted(EXPANSIONS)}; got {str(expansion)[:64]!r}")
     for name, value, hi in (
         ("adapt_every", adapt_every, _U64_MAX),
         ("warmup", warmup, _U64_MAX),
         ("max_iterations", max_iterations or 0, _U32_MAX),
+        ("min_level", min_level, _U32_MAX),
     ):
         if not 0 <= int(value) <= hi:
             raise errors.InvalidArgument(f"{name} must be in 0..={hi}; got {value}")
-    return pb.AdaptationPolicy(
-        mode=mode, adapt_every=int(adapt_every), warmup=int(warmup), max_iterations=int(max_iterations or 0)
+    policy = pb.AdaptationPolicy(
+        mode=mode,
+        adapt_every=int(adapt_every),
+        warmup=int(warmup),
+        max_iterations=int(max_iterations or 0),
+        min_level=int(min_level),
+        expansion=kind,
     )
+    # The range (0..=0.9, no NaN) is the server's to check: it answers InvalidArgument
+    # naming the field and the limit.
+    if holdout_fraction is not None:
+        policy.holdout_fraction = float(holdout_fraction)
+    return policy
 
 
 class _RoundTripStream:
@@ -416,15 +439,23 @@ class Session:
         warmup: Optional[int] = None,
         max_iterations: Optional[int] = None,
         timeout: Optional[float] = None,
+        *,
+        holdout_fraction: Optional[float] = None,
+        min_level: Optional[int] = None,
+        expansion: Optional[str] = None,
     ) -> SessionInfo:
         """Change the adaptation policy. The server replaces the policy whole; arguments
-        left as None keep the session's current values (read from the server first)."""
+        left as None keep the session's current values (read from the server first).
+        Raising `min_level` completes the floor at once, as a new version."""
         current = self.refresh()
         policy = _policy(
             current.adaptation if adaptation is None else adaptation,
             current.adapt_every if adapt_every is None else adapt_every,
             current.warmup if warmup is None else warmup,
             current.max_iterations if max_iterations is None else max_iterations,
+            current.holdout_fraction if holdout_fraction is None else holdout_fraction,
+            current.min_level if min_level is None else min_level,
+            current.expansion if expansion is None else expansion,
         )
         msg = self._client._unary("UpdateSession", pb.UpdateSessionRequest(session_id=self.id, policy=policy), timeout)
         self.info = SessionInfo.from_proto(msg)
@@ -560,6 +591,9 @@ class Client:
         *,
         power: Optional[float] = None,
         max_depth: Optional[int] = None,
+        holdout_fraction: Optional[float] = None,
+        min_level: int = 0,
+        expansion: str = "demand",
         timeout: Optional[float] = None,
     ) -> Session:
         """Create a session over the box `low..high` holding `size` discrete actions.
@@ -569,6 +603,14 @@ class Client:
         `adapt_every` recorded samples, after `warmup`), "manual" (only on `adapt()`) or
         "off". `preset_samples`: (S, n) proto-actions to adapt to before the first query.
         `max_iterations`/`max_depth`: None for the server's defaults.
+
+        Safe adaptation: `holdout_fraction` (None = the server's 0.2, 0 = off) of each
+        adaptation's samples is held out, and a new set is swapped in only if it beats
+        the serving one on them by more than their noise. `min_level` is the coverage
+        floor: levels 0..min_level of the tree are never pruned, so every point of the
+        box stays within half a level-`min_level` cell of an action (its full tree must
+        fit in `size`). `expansion`: "demand" (default; the size stays `size`) or
+        "thesis" (the thesis's update exactly, for reproducing it).
         """
         lo, hi = _as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -578,7 +620,9 @@ class Client:
             high=hi.tolist(),
             size=int(size),
             error_function=_error_function(error_fn, power),
-            policy=_policy(adaptation, adapt_every, warmup, max_iterations),
+            policy=_policy(
+                adaptation, adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion
+            ),
             name=name or "",
             max_depth=int(max_depth or 0),
         )

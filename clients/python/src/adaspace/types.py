@@ -44,6 +44,18 @@ ADAPTATION_MODES = {
 _MODE_NAMES = {v: k for k, v in ADAPTATION_MODES.items()}
 _MODE_NAMES[pb.AdaptationPolicy.MODE_UNSPECIFIED] = "auto"
 
+# How an update grows the tree: "demand" (the default: the size stays `size`) or
+# "thesis" (the thesis's update exactly, shrinking included, for reproducing it).
+EXPANSIONS = {
+    "demand": pb.AdaptationPolicy.EXPANSION_DEMAND,
+    "thesis": pb.AdaptationPolicy.EXPANSION_THESIS,
+}
+_EXPANSION_NAMES = {v: k for k, v in EXPANSIONS.items()}
+_EXPANSION_NAMES[pb.AdaptationPolicy.EXPANSION_UNSPECIFIED] = "demand"
+
+# The server's default held-out fraction when a policy leaves it unset.
+DEFAULT_HOLDOUT_FRACTION = 0.2
+
 
 def _timestamp(msg: Any, present: bool = True) -> Optional[_dt.datetime]:
     if not present:
@@ -67,6 +79,9 @@ class SessionInfo:
     adapt_every: int
     warmup: int
     max_iterations: int
+    holdout_fraction: float
+    min_level: int
+    expansion: str
     max_depth: int
     version: int
     points: int
@@ -89,6 +104,13 @@ class SessionInfo:
             adapt_every=spec.policy.adapt_every,
             warmup=spec.policy.warmup,
             max_iterations=spec.policy.max_iterations,
+            holdout_fraction=(
+                spec.policy.holdout_fraction
+                if spec.policy.HasField("holdout_fraction")
+                else DEFAULT_HOLDOUT_FRACTION
+            ),
+            min_level=spec.policy.min_level,
+            expansion=_EXPANSION_NAMES.get(spec.policy.expansion, "unknown"),
             max_depth=spec.max_depth,
             version=msg.version,
             points=msg.points,
@@ -163,12 +185,20 @@ class IterationReport:
     changed: bool
     mean_node_error: float
     sample_mean_error: float
+    # Budget the update could not place (depth limit, exact duplicates), left in place.
+    unplaced: int = 0
+    # This shape's mean error on the held-out samples; None without validation.
+    holdout_mean_error: Optional[float] = None
 
 
 @dataclass(frozen=True)
 class AdaptReport:
     """What one adaptation did (the `AdaptReport` message). `stop_reason` is one of
-    "unchanged", "oscillation", "max_iterations", "no_samples", "not_better"."""
+    "unchanged", "oscillation", "max_iterations", "no_samples", "not_better" (the
+    updates changed the set, but it did not beat the serving one on the held-out samples
+    by more than their noise, so nothing was swapped). `holdout_samples` is 0 when the
+    policy's `holdout_fraction` is 0; `holdout_error_before`/`_after` are the held-out
+    samples' mean error on the set serving before and after."""
 
     session_id: str
     samples: int
@@ -184,6 +214,9 @@ class AdaptReport:
     version_after: int
     seconds: float
     iterations: List[IterationReport]
+    holdout_samples: int = 0
+    holdout_error_before: float = 0.0
+    holdout_error_after: float = 0.0
     raw: Any = field(repr=False, compare=False, default=None)
 
     @classmethod
@@ -211,9 +244,14 @@ class AdaptReport:
                     changed=it.changed,
                     mean_node_error=it.mean_node_error,
                     sample_mean_error=it.sample_mean_error,
+                    unplaced=it.unplaced,
+                    holdout_mean_error=it.holdout_mean_error if it.HasField("holdout_mean_error") else None,
                 )
                 for it in msg.iterations
             ],
+            holdout_samples=msg.holdout_samples,
+            holdout_error_before=msg.holdout_error_before,
+            holdout_error_after=msg.holdout_error_after,
             raw=msg,
         )
 
