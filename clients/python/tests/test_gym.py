@@ -187,3 +187,23 @@ def test_vector_wrapper_over_async_workers(real_client):
         env.close()
     with pytest.raises(adaspace.NotFound):
         real_client.session(env.session.id)
+
+
+def test_the_coverage_floor_keeps_large_torques_reachable(real_client):
+    # An actor that only ever asks for small torques: with a floor of level 2 the set
+    # still offers actions within 4 / 8 of every torque in [-2, 2] after adapting.
+    env = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 31, adaptation="manual", min_level=2)
+    try:
+        assert env.session.info.min_level == 2
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(2000):
+            _, _, terminated, truncated, _ = env.step(rng.uniform(-0.05, 0.05, size=(1,)).astype(np.float32))
+            if terminated or truncated:
+                env.reset()
+        assert env.session.adapt().swapped
+        points = env.session.action_set().points[:, 0]
+        torques = np.linspace(-2.0, 2.0, 401)
+        assert np.abs(torques[:, None] - points[None, :]).min(axis=1).max() <= 0.5 + 1e-6
+    finally:
+        env.close()

@@ -67,7 +67,9 @@ def session_from_box(client: Client, space: Any, size: int, **kwargs: Any) -> Se
     """Create a session over `space`'s bounds with `size` discrete actions.
 
     `kwargs` go to `Client.create_session` (error_fn, adaptation, adapt_every, warmup,
-    preset_samples, name, max_iterations, ...). A multi-dimensional Box of shape S becomes
+    preset_samples, name, max_iterations, holdout_fraction, min_level, expansion). For an
+    agent, `min_level` is the setting that keeps every control reachable: the adapted set
+    then never leaves a region of the box without actions. A multi-dimensional Box of shape S becomes
     a session of prod(S) dims, flattened row-major.
     """
     low, high = box_bounds(space)
