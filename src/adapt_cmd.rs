@@ -48,7 +48,7 @@ pub struct AdaptArgs {
     /// [0, 0.9]; 0 adapts on all samples and chooses by their error.
     #[arg(long, default_value = "0.2", value_parser = parse_holdout)]
     pub holdout: Holdout,
-    /// Coverage floor: no node at this level or above is pruned (0 = none).
+    /// Coverage floor: no node at a level <= L is pruned, so every point stays within half a level-L cell of a point (0 = none).
     #[arg(long, default_value_t = 0)]
     pub min_level: u32,
     /// demand (grow where samples fell, the size stays k) or thesis (the thesis's update
