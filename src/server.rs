@@ -132,6 +132,12 @@ impl Server {
     /// in the background. Must run inside a tokio runtime.
     pub async fn bind(cfg: ServerConfig) -> Result<Running, ServerError> {
         let store = Store::open(&cfg.data_dir)?;
+        Self::bind_with_store(cfg, store).await
+    }
+
+    /// [`Server::bind`] over a store the caller opened: the fault-injection tests pass one
+    /// with [`crate::store::StoreFaults`]. `store` must be opened on `cfg.data_dir`.
+    pub async fn bind_with_store(cfg: ServerConfig, store: Store) -> Result<Running, ServerError> {
         let registry = Registry::restore(store, cfg.limits)?;
 
         let metrics_addr = match cfg.metrics_listen {

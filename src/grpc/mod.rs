@@ -379,6 +379,7 @@ impl ActionSpace for Service {
             last_swap_at: (c.last_swap_at_ms > 0).then(|| convert::timestamp(c.last_swap_at_ms)),
             resolution_p50: s.distances.resolution,
             reach_p50: s.distances.reach,
+            persist_failures: s.persist_failures,
         }))
     }
 

@@ -126,6 +126,9 @@ struct Stats {
     last_me: AtomicU64,
     best_me: AtomicU64,
     last_swap_ms: AtomicU64,
+    /// Failed writes of this session's file since this process restored or created it;
+    /// not persisted (a count of what the disk refused cannot rely on the disk).
+    persist_failures: AtomicU64,
 }
 
 impl Stats {
@@ -139,6 +142,7 @@ impl Stats {
             last_me: c.last_mean_error.to_bits().into(),
             best_me: c.best_mean_error.to_bits().into(),
             last_swap_ms: c.last_swap_at_ms.into(),
+            persist_failures: 0.into(),
         }
     }
 
@@ -181,6 +185,8 @@ pub struct StatsView {
     pub buffer_capacity: u64,
     pub version: u64,
     pub points: u64,
+    /// Failed writes of the session's file since this process started serving it.
+    pub persist_failures: u64,
     /// Over recent queries: median distance to the nearest action and to the K-th.
     pub distances: DistanceMedians,
 }
@@ -307,6 +313,7 @@ impl Session {
             buffer_capacity: self.buffer.capacity() as u64,
             version: set.version(),
             points: set.len() as u64,
+            persist_failures: self.stats.persist_failures.load(Ordering::Relaxed),
             distances: self.recent.medians(),
         }
     }
@@ -337,12 +344,14 @@ impl Session {
         }
     }
 
-    /// Marks the session deleted and removes its file; later writes are skipped.
+    /// Removes the session's file and marks it deleted, so later writes are skipped.
+    /// When the removal fails the session is not marked: its writes go on.
     pub(crate) fn delete_file(&self) -> Result<(), crate::store::StoreError> {
         let mut deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
+        self.store.remove(&self.id)?;
         *deleted = true;
         self.deleted.store(true, Ordering::Release);
-        self.store.remove(&self.id)
+        Ok(())
     }
 
     /// Writes `rec` unless the session was deleted. Blocking: call off the runtime.

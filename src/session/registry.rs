@@ -307,7 +307,11 @@ impl Registry {
         let rec = tokio::task::spawn_blocking(move || store.save(&rec).map(|()| rec))
             .await
             .map_err(SessionError::Worker)?
-            .map_err(|source| SessionError::Persist { id: id.clone(), source })?;
+            .map_err(|source| {
+                metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+                tracing::error!(id, error = %source, "persisting a new session failed; not created");
+                SessionError::Persist { id: id.clone(), source }
+            })?;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, 1);
         let mut inner = self.write();
         let session =
@@ -325,13 +329,27 @@ impl Registry {
         Ok(session)
     }
 
-    /// Deletes a session: gone from the registry and the disk at once; its streams get
-    /// NOT_FOUND from their next request, its watchers end.
+    /// Deletes a session: its file first, then its registry entry; its streams get
+    /// NOT_FOUND from their next request, its watchers end. When the file cannot be
+    /// removed (a failing disk) nothing is deleted: the session keeps serving and the
+    /// caller gets the error, rather than an OK for a session a restart would bring back.
     pub async fn delete(&self, id: &str) -> Result<(), SessionError> {
         let key = Self::key(id)?;
         let id = key.as_str();
-        let session = {
+        let session = self.get(id)?;
+        let s = session.clone();
+        let removed = tokio::task::spawn_blocking(move || s.delete_file())
+            .await
+            .map_err(SessionError::Worker)?;
+        if let Err(source) = removed {
+            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+            tracing::error!(id, error = %source, "removing a deleted session's file failed; \
+                the session is not deleted");
+            return Err(SessionError::Persist { id: id.to_owned(), source });
+        }
+        {
             let mut inner = self.write();
+            // A concurrent delete of the same session may have got here first.
             let Some(session) = inner.sessions.remove(id) else {
                 drop(inner);
                 return Err(SessionError::NotFound { id: key });
@@ -341,17 +359,12 @@ impl Registry {
                 inner.names.remove(&session.spec.name);
             }
             metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
-            session
-        };
-        let s = session.clone();
-        let removed = tokio::task::spawn_blocking(move || s.delete_file())
-            .await
-            .map_err(SessionError::Worker)?;
+        }
         let _ = session.events.send(super::SessionEvent::Deleted);
         metrics::gauge!(metric::BUFFER_FILL).decrement(session.buffer.fill() as f64);
         session.stop(false).await;
         tracing::info!(id, "session deleted");
-        removed.map_err(|source| SessionError::Persist { id: id.to_owned(), source })
+        Ok(())
     }
 
     /// Refuses new sessions, stops every worker after its current job, and persists

@@ -163,10 +163,19 @@ impl Worker {
     async fn save(&self, rec: SessionRecord) -> Result<(), SessionError> {
         let session = self.session.clone();
         let id = rec.id.clone();
-        tokio::task::spawn_blocking(move || session.save(&rec))
+        let version = rec.version;
+        let saved = tokio::task::spawn_blocking(move || session.save(&rec))
             .await
-            .map_err(SessionError::Worker)?
-            .map_err(|source| SessionError::Persist { id, source })
+            .map_err(SessionError::Worker)?;
+        // Every failed write of this session is counted and logged here, whichever job
+        // (swap, policy change, final write) made it.
+        saved.map_err(|source| {
+            self.session.stats.persist_failures.fetch_add(1, Ordering::Relaxed);
+            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+            tracing::error!(version, error = %source, "persisting the session failed; the \
+                previous snapshot stays on disk");
+            SessionError::Persist { id, source }
+        })
     }
 
     async fn persist(&self, version: u64) -> Result<(), SessionError> {
@@ -231,7 +240,6 @@ impl Worker {
                 let old_tree = std::mem::replace(&mut self.tree, tree);
                 if let Err(e) = self.save(self.record(next.version(), counters)).await {
                     self.tree = old_tree;
-                    metrics::counter!(metric::PERSIST_FAILURES).increment(1);
                     return Err(e);
                 }
                 let (pruned, expanded) = key_diff(&current, &next);

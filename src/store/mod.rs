@@ -12,6 +12,11 @@
 //! torn one, even across kill -9 or power loss. Files that fail to decode are moved
 //! aside (`*.corrupt-<unix secs>`) with a log line naming the reason; the rest load.
 //!
+//! Faults: [`StoreFaults`] makes chosen file operations fail with a chosen OS error
+//! (disk full, permission denied, an fsync error), for the tests that show a failing
+//! disk never costs the snapshot already on it. Nothing enables it but
+//! [`Store::with_faults`]; the CLI never does.
+//!
 //! One process at a time: [`Store::open`] takes an exclusive OS lock on
 //! `adaspace.lock` in the directory (holding the holder's pid) for as long as any clone
 //! of the store lives. Two servers on one directory would each write their own view of a
@@ -21,7 +26,7 @@ use std::{
     fs::{self, File, OpenOptions, TryLockError},
     io::{Read, Seek, Write},
     path::{Path, PathBuf},
-    sync::Arc,
+    sync::{Arc, Mutex},
     time::{SystemTime, UNIX_EPOCH},
 };
 
@@ -123,10 +128,74 @@ pub fn decode<R: Record>(bytes: &[u8]) -> Result<R, DecodeError> {
     R::decode_body(version, body)
 }
 
+/// The file operations a save or a removal is made of, in the order a save runs them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StoreOp {
+    /// Creating the temp file (EACCES, EROFS, EMFILE happen here).
+    Create,
+    /// Writing the temp file (ENOSPC: the disk fills half-way through the write).
+    Write,
+    /// fsync of the temp file (EIO: the kernel lost the dirty pages).
+    Sync,
+    /// Renaming the temp file over the session's file.
+    Rename,
+    /// fsync of the directory, after the rename.
+    SyncDir,
+    /// Removing a deleted session's file.
+    Remove,
+}
+
+/// Injected failures: while an operation is armed, every attempt at it fails with its OS
+/// error number, as the kernel would report it. Shared (an `Arc`) between the test that
+/// arms and clears it and the store under test.
+#[derive(Debug, Default)]
+pub struct StoreFaults {
+    armed: Mutex<Vec<(StoreOp, i32)>>,
+    injected: std::sync::atomic::AtomicU64,
+}
+
+impl StoreFaults {
+    /// ENOSPC, "No space left on device".
+    pub const DISK_FULL: i32 = 28;
+    /// EACCES, "Permission denied".
+    pub const PERMISSION_DENIED: i32 = 13;
+    /// EIO, "Input/output error": what a failed fsync reports.
+    pub const IO_ERROR: i32 = 5;
+
+    /// Makes every `op` fail with `errno` until [`StoreFaults::clear`].
+    pub fn arm(&self, op: StoreOp, errno: i32) {
+        let mut armed = self.armed.lock().unwrap_or_else(|p| p.into_inner());
+        armed.retain(|(o, _)| *o != op);
+        armed.push((op, errno));
+    }
+
+    /// The disk recovers: nothing fails any more.
+    pub fn clear(&self) {
+        self.armed.lock().unwrap_or_else(|p| p.into_inner()).clear();
+    }
+
+    /// How many operations failed because of an armed fault.
+    pub fn injected(&self) -> u64 {
+        self.injected.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    fn check(&self, op: StoreOp) -> std::io::Result<()> {
+        let armed = self.armed.lock().unwrap_or_else(|p| p.into_inner());
+        match armed.iter().find(|(o, _)| *o == op) {
+            Some(&(_, errno)) => {
+                self.injected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                Err(std::io::Error::from_raw_os_error(errno))
+            }
+            None => Ok(()),
+        }
+    }
+}
+
 /// A data directory of session files.
 #[derive(Debug, Clone)]
 pub struct Store {
     dir: PathBuf,
+    faults: Option<Arc<StoreFaults>>,
     /// The directory's lock; released when the last clone is dropped (or the process
     /// dies: the OS drops the lock with the descriptor, so kill -9 leaves none behind).
     _lock: Arc<File>,
@@ -149,7 +218,17 @@ impl Store {
                 fs::remove_file(&path).map_err(io("removing", &path))?;
             }
         }
-        Ok(Self { dir, _lock: Arc::new(lock) })
+        Ok(Self { dir, faults: None, _lock: Arc::new(lock) })
+    }
+
+    /// This store, with `faults` injected into every later save and removal.
+    pub fn with_faults(mut self, faults: Arc<StoreFaults>) -> Self {
+        self.faults = Some(faults);
+        self
+    }
+
+    fn fault(&self, op: StoreOp) -> std::io::Result<()> {
+        self.faults.as_ref().map_or(Ok(()), |f| f.check(op))
     }
 
     /// Takes the directory's exclusive lock and writes our pid into the lock file.
@@ -192,26 +271,51 @@ impl Store {
 
     /// Writes a session's record atomically (temp file, fsync, rename, fsync dir).
     /// Callers serialise writes of one session; different sessions never share a path.
+    ///
+    /// On an error before the rename the session's file is untouched (the old snapshot
+    /// stays what a restart loads) and the temp file is removed, so a full disk is not
+    /// made fuller by each retry. An error after it (the directory's fsync) leaves the
+    /// new file in place, possibly not yet durable: a restart loads the old or the new.
     pub fn save<R: Record>(&self, rec: &R) -> Result<(), StoreError> {
         let bytes = encode(rec)?;
         let path = self.path_of(rec.id());
         let tmp = self.dir.join(format!("{}.{EXT}.tmp", rec.id()));
-        let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
-        f.write_all(&bytes).map_err(io("writing", &tmp))?;
-        f.sync_all().map_err(io("syncing", &tmp))?;
-        drop(f);
-        fs::rename(&tmp, &path).map_err(io("renaming", &tmp))?;
+        let written = self.write_and_rename(&tmp, &path, &bytes);
+        if written.is_err() {
+            // Best effort: the error being reported is the write's, not this one's.
+            let _ = fs::remove_file(&tmp);
+        }
+        written?;
         self.sync_dir()
     }
 
+    /// Everything of [`Store::save`] up to and including the rename.
+    fn write_and_rename(&self, tmp: &Path, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+        self.fault(StoreOp::Create).map_err(io("creating", tmp))?;
+        let mut f = File::create(tmp).map_err(io("creating", tmp))?;
+        if let Err(e) = self.fault(StoreOp::Write) {
+            // A disk that fills up does so part-way: leave a torn temp file behind, as
+            // the kernel would, for the cleanup to deal with.
+            let _ = f.write_all(&bytes[..bytes.len() / 2]);
+            return Err(StoreError::Io { op: "writing", path: tmp.to_owned(), source: e });
+        }
+        f.write_all(bytes).map_err(io("writing", tmp))?;
+        self.fault(StoreOp::Sync).map_err(io("syncing", tmp))?;
+        f.sync_all().map_err(io("syncing", tmp))?;
+        drop(f);
+        self.fault(StoreOp::Rename).map_err(io("renaming", tmp))?;
+        fs::rename(tmp, path).map_err(io("renaming", tmp))
+    }
+
     fn sync_dir(&self) -> Result<(), StoreError> {
+        self.fault(StoreOp::SyncDir).map_err(io("syncing", &self.dir))?;
         File::open(&self.dir).and_then(|d| d.sync_all()).map_err(io("syncing", &self.dir))
     }
 
     /// Deletes a session's file; a file already gone is fine.
     pub fn remove(&self, id: &str) -> Result<(), StoreError> {
         let path = self.path_of(id);
-        match fs::remove_file(&path) {
+        match self.fault(StoreOp::Remove).and_then(|()| fs::remove_file(&path)) {
             Ok(()) => self.sync_dir(),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
             Err(e) => Err(StoreError::Io { op: "removing", path, source: e }),
@@ -377,5 +481,47 @@ mod tests {
         store.remove("good").unwrap();
         store.remove("good").unwrap();
         assert_eq!(store.load_all::<Note>().unwrap().len(), 1);
+    }
+
+    /// Each failing operation of a save leaves the old snapshot loadable and no temp
+    /// file; after the disk recovers the next save lands. The directory's fsync fails
+    /// after the rename, so there the new file is already in place.
+    #[test]
+    fn a_failing_disk_never_costs_the_old_snapshot() {
+        let dir = tempfile::tempdir().unwrap();
+        let faults = Arc::new(StoreFaults::default());
+        let store = Store::open(dir.path()).unwrap().with_faults(faults.clone());
+        store.save(&note("s")).unwrap();
+        let ops = [
+            (StoreOp::Create, StoreFaults::PERMISSION_DENIED, "Permission denied"),
+            (StoreOp::Write, StoreFaults::DISK_FULL, "No space left on device"),
+            (StoreOp::Sync, StoreFaults::IO_ERROR, "Input/output error"),
+            (StoreOp::Rename, StoreFaults::IO_ERROR, "Input/output error"),
+            (StoreOp::SyncDir, StoreFaults::IO_ERROR, "Input/output error"),
+        ];
+        for (i, (op, errno, text)) in ops.into_iter().enumerate() {
+            let mut next = note("s");
+            next.count = 100 + i as u32;
+            faults.arm(op, errno);
+            let err = store.save(&next).unwrap_err().to_string();
+            assert!(err.contains(text), "{op:?}: {err}");
+            let on_disk = store.load_all::<Note>().unwrap();
+            assert_eq!(on_disk.len(), 1, "{op:?}");
+            let want = if op == StoreOp::SyncDir { next.count } else { 3 + i as u32 };
+            assert_eq!(on_disk[0].1.count, want, "{op:?}: the file on disk");
+            let names = fs::read_dir(dir.path()).unwrap().count();
+            assert_eq!(names, 2, "{op:?}: a temp file was left behind");
+            faults.clear();
+            // The disk recovers: the same save lands.
+            next.count = 4 + i as u32;
+            store.save(&next).unwrap();
+            assert_eq!(store.load_all::<Note>().unwrap()[0].1.count, next.count);
+        }
+        faults.arm(StoreOp::Remove, StoreFaults::PERMISSION_DENIED);
+        assert!(store.remove("s").is_err());
+        assert_eq!(store.load_all::<Note>().unwrap().len(), 1);
+        faults.clear();
+        store.remove("s").unwrap();
+        assert_eq!(faults.injected(), 6);
     }
 }

@@ -15,3 +15,4 @@ mod loadtest;
 mod metrics;
 mod security;
 mod shutdown;
+mod store_faults;

@@ -295,7 +295,7 @@ class GetStatsRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ...) -> None: ...
 
 class SessionStats(_message.Message):
-    __slots__ = ("session_id", "queries", "recorded_samples", "buffer_fill", "buffer_capacity", "adaptations", "swaps", "refused_swaps", "last_mean_error", "best_mean_error", "version", "points", "last_swap_at", "resolution_p50", "reach_p50")
+    __slots__ = ("session_id", "queries", "recorded_samples", "buffer_fill", "buffer_capacity", "adaptations", "swaps", "refused_swaps", "last_mean_error", "best_mean_error", "version", "points", "last_swap_at", "resolution_p50", "reach_p50", "persist_failures")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     QUERIES_FIELD_NUMBER: _ClassVar[int]
     RECORDED_SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -311,6 +311,7 @@ class SessionStats(_message.Message):
     LAST_SWAP_AT_FIELD_NUMBER: _ClassVar[int]
     RESOLUTION_P50_FIELD_NUMBER: _ClassVar[int]
     REACH_P50_FIELD_NUMBER: _ClassVar[int]
+    PERSIST_FAILURES_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     queries: int
     recorded_samples: int
@@ -326,7 +327,8 @@ class SessionStats(_message.Message):
     last_swap_at: _timestamp_pb2.Timestamp
     resolution_p50: float
     reach_p50: float
-    def __init__(self, session_id: _Optional[str] = ..., queries: _Optional[int] = ..., recorded_samples: _Optional[int] = ..., buffer_fill: _Optional[int] = ..., buffer_capacity: _Optional[int] = ..., adaptations: _Optional[int] = ..., swaps: _Optional[int] = ..., refused_swaps: _Optional[int] = ..., last_mean_error: _Optional[float] = ..., best_mean_error: _Optional[float] = ..., version: _Optional[int] = ..., points: _Optional[int] = ..., last_swap_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., resolution_p50: _Optional[float] = ..., reach_p50: _Optional[float] = ...) -> None: ...
+    persist_failures: int
+    def __init__(self, session_id: _Optional[str] = ..., queries: _Optional[int] = ..., recorded_samples: _Optional[int] = ..., buffer_fill: _Optional[int] = ..., buffer_capacity: _Optional[int] = ..., adaptations: _Optional[int] = ..., swaps: _Optional[int] = ..., refused_swaps: _Optional[int] = ..., last_mean_error: _Optional[float] = ..., best_mean_error: _Optional[float] = ..., version: _Optional[int] = ..., points: _Optional[int] = ..., last_swap_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., resolution_p50: _Optional[float] = ..., reach_p50: _Optional[float] = ..., persist_failures: _Optional[int] = ...) -> None: ...
 
 class PingRequest(_message.Message):
     __slots__ = ("request_id", "payload")
