@@ -32,3 +32,5 @@ pub mod telemetry;
 
 #[cfg(test)]
 mod fuzz_tests;
+#[cfg(test)]
+mod model_tests;

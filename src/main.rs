@@ -54,6 +54,8 @@ fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {
     } else {
         print!("{}", adaspace::loadtest::render(&report));
     }
+    // A soak's figures are printed whether or not it passed; its verdict is the status.
+    adaspace::loadtest::verdict(&report)?;
     Ok(())
 }
 

@@ -89,6 +89,11 @@ impl Server {
         Self { child, addr, log, _stdout: stdout }
     }
 
+    /// The server process's pid.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     pub async fn client(&self) -> ActionSpaceClient<Channel> {
         ActionSpaceClient::connect(format!("http://{}", self.addr)).await.unwrap()
     }

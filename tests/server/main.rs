@@ -6,6 +6,7 @@ mod harness;
 
 mod adaptation;
 mod concurrency;
+mod disconnects;
 mod discovery;
 mod durability;
 mod errors;
