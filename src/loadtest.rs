@@ -169,6 +169,10 @@ pub struct Interval {
     pub swaps: u64,
     /// The server's VmRSS at the interval's end (with `--server-pid`).
     pub rss_mib: Option<f64>,
+    /// Of which private memory (RssAnon): the heap, where a leak would show.
+    pub rss_anon_mib: Option<f64>,
+    /// The machine's 1-minute load average at the interval's end.
+    pub load1: Option<f64>,
 }
 
 /// A soak's figures and verdict.
@@ -182,8 +186,10 @@ pub struct Soak {
     /// RSS after the first interval (the warm-up).
     pub rss_warm_mib: Option<f64>,
     pub rss_max_after_warm_mib: Option<f64>,
-    /// `rss_max_after_warm / rss_warm - 1`.
+    /// `rss_max_after_warm / rss_warm - 1`: the verdict's figure.
     pub rss_growth: Option<f64>,
+    /// The same for RssAnon alone (reported, not judged).
+    pub rss_anon_growth: Option<f64>,
     /// The largest interval p99 over the first interval's.
     pub p99_ratio: f64,
     pub intervals: Vec<Interval>,
@@ -361,19 +367,32 @@ impl Intervals {
     }
 }
 
-/// VmRSS of `pid` in MiB.
-fn rss_mib(pid: u32) -> Result<f64, LoadtestError> {
+/// The server's memory from `/proc/PID/status`, MiB: (VmRSS, RssAnon). RssAnon is the
+/// heap and other private memory; the rest of VmRSS is mostly the binary's own pages,
+/// which grow as code paths first run and never leak.
+fn rss_mib(pid: u32) -> Result<(f64, f64), LoadtestError> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status"))
         .map_err(|source| LoadtestError::Rss { pid, source })?;
-    let kb = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .ok_or_else(|| LoadtestError::Rss {
-            pid,
-            source: std::io::Error::new(std::io::ErrorKind::InvalidData, "no VmRSS line"),
-        })?;
-    Ok(kb / 1024.0)
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+            .map(|kb| kb / 1024.0)
+            .ok_or_else(|| LoadtestError::Rss {
+                pid,
+                source: std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    format!("no {name} line"),
+                ),
+            })
+    };
+    Ok((field("VmRSS:")?, field("RssAnon:")?))
+}
+
+/// The 1-minute load average, to read latencies by: the machine may be shared.
+fn load1() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split(' ').next()?.parse().ok()
 }
 
 /// The soak's figures and verdict from its intervals.
@@ -386,6 +405,9 @@ fn judge(
     let rss_warm = intervals.first().and_then(|i| i.rss_mib);
     let rss_max = intervals.iter().skip(1).filter_map(|i| i.rss_mib).reduce(f64::max);
     let rss_growth = rss_warm.zip(rss_max).map(|(w, m)| m / w - 1.0);
+    let anon_warm = intervals.first().and_then(|i| i.rss_anon_mib);
+    let anon_max = intervals.iter().skip(1).filter_map(|i| i.rss_anon_mib).reduce(f64::max);
+    let rss_anon_growth = anon_warm.zip(anon_max).map(|(w, m)| m / w - 1.0);
     let first_p99 = intervals.first().map_or(0.0, |i| i.p99_us);
     let worst = intervals.iter().map(|i| i.p99_us).fold(0.0, f64::max);
     let p99_ratio = if first_p99 > 0.0 { worst / first_p99 } else { 0.0 };
@@ -418,6 +440,7 @@ fn judge(
         rss_warm_mib: rss_warm,
         rss_max_after_warm_mib: rss_max,
         rss_growth,
+        rss_anon_growth,
         p99_ratio,
         intervals,
         failures,
@@ -680,7 +703,7 @@ async fn soak(
     let pools: Vec<_> =
         (0..s).map(|i| requests(i as u64, args.dims, args.batch, args.k, id, 512)).collect();
     set_auto(control, id, args.adapt_every).await?;
-    let rss_start = args.server_pid.map(rss_mib).transpose()?;
+    let rss_start = args.server_pid.map(rss_mib).transpose()?.map(|r| r.0);
     let every = Duration::from_secs_f64(args.interval);
     let n = (args.duration / args.interval).ceil() as usize;
     let started = Instant::now();
@@ -727,7 +750,9 @@ async fn soak(
             max_us: max,
             adaptations: now.1 - last.1,
             swaps: now.0 - last.0,
-            rss_mib: rss,
+            rss_mib: rss.map(|r| r.0),
+            rss_anon_mib: rss.map(|r| r.1),
+            load1: load1(),
         });
         last = now;
     }
@@ -820,29 +845,32 @@ pub fn render(r: &Report) -> String {
 fn render_soak(r: &Report, s: &Soak) -> String {
     let mib = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.1}"));
     let mut out = format!(
-        "adaspace loadtest --soak {}: {} streams, dims {} size {} K {} batch {} adapt_every {}, {:.0} s\n{:>7} {:>10} {:>9} {:>9} {:>9} {:>11} {:>9}\n",
+        "adaspace loadtest --soak {}: {} streams, dims {} size {} K {} batch {} adapt_every {}, {:.0} s\n{:>7} {:>10} {:>9} {:>9} {:>9} {:>11} {:>9} {:>9} {:>6}\n",
         r.target, s.streams, r.dims, r.size, r.k, r.batch, r.adapt_every, s.seconds,
-        "end s", "requests", "p50 µs", "p99 µs", "max µs", "adapt/swap", "RSS MiB"
+        "end s", "requests", "p50 µs", "p99 µs", "max µs", "adapt/swap", "RSS MiB", "anon MiB", "load1"
     );
     for i in &s.intervals {
         out += &format!(
-            "{:>7.0} {:>10} {:>9.1} {:>9.1} {:>9.1} {:>11} {:>9}\n",
+            "{:>7.0} {:>10} {:>9.1} {:>9.1} {:>9.1} {:>11} {:>9} {:>9} {:>6}\n",
             i.end_s,
             i.requests,
             i.p50_us,
             i.p99_us,
             i.max_us,
             format!("{}/{}", i.adaptations, i.swaps),
-            mib(i.rss_mib)
+            mib(i.rss_mib),
+            mib(i.rss_anon_mib),
+            i.load1.map_or("-".to_owned(), |l| format!("{l:.1}"))
         );
     }
     out += &format!(
-        "errors {}; RSS start {} MiB, after warm-up {} MiB, max after {} MiB ({}); p99 worst/first {:.2}x\n",
+        "errors {}; RSS start {} MiB, after warm-up {} MiB, max after {} MiB ({}; anon {}); p99 worst/first {:.2}x\n",
         s.errors,
         mib(s.rss_start_mib),
         mib(s.rss_warm_mib),
         mib(s.rss_max_after_warm_mib),
         s.rss_growth.map_or("-".to_owned(), |g| format!("{:+.1}%", g * 100.0)),
+        s.rss_anon_growth.map_or("-".to_owned(), |g| format!("{:+.1}%", g * 100.0)),
         s.p99_ratio
     );
     out += &if s.failures.is_empty() {
@@ -959,6 +987,8 @@ mod tests {
             adaptations: 1,
             swaps: 1,
             rss_mib: Some(rss),
+            rss_anon_mib: Some(rss / 2.0),
+            load1: None,
         };
         let ok =
             judge(&args, 3.0, Some(8.0), vec![iv(100.0, 20.0), iv(140.0, 21.0), iv(90.0, 21.9)]);
