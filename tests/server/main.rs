@@ -6,6 +6,7 @@ mod harness;
 
 mod adaptation;
 mod concurrency;
+mod disconnects;
 mod discovery;
 mod durability;
 mod errors;
@@ -16,3 +17,4 @@ mod metrics;
 mod safe_adaptation;
 mod security;
 mod shutdown;
+mod store_faults;
