@@ -134,9 +134,21 @@ impl Server {
         let store = Store::open(&cfg.data_dir)?;
         let registry = Registry::restore(store, cfg.limits)?;
 
+        let methods = Arc::new(telemetry::rpc::Methods::from_descriptor_sets(&[
+            FILE_DESCRIPTOR_SET,
+            tonic_health::pb::FILE_DESCRIPTOR_SET,
+            tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET,
+            tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET,
+        ]));
         let metrics_addr = match cfg.metrics_listen {
             Some(addr) => {
-                let bound = telemetry::serve_metrics(addr).await?;
+                let bound = telemetry::serve_metrics(
+                    addr,
+                    registry.clone(),
+                    &methods,
+                    cfg.limits.max_batch,
+                )
+                .await?;
                 tracing::info!(%bound, "metrics listening on http://{bound}/metrics");
                 Some(bound)
             }
@@ -177,7 +189,10 @@ impl Server {
                 .tls_config(ServerTlsConfig::new().identity(identity))
                 .map_err(ServerError::Tls)?;
         }
+        // Outermost, so auth refusals and unknown paths are counted too. Without a
+        // recorder (metrics off) its counts go nowhere.
         let router = builder
+            .layer(telemetry::rpc::RpcMetricsLayer::new(methods))
             .add_service(health_svc)
             .add_service(InterceptedService::new(reflection, auth.clone()))
             .add_service(InterceptedService::new(reflection_alpha, auth.clone()))
@@ -245,6 +260,7 @@ impl Running {
     /// get the grace period; then every worker persists its session.
     pub async fn shutdown(mut self) -> Result<(), ServerError> {
         tracing::info!(grace = ?self.grace, "draining");
+        telemetry::set_draining();
         self.health.set_service_status("", ServingStatus::NotServing).await;
         self.health.set_not_serving::<ActionSpaceServer<Service>>().await;
         let _ = self.drain.send(true);

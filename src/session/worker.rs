@@ -242,7 +242,7 @@ impl Worker {
                 stats.best_me.store(counters.best_mean_error.to_bits(), Ordering::Relaxed);
                 stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
                 metrics::counter!(metric::SWAPS).increment(1);
-                metrics::gauge!(metric::SAMPLE_MEAN_ERROR).set(me);
+                metrics::gauge!(metric::LAST_SWAP).set(swapped_at_ms as f64 / 1000.0);
                 report.mean_error_after = me;
                 report.size_after = next.len() as u64;
                 report.pruned = pruned;

@@ -2,6 +2,15 @@
 //! filter, `info` by default), every metric name in one place, and the Prometheus
 //! endpoint on its own listener.
 //!
+//! What a scrape holds (README, "Metrics", lists every family):
+//! - the recorder's families: counters (all registered at 0 when the endpoint starts, so
+//!   an alert on a counter that has not moved yet can be written), gauges, histograms
+//!   (latencies in seconds; `adaspace_batch_size` in powers of two up to the batch
+//!   limit); the per-RPC families come from the tower layer in [`rpc`];
+//! - `process_*` (CPU, RSS, virtual memory, open and max fds, threads, start time), from
+//!   the `metrics-process` collector, refreshed at each scrape;
+//! - the per-session gauges, rendered from the registry at each scrape ([`sessions`]).
+//!
 //! The endpoint is hyper's HTTP/1.1 server on a listener we bind ourselves (rather than
 //! the exporter's `http-listener`, which binds internally, so a port-0 address could not
 //! be logged, and runs hyper without a timer, so its header read timeout never fires).
@@ -9,7 +18,10 @@
 //! [`CONNECTION_TIMEOUT`] in all; one request per connection. A client that connects and
 //! says nothing is dropped then, instead of holding its socket and task forever.
 
-use std::{convert::Infallible, net::SocketAddr, time::Duration};
+pub mod rpc;
+pub mod sessions;
+
+use std::{convert::Infallible, net::SocketAddr, sync::Arc, time::Duration};
 
 use hyper::{
     body::Incoming,
@@ -19,8 +31,10 @@ use hyper::{
     Request, Response,
 };
 use hyper_util::rt::{TokioIo, TokioTimer};
-use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
+use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 use tokio::net::TcpListener;
+
+use crate::session::Registry;
 
 /// Time a metrics client has, once connected, to send its whole request head. Scrapers
 /// send it at once; the clock runs from the accept, so trickling bytes does not extend
@@ -57,10 +71,37 @@ pub mod metric {
     pub const REFUSED_SWAPS: &str = "adaspace_refused_swaps_total";
     /// Counter: snapshot writes that failed (the swap was then not made).
     pub const PERSIST_FAILURES: &str = "adaspace_persist_failures_total";
-    /// Gauge: sample mean error of the last set swapped in.
-    pub const SAMPLE_MEAN_ERROR: &str = "adaspace_sample_mean_error";
     /// Gauge: live sessions.
     pub const SESSIONS: &str = "adaspace_sessions";
+    /// Gauge: Unix time of the last swap of any session, seconds (0 = none since the
+    /// sessions were created; restored sessions' last swaps count).
+    pub const LAST_SWAP: &str = "adaspace_last_swap_timestamp_seconds";
+    /// Gauge: 1 while the server drains (SIGTERM/SIGINT received), else 0.
+    pub const DRAINING: &str = "adaspace_draining";
+    /// Gauge: always 1, labelled `version` and `git_sha` (`unknown` unless the build set
+    /// `ADASPACE_GIT_SHA`).
+    pub const BUILD_INFO: &str = "adaspace_build_info";
+    /// Counter: gRPC calls ended, by `service`, `method`, `type` and `code`.
+    pub const GRPC_REQUESTS: &str = "adaspace_grpc_requests_total";
+    /// Histogram: seconds from a call's arrival to its status, same labels (a stream's
+    /// lifetime, for the streaming methods).
+    pub const GRPC_SECONDS: &str = "adaspace_grpc_request_seconds";
+    /// Gauge: streaming calls open, by `service` and `method`.
+    pub const GRPC_OPEN_STREAMS: &str = "adaspace_grpc_open_streams";
+
+    // Per session (label `session`), rendered from the registry at scrape time.
+    pub const SESSION_SAMPLE_MEAN_ERROR: &str = "adaspace_session_sample_mean_error";
+    pub const SESSION_VERSION: &str = "adaspace_session_version";
+    pub const SESSION_POINTS: &str = "adaspace_session_points";
+    pub const SESSION_BUFFER_FILL: &str = "adaspace_session_buffer_fill";
+    pub const SESSION_BUFFER_CAPACITY: &str = "adaspace_session_buffer_capacity";
+    pub const SESSION_RESOLUTION_P50: &str = "adaspace_session_resolution_p50";
+    pub const SESSION_REACH_P50: &str = "adaspace_session_reach_p50";
+    pub const SESSION_LAST_SWAP: &str = "adaspace_session_last_swap_timestamp_seconds";
+    pub const SESSION_QUERIES: &str = "adaspace_session_queries_total";
+    pub const SESSION_SWAPS: &str = "adaspace_session_swaps_total";
+    /// Gauge: live sessions left without per-session series (`sessions::MAX_SESSION_SERIES`).
+    pub const SESSION_SERIES_OMITTED: &str = "adaspace_session_series_omitted";
 }
 
 /// Installs the global tracing subscriber; a second call is a no-op.
@@ -93,18 +134,57 @@ pub enum TelemetryError {
     Bind { addr: SocketAddr, source: std::io::Error },
 }
 
-/// Installs the Prometheus recorder and binds the metrics listener. Returns the bound
-/// address; the endpoint is served until the runtime ends.
-pub async fn serve_metrics(addr: SocketAddr) -> Result<SocketAddr, TelemetryError> {
+/// Latency buckets, seconds: 5 µs (a small NearestActions request) to 10 s.
+const LATENCY_BUCKETS: &[f64] =
+    &[5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 5e-3, 0.025, 0.1, 0.5, 2.5, 10.0];
+/// Per-call buckets, seconds: unary calls from 100 µs, streams up to 10 minutes.
+const CALL_BUCKETS: &[f64] = &[
+    1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 10.0,
+    60.0, 600.0,
+];
+
+/// Powers of two from 1 to the first one at or above `max_batch` (the batch limit).
+pub fn batch_buckets(max_batch: usize) -> Vec<f64> {
+    let top = max_batch.clamp(1, 1 << 30).next_power_of_two();
+    std::iter::successors(Some(1usize), |b| (*b < top).then_some(b * 2)).map(|b| b as f64).collect()
+}
+
+/// What the endpoint serves besides the recorder: the registry (per-session gauges)
+/// and the process collector.
+struct Scrape {
+    handle: PrometheusHandle,
+    process: metrics_process::Collector,
+    /// `None` in the endpoint's own unit tests.
+    registry: Option<Arc<Registry>>,
+}
+
+/// Installs the Prometheus recorder, registers every family, and binds the metrics
+/// listener. `methods` are the gRPC methods the server registers; `max_batch` the batch
+/// limit (the top of `adaspace_batch_size`'s buckets). Returns the bound address; the
+/// endpoint is served until the runtime ends.
+pub async fn serve_metrics(
+    addr: SocketAddr,
+    registry: Arc<Registry>,
+    methods: &rpc::Methods,
+    max_batch: usize,
+) -> Result<SocketAddr, TelemetryError> {
+    let recorder =
+        |e: metrics_exporter_prometheus::BuildError| TelemetryError::Recorder(e.to_string());
     let handle = PrometheusBuilder::new()
-        .set_buckets(&[
-            5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 5e-3, 0.025, 0.1, 0.5, 2.5, 10.0,
-        ])
-        .map_err(|e| TelemetryError::Recorder(e.to_string()))?
+        .set_buckets(LATENCY_BUCKETS)
+        .map_err(recorder)?
+        .set_buckets_for_metric(Matcher::Full(metric::BATCH_SIZE.into()), &batch_buckets(max_batch))
+        .map_err(recorder)?
+        .set_buckets_for_metric(Matcher::Full(metric::GRPC_SECONDS.into()), CALL_BUCKETS)
+        .map_err(recorder)?
         .install_recorder()
-        .map_err(|e| TelemetryError::Recorder(e.to_string()))?;
+        .map_err(recorder)?;
     describe();
-    let bound = serve_endpoint(addr, handle.clone(), Timeouts::DEFAULT).await?;
+    register(&registry, methods);
+    let process = metrics_process::Collector::default();
+    process.describe();
+    let scrape = Arc::new(Scrape { handle: handle.clone(), process, registry: Some(registry) });
+    let bound = serve_endpoint(addr, scrape, Timeouts::DEFAULT).await?;
     // install_recorder, unlike the exporter's install, leaves upkeep to us.
     tokio::spawn(async move {
         let mut every = tokio::time::interval(UPKEEP_EVERY);
@@ -115,6 +195,43 @@ pub async fn serve_metrics(addr: SocketAddr) -> Result<SocketAddr, TelemetryErro
         }
     });
     Ok(bound)
+}
+
+/// Registers every family of the recorder with its starting value: counters at 0,
+/// gauges at what they are now, `build_info` at 1.
+fn register(registry: &Registry, methods: &rpc::Methods) {
+    use metrics::{counter, gauge};
+    for name in [
+        metric::QUERIES,
+        metric::RECORDED_SAMPLES,
+        metric::SWAPS,
+        metric::REFUSED_SWAPS,
+        metric::PERSIST_FAILURES,
+    ] {
+        counter!(name).absolute(0);
+    }
+    for outcome in ["ok", "error"] {
+        counter!(metric::REQUESTS, "outcome" => outcome).absolute(0);
+    }
+    for trigger in ["auto", "manual"] {
+        counter!(metric::ADAPTATIONS, "trigger" => trigger).absolute(0);
+    }
+    methods.register_zeroes();
+    let sessions = registry.list();
+    gauge!(metric::SESSIONS).set(sessions.len() as f64);
+    let buffered: u64 = sessions.iter().map(|s| s.stats().buffer_fill).sum();
+    gauge!(metric::BUFFER_FILL).set(buffered as f64);
+    let last_swap = sessions.iter().map(|s| s.stats().counters.last_swap_at_ms).max().unwrap_or(0);
+    gauge!(metric::LAST_SWAP).set(last_swap as f64 / 1000.0);
+    gauge!(metric::DRAINING).set(0.0);
+    gauge!(metric::BUILD_INFO, "version" => env!("CARGO_PKG_VERSION"),
+        "git_sha" => option_env!("ADASPACE_GIT_SHA").unwrap_or("unknown"))
+    .set(1.0);
+}
+
+/// Marks the server as draining in `adaspace_draining`.
+pub fn set_draining() {
+    metrics::gauge!(metric::DRAINING).set(1.0);
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -130,20 +247,20 @@ impl Timeouts {
 /// Binds `addr` and serves `handle`'s exposition on it from a spawned task.
 async fn serve_endpoint(
     addr: SocketAddr,
-    handle: PrometheusHandle,
+    scrape: Arc<Scrape>,
     timeouts: Timeouts,
 ) -> Result<SocketAddr, TelemetryError> {
     let listener =
         TcpListener::bind(addr).await.map_err(|source| TelemetryError::Bind { addr, source })?;
     let bound = listener.local_addr().map_err(|source| TelemetryError::Bind { addr, source })?;
-    tokio::spawn(accept_loop(listener, handle, timeouts));
+    tokio::spawn(accept_loop(listener, scrape, timeouts));
     Ok(bound)
 }
 
 fn describe() {
     use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
     describe_counter!(metric::QUERIES, "proto-actions answered by NearestActions");
-    describe_counter!(metric::REQUESTS, "NearestActions requests, by outcome");
+    describe_counter!(metric::REQUESTS, "NearestActions request messages, by outcome");
     describe_histogram!(metric::REQUEST_SECONDS, Unit::Seconds, "server time per request");
     describe_histogram!(metric::BATCH_SIZE, "proto-actions per NearestActions request");
     describe_counter!(metric::RECORDED_SAMPLES, "proto-actions buffered for adaptation");
@@ -153,11 +270,16 @@ fn describe() {
     describe_counter!(metric::SWAPS, "action sets swapped in");
     describe_counter!(metric::REFUSED_SWAPS, "action sets refused as worse");
     describe_counter!(metric::PERSIST_FAILURES, "failed snapshot writes");
-    describe_gauge!(metric::SAMPLE_MEAN_ERROR, "sample mean error of the last swapped set");
     describe_gauge!(metric::SESSIONS, "live sessions");
+    describe_gauge!(metric::LAST_SWAP, Unit::Seconds, "Unix time of the last swap of any session");
+    describe_gauge!(metric::DRAINING, "1 while the server drains, else 0");
+    describe_gauge!(metric::BUILD_INFO, "build of this server (always 1)");
+    describe_counter!(metric::GRPC_REQUESTS, "gRPC calls ended, by method and status code");
+    describe_histogram!(metric::GRPC_SECONDS, Unit::Seconds, "gRPC call time to its status");
+    describe_gauge!(metric::GRPC_OPEN_STREAMS, "streaming gRPC calls open");
 }
 
-async fn accept_loop(listener: TcpListener, handle: PrometheusHandle, timeouts: Timeouts) {
+async fn accept_loop(listener: TcpListener, scrape: Arc<Scrape>, timeouts: Timeouts) {
     loop {
         let conn = match listener.accept().await {
             Ok((conn, _)) => conn,
@@ -169,11 +291,11 @@ async fn accept_loop(listener: TcpListener, handle: PrometheusHandle, timeouts: 
                 continue;
             }
         };
-        let handle = handle.clone();
+        let scrape = scrape.clone();
         tokio::spawn(async move {
             // Any method and path get the metrics.
             let service = service_fn(move |_: Request<Incoming>| {
-                let response = exposition(&handle);
+                let response = exposition(&scrape);
                 async move { Ok::<_, Infallible>(response) }
             });
             let serving = http1::Builder::new()
@@ -187,9 +309,14 @@ async fn accept_loop(listener: TcpListener, handle: PrometheusHandle, timeouts: 
     }
 }
 
-fn exposition(handle: &PrometheusHandle) -> Response<String> {
-    handle.run_upkeep();
-    let mut response = Response::new(handle.render());
+fn exposition(scrape: &Scrape) -> Response<String> {
+    scrape.process.collect();
+    scrape.handle.run_upkeep();
+    let mut text = scrape.handle.render();
+    if let Some(registry) = &scrape.registry {
+        sessions::render(registry, &mut text);
+    }
+    let mut response = Response::new(text);
     response
         .headers_mut()
         .insert(CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4"));
@@ -218,7 +345,9 @@ mod tests {
         let recorder = PrometheusBuilder::new().build_recorder();
         let handle = recorder.handle();
         metrics::with_local_recorder(&recorder, || metrics::counter!(metric::QUERIES).increment(1));
-        serve_endpoint("127.0.0.1:0".parse().unwrap(), handle, SHORT).await.unwrap()
+        let process = metrics_process::Collector::default();
+        let scrape = Arc::new(Scrape { handle, process, registry: None });
+        serve_endpoint("127.0.0.1:0".parse().unwrap(), scrape, SHORT).await.unwrap()
     }
 
     /// One whole response to a `GET /metrics`.
