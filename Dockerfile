@@ -13,6 +13,9 @@ FROM rust:1.89-slim-bookworm AS build
 # The server is built without the `plot` feature: it never draws, so plotters is not
 # linked and no system library is needed at build or run time.
 WORKDIR /src
+# The commit, for adaspace_build_info{git_sha} (deploy/compose.yaml passes it through).
+ARG ADASPACE_GIT_SHA=unknown
+ENV ADASPACE_GIT_SHA=${ADASPACE_GIT_SHA}
 COPY . .
 # BuildKit cache mounts keep the registry and the compiled dependencies between builds,
 # so a source edit recompiles only the workspace's own crates.
