@@ -8,7 +8,7 @@
 # Inside the container the server listens on all interfaces (the defaults are loopback,
 # which a container's port mapping cannot reach).
 
-FROM rust:1.89-slim-bookworm AS build
+FROM rust:1.95-slim-bookworm AS build
 # adaspace-proto's build script compiles the proto with protox (pure Rust): no protoc.
 # The server is built without the `plot` feature: it never draws, so plotters is not
 # linked and no system library is needed at build or run time.

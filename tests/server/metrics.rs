@@ -126,7 +126,7 @@ fn parse_labels(s: &str) -> Result<Vec<(String, String)>, String> {
 impl Exposition {
     fn parse(text: &str) -> Result<Self, String> {
         let mut e = Self::default();
-        let mut helps = HashMap::new();
+        let mut helps = std::collections::HashSet::new();
         let mut sampled = std::collections::HashSet::new();
         for (no, line) in text.lines().enumerate() {
             let err = |m: String| format!("line {}: {m}: {line:?}", no + 1);
@@ -141,10 +141,8 @@ impl Exposition {
                     return Err(err("HELP/TYPE after the family's samples".into()));
                 }
                 match kw {
-                    Some("HELP") => {
-                        if helps.insert(name, ()).is_some() {
-                            return Err(err("second HELP".into()));
-                        }
+                    Some("HELP") if !helps.insert(name.clone()) => {
+                        return Err(err("second HELP".into()));
                     }
                     Some("TYPE") => {
                         let t = rest.unwrap_or("").to_owned();
@@ -187,7 +185,7 @@ impl Exposition {
                     (e.types.get(f).map(String::as_str) == Some("histogram")).then_some(f)
                 })
                 .unwrap_or(name);
-            if !e.types.contains_key(family) || !helps.contains_key(family) {
+            if !e.types.contains_key(family) || !helps.contains(family) {
                 return Err(err(format!("sample of {family} before its TYPE and HELP")));
             }
             sampled.insert(family.to_owned());
