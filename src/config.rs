@@ -114,6 +114,11 @@ pub struct ServeArgs {
     /// machine's memory at the measured peak bytes per point; README, "Memory").
     #[arg(long, env = "ADASPACE_MAX_TOTAL_POINTS")]
     pub max_total_points: Option<u64>,
+    /// Seconds a session may stay idle (no NearestActions request, no call naming it)
+    /// before it is deleted, file and all, when its CreateSession set no
+    /// `idle_ttl_seconds`; 0 = never.
+    #[arg(long, env = "ADASPACE_SESSION_IDLE_TTL", default_value_t = 0)]
+    pub session_idle_ttl: u64,
 }
 
 /// Why a configuration was refused; each names the flag.
@@ -169,6 +174,7 @@ impl ServeArgs {
                 Some(n) => at_least("max-total-points", n, 1, None)?,
                 None => ServerLimits::default_max_total_points(),
             },
+            default_idle_ttl_secs: args.session_idle_ttl,
         };
         let grace = args.shutdown_grace_secs;
         if !(grace.is_finite() && (0.0..=3600.0).contains(&grace)) {

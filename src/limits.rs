@@ -18,6 +18,9 @@ pub struct ServerLimits {
     /// The memory budget: the sum of live sessions' sizes (points) at most. A creation
     /// over it is refused; restored sessions count but are never dropped for it.
     pub max_total_points: u64,
+    /// The idle TTL a session gets when its CreateSession names none (`--session-idle-ttl`),
+    /// seconds; 0 = never. Not a limit on what a client may ask.
+    pub default_idle_ttl_secs: u64,
 }
 
 impl ServerLimits {
@@ -59,6 +62,7 @@ impl Default for ServerLimits {
             buffer_samples: 100_000,
             max_preset_samples: 1_000_000,
             max_total_points: Self::default_max_total_points(),
+            default_idle_ttl_secs: 0,
         }
     }
 }

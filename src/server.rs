@@ -133,6 +133,7 @@ impl Server {
     pub async fn bind(cfg: ServerConfig) -> Result<Running, ServerError> {
         let store = Store::open(&cfg.data_dir)?;
         let registry = Registry::restore(store, cfg.limits)?;
+        registry.spawn_reaper();
 
         let methods = Arc::new(telemetry::rpc::Methods::from_descriptor_sets(&[
             FILE_DESCRIPTOR_SET,

@@ -151,7 +151,15 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
         let error_fn = error_fn_from_proto(req.error_function.as_ref())?;
         let max_depth = if req.max_depth == 0 { limits.space.max_depth } else { req.max_depth };
         check_name(&req.name)?;
-        let spec = SessionSpec { bounds, size, error_fn, max_depth, name: req.name.clone() };
+        let idle_ttl_secs = req.idle_ttl_seconds.unwrap_or(limits.default_idle_ttl_secs);
+        let spec = SessionSpec {
+            bounds,
+            size,
+            error_fn,
+            max_depth,
+            name: req.name.clone(),
+            idle_ttl_secs,
+        };
         spec.tree_config().validate(&limits.space).map_err(|e| match e {
             // `validate` names usize sizes; keep the request's own value in the message.
             SpaceError::Size { max, .. } => SpaceError::Size { got: req.size, max },
@@ -309,6 +317,7 @@ impl From<&Session> for pb::Session {
                 policy: Some(s.policy().into()),
                 name: spec.name.clone(),
                 max_depth: spec.max_depth,
+                idle_ttl_seconds: spec.idle_ttl_secs,
             }),
             dims: spec.dims() as u32,
             version: set.version(),

@@ -150,6 +150,10 @@ impl Answerer {
             self.session = Some(self.registry.get(&req.session_id)?);
         }
         let session = self.session.as_ref().expect("set above");
+        if cached {
+            // `get` marked it used; a cached session is marked here.
+            session.touch();
+        }
         let set = session.current();
         let q = convert::query(req, session, &set, self.registry.limits(), &mut self.unit)?;
         let n = set.dims();

@@ -97,6 +97,9 @@ pub struct SessionSpec {
     pub max_depth: u32,
     /// Empty when the client chose none.
     pub name: String,
+    /// Idle seconds after which the session is deleted; 0 = never. Resolved at
+    /// creation (the request's, else the server's default) and kept in the record.
+    pub idle_ttl_secs: u64,
 }
 
 impl SessionSpec {
@@ -198,6 +201,12 @@ pub struct StatsView {
     pub distances: DistanceMedians,
 }
 
+/// Milliseconds on a monotonic clock that starts with the process: the idle clock.
+pub(crate) fn mono_ms() -> u64 {
+    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    START.get_or_init(std::time::Instant::now).elapsed().as_millis() as u64
+}
+
 pub(crate) fn now_ms() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
@@ -226,6 +235,9 @@ pub struct Session {
     file_lock: Mutex<bool>,
     deleted: AtomicBool,
     store: Store,
+    /// [`mono_ms`] of the last request or call that used the session (the idle TTL's
+    /// clock; starts at creation or restore).
+    last_used_ms: AtomicU64,
 }
 
 impl Session {
@@ -255,6 +267,23 @@ impl Session {
     /// The current set as an owned `Arc`, for callers off the hot path.
     pub fn current_arc(&self) -> Arc<PointSet> {
         self.set.load_full()
+    }
+
+    /// Marks the session used now (its idle clock restarts).
+    #[inline]
+    pub fn touch(&self) {
+        self.last_used_ms.store(mono_ms(), Ordering::Relaxed);
+    }
+
+    /// Milliseconds since the session was last used.
+    pub fn idle_ms(&self) -> u64 {
+        mono_ms().saturating_sub(self.last_used_ms.load(Ordering::Relaxed))
+    }
+
+    /// Whether the session has been idle past its TTL (never, for a TTL of 0).
+    pub fn is_expired(&self) -> bool {
+        let ttl = self.spec.idle_ttl_secs;
+        ttl > 0 && self.idle_ms() >= ttl.saturating_mul(1000)
     }
 
     pub fn is_deleted(&self) -> bool {

@@ -21,7 +21,7 @@ pub struct SessionRecord {
 
 impl Record for SessionRecord {
     /// 2: the policy gained the held-out fraction, the coverage floor and the expansion
-    /// mode. 1: the first format.
+    /// mode, and the spec the idle TTL. 1: the first format.
     const FORMAT_VERSION: u32 = 2;
 
     fn id(&self) -> &str {
@@ -50,6 +50,15 @@ mod v1 {
     }
 
     #[derive(Deserialize)]
+    pub(super) struct SessionSpec {
+        bounds: adaspace_core::Bounds,
+        size: usize,
+        error_fn: adaspace_core::ErrorFn,
+        max_depth: u32,
+        name: String,
+    }
+
+    #[derive(Deserialize)]
     pub(super) struct SessionRecord {
         id: String,
         created_at_ms: u64,
@@ -65,11 +74,19 @@ mod v1 {
         /// it keeps adapting without the floor and in demand mode, and gets the default
         /// held-out validation that every session now has.
         fn from(r: SessionRecord) -> Self {
-            let p = r.policy;
+            let (p, s) = (r.policy, r.spec);
             Self {
                 id: r.id,
                 created_at_ms: r.created_at_ms,
-                spec: r.spec,
+                // Created before idle TTLs: never expires.
+                spec: super::SessionSpec {
+                    bounds: s.bounds,
+                    size: s.size,
+                    error_fn: s.error_fn,
+                    max_depth: s.max_depth,
+                    name: s.name,
+                    idle_ttl_secs: 0,
+                },
                 policy: super::Policy {
                     mode: p.mode,
                     adapt_every: p.adapt_every,
@@ -104,6 +121,7 @@ mod tests {
                 error_fn: ErrorFn::Power(1.5),
                 max_depth: 10,
                 name: "arm".into(),
+                idle_ttl_secs: 3600,
             },
             policy: Policy {
                 mode: PolicyMode::Manual,
@@ -131,7 +149,7 @@ mod tests {
         assert_eq!(u32::from_le_bytes(V1_FILE[8..12].try_into().unwrap()), 1);
         let rec = decode::<SessionRecord>(V1_FILE).unwrap();
         assert_eq!(rec.id, "6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f");
-        assert_eq!(rec.spec.name, "v1-fixture");
+        assert_eq!((rec.spec.name.as_str(), rec.spec.idle_ttl_secs), ("v1-fixture", 0));
         assert_eq!(
             (rec.spec.size, rec.spec.bounds.low(), rec.spec.bounds.high()),
             (85, &[-2.0, 0.0][..], &[2.0, 1.0][..])

@@ -1,5 +1,6 @@
 //! The registry of live sessions: creation (with the sessions limit and unique names),
-//! lookup, deletion, restore from the store on start, and shutdown of every worker.
+//! lookup, deletion, restore from the store on start, the idle-TTL reaper, and shutdown
+//! of every worker.
 
 use std::{
     collections::HashMap,
@@ -22,6 +23,9 @@ use crate::{
     telemetry::metric,
 };
 use adaspace_core::{adapt_with, PointSet, Tree};
+
+/// How often the reaper looks for sessions idle past their TTL: TTLs are whole seconds.
+const REAP_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// Why a stored session that decoded is still not restored (the file is moved aside).
 #[derive(Debug, thiserror::Error)]
@@ -209,6 +213,7 @@ impl Registry {
             file_lock: Mutex::new(false),
             deleted: AtomicBool::new(false),
             store: self.store.clone(),
+            last_used_ms: AtomicU64::new(super::mono_ms()),
         });
         tokio::spawn(Worker::new(session.clone(), tree, rx).run());
         session
@@ -230,10 +235,14 @@ impl Registry {
         canonical(id).ok_or_else(|| SessionError::BadId { id: super::echo(id) })
     }
 
+    /// The live session `id`, marked used (its idle clock restarts).
     pub fn get(&self, id: &str) -> Result<Arc<Session>, SessionError> {
         let key = Self::key(id)?;
         match self.read().sessions.get(&key) {
-            Some(s) => Ok(s.clone()),
+            Some(s) => {
+                s.touch();
+                Ok(s.clone())
+            }
             None => Err(SessionError::NotFound { id: key }),
         }
     }
@@ -329,13 +338,63 @@ impl Registry {
     /// NOT_FOUND from their next request, its watchers end.
     pub async fn delete(&self, id: &str) -> Result<(), SessionError> {
         let key = Self::key(id)?;
-        let id = key.as_str();
+        match self.remove(&key, |_| true).await {
+            Some(r) => r,
+            None => Err(SessionError::NotFound { id: key }),
+        }
+    }
+
+    /// Deletes every session idle past its TTL, with a log line and a count each.
+    pub async fn expire_idle(&self) {
+        let idle: Vec<Arc<Session>> =
+            self.read().sessions.values().filter(|s| s.is_expired()).cloned().collect();
+        for s in idle {
+            // Checked again under the lock: a request may have used it since.
+            let (ttl, idle_ms) = (s.spec.idle_ttl_secs, s.idle_ms());
+            if let Some(result) = self.remove(&s.id, Session::is_expired).await {
+                metrics::counter!(metric::EXPIRED_SESSIONS).increment(1);
+                tracing::info!(id = %s.id, name = %s.spec.name, idle_ttl_secs = ttl,
+                    idle_secs = idle_ms / 1000, "session expired (idle), deleted");
+                if let Err(e) = result {
+                    tracing::error!(id = %s.id, error = %e, "removing the expired session's file failed");
+                }
+            }
+        }
+    }
+
+    /// Runs [`Self::expire_idle`] every second until the registry is dropped or shuts
+    /// down. Must run inside a tokio runtime.
+    pub fn spawn_reaper(self: &Arc<Self>) {
+        let registry = Arc::downgrade(self);
+        tokio::spawn(async move {
+            let mut every = tokio::time::interval(REAP_EVERY);
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                every.tick().await;
+                let Some(r) = registry.upgrade() else { return };
+                if r.shutting_down.load(Ordering::Acquire) {
+                    return;
+                }
+                r.expire_idle().await;
+            }
+        });
+    }
+
+    /// Removes session `key` if it is live and `cond` holds for it (checked under the
+    /// registry's lock): gone from the registry and the disk, its streams get NOT_FOUND
+    /// from their next request, its watchers end. `None`: not removed.
+    async fn remove(
+        &self,
+        key: &str,
+        cond: impl FnOnce(&Session) -> bool,
+    ) -> Option<Result<(), SessionError>> {
+        let id = key;
         let session = {
             let mut inner = self.write();
-            let Some(session) = inner.sessions.remove(id) else {
-                drop(inner);
-                return Err(SessionError::NotFound { id: key });
-            };
+            if !inner.sessions.get(id).is_some_and(|s| cond(s)) {
+                return None;
+            }
+            let session = inner.sessions.remove(id).expect("checked above");
             inner.points -= session.spec.size as u64;
             if !session.spec.name.is_empty() {
                 inner.names.remove(&session.spec.name);
@@ -344,14 +403,15 @@ impl Registry {
             session
         };
         let s = session.clone();
-        let removed = tokio::task::spawn_blocking(move || s.delete_file())
-            .await
-            .map_err(SessionError::Worker)?;
+        let removed = match tokio::task::spawn_blocking(move || s.delete_file()).await {
+            Ok(r) => r,
+            Err(e) => return Some(Err(SessionError::Worker(e))),
+        };
         let _ = session.events.send(super::SessionEvent::Deleted);
         metrics::gauge!(metric::BUFFER_FILL).decrement(session.buffer.fill() as f64);
         session.stop(false).await;
         tracing::info!(id, "session deleted");
-        removed.map_err(|source| SessionError::Persist { id: id.to_owned(), source })
+        Some(removed.map_err(|source| SessionError::Persist { id: id.to_owned(), source }))
     }
 
     /// Refuses new sessions, stops every worker after its current job, and persists

@@ -73,6 +73,8 @@ pub mod metric {
     pub const PERSIST_FAILURES: &str = "adaspace_persist_failures_total";
     /// Gauge: live sessions.
     pub const SESSIONS: &str = "adaspace_sessions";
+    /// Counter: sessions deleted by the server for being idle past their TTL.
+    pub const EXPIRED_SESSIONS: &str = "adaspace_expired_sessions_total";
     /// Gauge: Unix time of the last swap of any session, seconds (0 = none since the
     /// sessions were created; restored sessions' last swaps count).
     pub const LAST_SWAP: &str = "adaspace_last_swap_timestamp_seconds";
@@ -207,6 +209,7 @@ fn register(registry: &Registry, methods: &rpc::Methods) {
         metric::SWAPS,
         metric::REFUSED_SWAPS,
         metric::PERSIST_FAILURES,
+        metric::EXPIRED_SESSIONS,
     ] {
         counter!(name).absolute(0);
     }
@@ -271,6 +274,7 @@ fn describe() {
     describe_counter!(metric::REFUSED_SWAPS, "action sets refused as worse");
     describe_counter!(metric::PERSIST_FAILURES, "failed snapshot writes");
     describe_gauge!(metric::SESSIONS, "live sessions");
+    describe_counter!(metric::EXPIRED_SESSIONS, "sessions deleted for being idle past their TTL");
     describe_gauge!(metric::LAST_SWAP, Unit::Seconds, "Unix time of the last swap of any session");
     describe_gauge!(metric::DRAINING, "1 while the server drains, else 0");
     describe_gauge!(metric::BUILD_INFO, "build of this server (always 1)");

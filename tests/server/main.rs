@@ -10,6 +10,7 @@ mod discovery;
 mod durability;
 mod errors;
 mod faults;
+mod idle_ttl;
 mod lifecycle;
 mod loadtest;
 mod metrics;

@@ -71,6 +71,17 @@ def test_create_get_list_delete(real_client):
     assert s.id not in {i.id for i in c.list_sessions()}
 
 
+def test_idle_ttl_is_passed_through(real_client):
+    c = real_client
+    kept = c.create_session([0.0], [1.0], 7, idle_ttl_seconds=3600)
+    default = c.create_session([0.0], [1.0], 7)
+    spec = lambda s: c._unary("GetSession", pb.GetSessionRequest(session_id=s.id), None).spec
+    assert spec(kept).idle_ttl_seconds == 3600
+    assert spec(default).idle_ttl_seconds == 0  # the test server's default: never
+    kept.delete()
+    default.delete()
+
+
 def test_error_function_and_policy_round_trip(real_client):
     s = real_client.create_session(
         [0.0], [1.0], 15, error_fn="power", power=1.5, adaptation="auto", adapt_every=5000, warmup=100,

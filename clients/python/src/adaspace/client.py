@@ -560,6 +560,7 @@ class Client:
         *,
         power: Optional[float] = None,
         max_depth: Optional[int] = None,
+        idle_ttl_seconds: Optional[int] = None,
         timeout: Optional[float] = None,
     ) -> Session:
         """Create a session over the box `low..high` holding `size` discrete actions.
@@ -569,6 +570,8 @@ class Client:
         `adapt_every` recorded samples, after `warmup`), "manual" (only on `adapt()`) or
         "off". `preset_samples`: (S, n) proto-actions to adapt to before the first query.
         `max_iterations`/`max_depth`: None for the server's defaults.
+        `idle_ttl_seconds`: the server deletes the session once it has been idle this
+        long (0 = never; None = the server's `--session-idle-ttl`).
         """
         lo, hi = _as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -582,6 +585,8 @@ class Client:
             name=name or "",
             max_depth=int(max_depth or 0),
         )
+        if idle_ttl_seconds is not None:
+            request.idle_ttl_seconds = int(idle_ttl_seconds)
         if preset_samples is not None:
             samples = np.asarray(preset_samples, dtype=np.float32)
             if samples.ndim == 2 and samples.shape[1] != lo.size:

@@ -67,7 +67,7 @@ class AdaptationPolicy(_message.Message):
     def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
-    __slots__ = ("low", "high", "size", "error_function", "policy", "preset_samples", "name", "max_depth")
+    __slots__ = ("low", "high", "size", "error_function", "policy", "preset_samples", "name", "max_depth", "idle_ttl_seconds")
     LOW_FIELD_NUMBER: _ClassVar[int]
     HIGH_FIELD_NUMBER: _ClassVar[int]
     SIZE_FIELD_NUMBER: _ClassVar[int]
@@ -76,6 +76,7 @@ class CreateSessionRequest(_message.Message):
     PRESET_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     MAX_DEPTH_FIELD_NUMBER: _ClassVar[int]
+    IDLE_TTL_SECONDS_FIELD_NUMBER: _ClassVar[int]
     low: _containers.RepeatedScalarFieldContainer[float]
     high: _containers.RepeatedScalarFieldContainer[float]
     size: int
@@ -84,10 +85,11 @@ class CreateSessionRequest(_message.Message):
     preset_samples: _containers.RepeatedScalarFieldContainer[float]
     name: str
     max_depth: int
-    def __init__(self, low: _Optional[_Iterable[float]] = ..., high: _Optional[_Iterable[float]] = ..., size: _Optional[int] = ..., error_function: _Optional[_Union[ErrorFunction, _Mapping]] = ..., policy: _Optional[_Union[AdaptationPolicy, _Mapping]] = ..., preset_samples: _Optional[_Iterable[float]] = ..., name: _Optional[str] = ..., max_depth: _Optional[int] = ...) -> None: ...
+    idle_ttl_seconds: int
+    def __init__(self, low: _Optional[_Iterable[float]] = ..., high: _Optional[_Iterable[float]] = ..., size: _Optional[int] = ..., error_function: _Optional[_Union[ErrorFunction, _Mapping]] = ..., policy: _Optional[_Union[AdaptationPolicy, _Mapping]] = ..., preset_samples: _Optional[_Iterable[float]] = ..., name: _Optional[str] = ..., max_depth: _Optional[int] = ..., idle_ttl_seconds: _Optional[int] = ...) -> None: ...
 
 class SessionSpec(_message.Message):
-    __slots__ = ("low", "high", "size", "error_function", "policy", "name", "max_depth")
+    __slots__ = ("low", "high", "size", "error_function", "policy", "name", "max_depth", "idle_ttl_seconds")
     LOW_FIELD_NUMBER: _ClassVar[int]
     HIGH_FIELD_NUMBER: _ClassVar[int]
     SIZE_FIELD_NUMBER: _ClassVar[int]
@@ -95,6 +97,7 @@ class SessionSpec(_message.Message):
     POLICY_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     MAX_DEPTH_FIELD_NUMBER: _ClassVar[int]
+    IDLE_TTL_SECONDS_FIELD_NUMBER: _ClassVar[int]
     low: _containers.RepeatedScalarFieldContainer[float]
     high: _containers.RepeatedScalarFieldContainer[float]
     size: int
@@ -102,7 +105,8 @@ class SessionSpec(_message.Message):
     policy: AdaptationPolicy
     name: str
     max_depth: int
-    def __init__(self, low: _Optional[_Iterable[float]] = ..., high: _Optional[_Iterable[float]] = ..., size: _Optional[int] = ..., error_function: _Optional[_Union[ErrorFunction, _Mapping]] = ..., policy: _Optional[_Union[AdaptationPolicy, _Mapping]] = ..., name: _Optional[str] = ..., max_depth: _Optional[int] = ...) -> None: ...
+    idle_ttl_seconds: int
+    def __init__(self, low: _Optional[_Iterable[float]] = ..., high: _Optional[_Iterable[float]] = ..., size: _Optional[int] = ..., error_function: _Optional[_Union[ErrorFunction, _Mapping]] = ..., policy: _Optional[_Union[AdaptationPolicy, _Mapping]] = ..., name: _Optional[str] = ..., max_depth: _Optional[int] = ..., idle_ttl_seconds: _Optional[int] = ...) -> None: ...
 
 class Session(_message.Message):
     __slots__ = ("id", "spec", "dims", "version", "points", "created_at")
