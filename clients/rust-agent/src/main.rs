@@ -19,9 +19,10 @@ use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
 use adaspace_agent::experiment::{
     results_csv_header, run_experiment, ExperimentConfig, NeighbourRule,
 };
-use adaspace_agent::grpc_space::{GrpcActionSpace, SessionConfig};
+use adaspace_agent::grpc_space::{policy_off, GrpcActionSpace, SessionConfig};
 use adaspace_agent::multi::{run_multi, Arm, EvalConfig as MultiEval, MultiRun};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
+use adaspace_proto::v1 as pb;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -55,7 +56,8 @@ impl ThreadArgs {
 enum Command {
     /// Replay actions through a simulator and print the state trajectory as CSV.
     Simulate(SimulateArgs),
-    /// Train a Wolpertinger agent on a uniform discrete action set.
+    /// Train a Wolpertinger agent on a discrete action set: uniform by default, or one
+    /// the server adapts to the agent's proto-actions (--adaptation auto).
     Train(TrainArgs),
     /// Evaluate a trained agent (no exploration noise).
     Evaluate(EvaluateArgs),
@@ -275,14 +277,21 @@ struct SpaceArgs {
 }
 
 impl SpaceArgs {
-    fn build(&self, env: &dyn Env) -> anyhow::Result<(Box<dyn DiscreteActionSpace>, usize)> {
+    /// The set, with `policy` for the server's session (a local grid never adapts).
+    fn build(
+        &self,
+        env: &dyn Env,
+        policy: pb::AdaptationPolicy,
+    ) -> anyhow::Result<(Box<dyn DiscreteActionSpace>, usize)> {
         let space: Box<dyn DiscreteActionSpace> = if self.local_grid {
             let low: Vec<f32> = env.action_low().iter().map(|&v| v as f32).collect();
             let high: Vec<f32> = env.action_high().iter().map(|&v| v as f32).collect();
             Box::new(UniformGrid::with_size(&low, &high, self.points)?)
         } else {
-            let session =
-                SessionConfig::uniform(env.action_low(), env.action_high(), self.points as u64);
+            let session = SessionConfig {
+                policy,
+                ..SessionConfig::uniform(env.action_low(), env.action_high(), self.points as u64)
+            };
             Box::new(GrpcActionSpace::connect_or_embedded(self.server.as_deref(), &session)?)
         };
         let k = self
@@ -309,6 +318,8 @@ struct TrainArgs {
     reward: RewardArgs,
     #[command(flatten)]
     space: SpaceArgs,
+    #[command(flatten)]
+    adaptation: AdaptationArgs,
     /// Most environment steps to train for.
     #[arg(long, default_value_t = 100_000)]
     steps: usize,
@@ -519,13 +530,61 @@ fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How `train`'s session adapts (the server's adaptation policy).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum AdaptationMode {
+    /// The server adapts every --adapt-every recorded proto-actions.
+    Auto,
+    /// Proto-actions are recorded; the set changes only when someone calls Adapt on the
+    /// session (another client of --server, e.g. the Python client or grpcurl).
+    Manual,
+    /// The uniform set for the whole run (the thesis's baseline).
+    Off,
+}
+
+#[derive(Debug, Args)]
+struct AdaptationArgs {
+    /// Whether the server adapts the set to the agent's proto-actions while it trains.
+    #[arg(long, value_enum, default_value = "off")]
+    adaptation: AdaptationMode,
+    /// Recorded proto-actions between automatic adaptations (--adaptation auto).
+    #[arg(long, default_value_t = 10_000)]
+    adapt_every: u64,
+    /// Recorded proto-actions ignored before the first adaptation (the random warm-up
+    /// steps' actions are recorded too; thesis 4.2.1).
+    #[arg(long, default_value_t = 0)]
+    adapt_warmup: u64,
+    /// Tree updates per adaptation at most (0 = the server's default, 10).
+    #[arg(long, default_value_t = 0)]
+    adapt_iterations: u32,
+}
+
+impl AdaptationArgs {
+    fn policy(&self) -> pb::AdaptationPolicy {
+        use pb::adaptation_policy::Mode;
+        let mode = match self.adaptation {
+            AdaptationMode::Auto => Mode::Auto,
+            AdaptationMode::Manual => Mode::Manual,
+            AdaptationMode::Off => return policy_off(),
+        };
+        pb::AdaptationPolicy {
+            mode: mode as i32,
+            adapt_every: self.adapt_every,
+            warmup: self.adapt_warmup,
+            max_iterations: self.adapt_iterations,
+            ..Default::default()
+        }
+    }
+}
+
 fn build_agent(
     env: &dyn Env,
     space: &SpaceArgs,
+    policy: pb::AdaptationPolicy,
     ddpg: DdpgConfig,
     seed: u64,
 ) -> anyhow::Result<Wolpertinger<Box<dyn DiscreteActionSpace>>> {
-    let (grid, k) = space.build(env)?;
+    let (grid, k) = space.build(env, policy)?;
     let ddpg =
         Ddpg::new(env.state_dim(), env.action_dim(), ddpg, &mut StdRng::seed_from_u64(seed))?;
     let scale = ActionScale::new(env.action_low(), env.action_high());
@@ -543,7 +602,11 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         gamma: args.gamma,
         ..DdpgConfig::default()
     };
-    let mut agent = build_agent(env.as_ref(), &args.space, ddpg, args.seed)?;
+    if args.space.local_grid && args.adaptation.adaptation != AdaptationMode::Off {
+        anyhow::bail!("--local-grid never adapts; drop --adaptation or --local-grid");
+    }
+    let policy = args.adaptation.policy();
+    let mut agent = build_agent(env.as_ref(), &args.space, policy, ddpg, args.seed)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let metrics_path = args.out.join("metrics.csv");
@@ -580,10 +643,11 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     eprintln!(
-        "training on {} with {} discrete actions from {}, K = {}, up to {} steps{}",
+        "training on {} with {} discrete actions from {} (adaptation {:?}), K = {}, up to {} steps{}",
         env.name(),
         agent.space.len(),
         args.space.describe(),
+        args.adaptation.adaptation,
         agent.k,
         args.steps,
         solved_return.map_or(String::new(), |r| format!(
@@ -593,6 +657,11 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     );
     let summary = train(&mut agent, env.as_mut(), &cfg, Some(&mut metrics))?;
     io::Write::flush(&mut metrics)?;
+    eprintln!(
+        "the action set ended at version {} with {} points (version 1 is the uniform set)",
+        agent.space.version(),
+        agent.space.len()
+    );
     agent.ddpg.save(&last)?;
     let mut evals = BufWriter::new(
         File::create(&eval_path).with_context(|| format!("creating {}", eval_path.display()))?,
@@ -657,7 +726,7 @@ fn report_eval(
 fn run_evaluate(args: &EvaluateArgs) -> anyhow::Result<()> {
     args.threads.apply();
     let mut env = make_env(args.env.kind(), &args.env.options(args.reward.kind()));
-    let mut agent = build_agent(env.as_ref(), &args.space, DdpgConfig::default(), 0)?;
+    let mut agent = build_agent(env.as_ref(), &args.space, policy_off(), DdpgConfig::default(), 0)?;
     agent.ddpg.load(Path::new(&args.checkpoint))?;
     report_eval(&mut agent, env.as_mut(), args.episodes, args.seed)
 }
@@ -678,6 +747,66 @@ mod tests {
     use clap::CommandFactory;
 
     use super::*;
+
+    fn train_args(extra: &[&str]) -> TrainArgs {
+        let args = ["a", "train", "--env", "pendulum"].iter().chain(extra).copied();
+        match Cli::try_parse_from(args).unwrap().command {
+            Command::Train(t) => t,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn train_builds_the_session_policy_from_its_adaptation_options() {
+        use pb::adaptation_policy::Mode;
+        assert_eq!(train_args(&[]).adaptation.policy(), policy_off());
+        let auto = train_args(&["--adaptation", "auto", "--adapt-every", "500"]);
+        let p = auto.adaptation.policy();
+        assert_eq!(
+            (p.mode, p.adapt_every, p.warmup, p.max_iterations),
+            (Mode::Auto as i32, 500, 0, 0)
+        );
+        let manual = train_args(&[
+            "--adaptation",
+            "manual",
+            "--adapt-warmup",
+            "7",
+            "--adapt-iterations",
+            "3",
+        ]);
+        let p = manual.adaptation.policy();
+        assert_eq!((p.mode, p.warmup, p.max_iterations), (Mode::Manual as i32, 7, 3));
+        let grid = train_args(&["--adaptation", "auto", "--local-grid"]);
+        let err = run_train(&grid).unwrap_err().to_string();
+        assert!(err.contains("--local-grid never adapts"), "{err}");
+    }
+
+    /// `--adaptation auto` on the embedded server: the set the agent queries is swapped
+    /// for an adapted one (its version moves past 1) once enough proto-actions arrive.
+    #[cfg(feature = "embedded")]
+    #[test]
+    fn train_with_auto_adaptation_queries_a_set_the_server_adapts() {
+        let args = train_args(&["--adaptation", "auto", "--adapt-every", "200"]);
+        let env = make_env(EnvKind::Pendulum, &EnvOptions::default());
+        let mut agent = build_agent(
+            env.as_ref(),
+            &args.space,
+            args.adaptation.policy(),
+            DdpgConfig::default(),
+            0,
+        )
+        .unwrap();
+        let mut rng = StdRng::seed_from_u64(1);
+        // Proto-actions near +1.5 (the box is [-2, 2]); bounded, never timed.
+        for _ in 0..20_000 {
+            let x = 1.5 + rand::Rng::random_range(&mut rng, -0.2f32..0.2);
+            agent.space.nearest(&[x], 1).unwrap();
+            if agent.space.version() > 1 {
+                return;
+            }
+        }
+        panic!("20 000 proto-actions at adapt_every 200 and the set never changed");
+    }
 
     #[test]
     fn the_command_line_is_consistent() {
