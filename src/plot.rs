@@ -43,31 +43,53 @@ pub fn adapt_figure(path: &Path, fig: &AdaptFigure<'_>) -> Result<(), String> {
     register_bundled_font();
     let size = (1400, 600);
     let svg = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    // An SVG keeps every sample dot as an element: thinned harder, it stays ~300 KB.
     if svg {
-        draw(SVGBackend::new(path, size).into_drawing_area(), fig)
+        draw(SVGBackend::new(path, size).into_drawing_area(), fig, 2_500)
     } else {
-        draw(BitMapBackend::new(path, size).into_drawing_area(), fig)
+        draw(BitMapBackend::new(path, size).into_drawing_area(), fig, 20_000)
     }
 }
+
+/// Font sizes, px: captions, axis names, tick labels.
+const CAPTION: u32 = 22;
+const DESC: u32 = 18;
+const TICKS: u32 = 15;
 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     fig: &AdaptFigure<'_>,
+    max_samples: usize,
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
 {
     let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let (left, right) = root.split_horizontally(760);
     if fig.dims == 1 {
+        let (left, right) = root.split_horizontally(760);
         shape_1d(&left, fig).map_err(e)?;
+        error_curve(&right, fig).map_err(e)?;
     } else {
-        shape_2d(&left, fig).map_err(e)?;
+        // The unit square drawn square: its plotting area is as wide as it is high.
+        let (left, right) = root.split_horizontally(600);
+        shape_2d(&left, fig, max_samples).map_err(e)?;
+        error_curve(&right, fig).map_err(e)?;
     }
-    error_curve(&right, fig).map_err(e)?;
     root.present().map_err(e)?;
     Ok(())
+}
+
+/// The mesh every panel uses: the major grid only, light, and readable tick labels.
+macro_rules! mesh {
+    ($chart:expr) => {
+        $chart
+            .configure_mesh()
+            .light_line_style(TRANSPARENT)
+            .bold_line_style(BLACK.mix(0.12))
+            .label_style(("sans-serif", TICKS))
+            .axis_desc_style(("sans-serif", DESC))
+    };
 }
 
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
@@ -95,12 +117,12 @@ fn shape_1d<DB: DrawingBackend>(
         .fold(0.0, f64::max)
         * 1.1;
     let mut chart = ChartBuilder::on(&top)
-        .caption("sample histogram (grey) vs point density (blue)", ("sans-serif", 18))
+        .caption("sample histogram (grey) vs point density (blue)", ("sans-serif", CAPTION))
         .margin(10)
-        .x_label_area_size(25)
-        .y_label_area_size(50)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
         .build_cartesian_2d(0f64..1f64, 0f64..peak.max(1e-9))?;
-    chart.configure_mesh().y_desc("fraction per bin").draw()?;
+    mesh!(chart).y_desc("fraction per bin").draw()?;
     let w = 1.0 / bins as f64;
     chart.draw_series(hist.iter().enumerate().map(|(i, &h)| {
         Rectangle::new(
@@ -115,12 +137,18 @@ fn shape_1d<DB: DrawingBackend>(
 
     let max_level = fig.set.levels().iter().copied().max().unwrap_or(0) as f64;
     let mut tree = ChartBuilder::on(&bottom)
-        .caption(format!("the tree by level ({} points)", fig.set.len()), ("sans-serif", 18))
+        .caption(format!("the tree by level ({} points)", fig.set.len()), ("sans-serif", CAPTION))
         .margin(10)
-        .x_label_area_size(25)
-        .y_label_area_size(50)
+        .x_label_area_size(50)
+        .y_label_area_size(70)
         .build_cartesian_2d(0f64..1f64, (max_level + 0.5)..-0.5f64)?;
-    tree.configure_mesh().y_desc("level").x_desc("unit-cube coordinate").draw()?;
+    // Levels are integers: one tick each (up to 13), printed without decimals.
+    mesh!(tree)
+        .y_labels((max_level as usize + 1).min(13))
+        .y_label_formatter(&|v| format!("{}", v.round() as i64))
+        .y_desc("level")
+        .x_desc("unit-cube coordinate")
+        .draw()?;
     tree.draw_series(
         fig.set
             .unit_points()
@@ -134,6 +162,7 @@ fn shape_1d<DB: DrawingBackend>(
 fn shape_2d<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     fig: &AdaptFigure<'_>,
+    max_samples: usize,
 ) -> DrawResult<DB> {
     let caption = if fig.dims == 2 {
         format!("{} points over the samples", fig.set.len())
@@ -141,24 +170,42 @@ fn shape_2d<DB: DrawingBackend>(
         format!("{} points over the samples (axes 0 and 1 of {})", fig.set.len(), fig.dims)
     };
     let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 18))
+        .caption(caption, ("sans-serif", CAPTION))
         .margin(10)
-        .x_label_area_size(25)
-        .y_label_area_size(40)
+        .margin_right(25)
+        .x_label_area_size(50)
+        .y_label_area_size(60)
         .build_cartesian_2d(0f64..1f64, 0f64..1f64)?;
-    chart.configure_mesh().x_desc("axis 0").y_desc("axis 1").draw()?;
-    // At most ~20 000 samples are drawn: enough to show the density, small enough for SVG.
+    mesh!(chart).x_desc("axis 0 (unit cube)").y_desc("axis 1 (unit cube)").draw()?;
+    // At most `max_samples` samples are drawn, light: the density shows, the points on top.
     let n = fig.dims;
-    let stride = (fig.samples.len() / n / 20_000).max(1);
-    chart.draw_series(
-        fig.samples
-            .chunks_exact(n)
-            .step_by(stride)
-            .map(|p| Circle::new((p[0], p[1]), 1, RGBAColor(150, 150, 150, 0.3).filled())),
-    )?;
-    chart.draw_series(
-        fig.set.unit_points().chunks_exact(n).map(|p| Circle::new((p[0], p[1]), 2, BLUE.filled())),
-    )?;
+    let stride = (fig.samples.len() / n).div_ceil(max_samples).max(1);
+    let grey = RGBAColor(120, 120, 120, 0.35);
+    chart
+        .draw_series(
+            fig.samples
+                .chunks_exact(n)
+                .step_by(stride)
+                .map(move |p| Circle::new((p[0], p[1]), 1, grey.filled())),
+        )?
+        .label(format!("samples (1 in {stride} drawn)"))
+        .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
+    chart
+        .draw_series(
+            fig.set
+                .unit_points()
+                .chunks_exact(n)
+                .map(|p| Circle::new((p[0], p[1]), 2, BLUE.filled())),
+        )?
+        .label("discrete actions (points)")
+        .legend(|(x, y)| Circle::new((x + 10, y), 3, BLUE.filled()));
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
     Ok(())
 }
 
@@ -185,12 +232,17 @@ fn error_curve<DB: DrawingBackend>(
         curve.iter().chain(&held).map(|c| c.1).fold(fig.uniform_grid_mean_error, f64::max) * 1.1;
     let last = curve.last().map_or(1, |c| c.0).max(1);
     let mut chart = ChartBuilder::on(area)
-        .caption("sample mean error per iteration", ("sans-serif", 18))
+        .caption("sample mean error per iteration", ("sans-serif", CAPTION))
         .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(70)
+        .margin_right(30)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
         .build_cartesian_2d(0u32..last, 0f64..top.max(1e-12))?;
-    chart.configure_mesh().x_desc("iteration (0 = initial uniform tree)").draw()?;
+    mesh!(chart)
+        .x_labels((last as usize + 1).min(12))
+        .x_desc("iteration (0 = initial uniform tree)")
+        .y_desc("sample mean error (unit-cube distance)")
+        .draw()?;
     chart
         .draw_series(LineSeries::new(curve.iter().copied(), BLUE.stroke_width(2)))?
         .label("adaptive tree")
@@ -216,6 +268,11 @@ fn error_curve<DB: DrawingBackend>(
         ))?
         .label("uniform grid, same size")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()?;
     Ok(())
 }
