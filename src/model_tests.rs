@@ -264,6 +264,7 @@ fn run(ops: Vec<Op>) {
                     error_fn: ErrorFn::Square,
                     max_depth: 10,
                     name: name.clone(),
+                    idle_ttl_secs: 0,
                 };
                 let p = policy(mode, 0);
                 let new = NewSession { spec, policy: p, preset_unit: Vec::new() };

@@ -594,6 +594,7 @@ class Client:
         holdout_fraction: Optional[float] = None,
         min_level: int = 0,
         expansion: str = "demand",
+        idle_ttl_seconds: Optional[int] = None,
         timeout: Optional[float] = None,
     ) -> Session:
         """Create a session over the box `low..high` holding `size` discrete actions.
@@ -611,6 +612,9 @@ class Client:
         box stays within half a level-`min_level` cell of an action (its full tree must
         fit in `size`). `expansion`: "demand" (default; the size stays `size`) or
         "thesis" (the thesis's update exactly, for reproducing it).
+
+        `idle_ttl_seconds`: the server deletes the session once it has been idle this
+        long (0 = never; None = the server's `--session-idle-ttl`).
         """
         lo, hi = _as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -626,6 +630,8 @@ class Client:
             name=name or "",
             max_depth=int(max_depth or 0),
         )
+        if idle_ttl_seconds is not None:
+            request.idle_ttl_seconds = int(idle_ttl_seconds)
         if preset_samples is not None:
             samples = np.asarray(preset_samples, dtype=np.float32)
             if samples.ndim == 2 and samples.shape[1] != lo.size:
