@@ -1,0 +1,296 @@
+"""adaspace_embedded: the adaptive action space inside the agent's own process.
+
+    from adaspace.embedded import Session          # or: from adaspace_embedded import Session
+    session = Session(low=[-2.0], high=[2.0], size=255, adaptation="auto")
+    result = session.nearest(proto_actions, k=25)  # adaspace.NearestResult, as over gRPC
+
+`Session` has the gRPC `adaspace.Session`'s methods (`nearest`, `adapt`, `action_set`,
+`stats`, `update_policy`, `refresh`, `close`, `delete`), returns its result types
+(`NearestResult`, `AdaptReport`, `ActionSet`, `SessionStats`, `SessionInfo`) and raises
+its exceptions (`adaspace.InvalidArgument`, ...), so code moves between the two by
+changing the line that makes the session. The work is the server's, in Rust: the core's
+K-nearest search with the GIL released, a sample buffer that never waits, and a
+background thread per session that adapts and swaps the set in; queries never wait on
+it.
+
+Differences, each because there is no server: no `watch()`; no transport limits (batch
+size, k up to the session size); several threads may query one session at once (no
+`ConcurrentUseError`); pickling raises `TypeError`; after `os.fork()` the child's copy
+answers queries from the set it had but does not record or adapt (README, "Processes").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import os
+import uuid
+from typing import Any, Dict, Optional, Type, TypeVar, Union
+
+import numpy as np
+
+from adaspace import errors
+from adaspace.client import _as_box
+from adaspace.types import (
+    ActionSet,
+    AdaptReport,
+    IterationReport,
+    NearestResult,
+    SessionInfo,
+    SessionStats,
+)
+
+from . import _native
+
+__all__ = ["Session"]
+__version__ = "0.1.0"
+
+_U32_MAX = 2**32 - 1
+_U64_MAX = 2**64 - 1
+_ERROR_FUNCTIONS = ("direct", "square", "sqrt", "power")
+
+# A child of fork() has the parent's memory but none of its threads: mark every session
+# made before the fork as a copy without a worker (see `Session`).
+os.register_at_fork(after_in_child=_native._after_fork_in_child)
+
+T = TypeVar("T")
+
+
+def _build(cls: Type[T], values: Dict[str, Any]) -> T:
+    """`cls(**values)` with only the fields `cls` has: the gRPC client's types gain fields
+    (issue 10 adds held-out figures), and an older or newer one must still work."""
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    return cls(**{k: v for k, v in values.items() if k in names})
+
+
+def _timestamp(ms: int) -> Optional[_dt.datetime]:
+    return _dt.datetime.fromtimestamp(ms / 1000, tz=_dt.timezone.utc) if ms else None
+
+
+def _u(name: str, value: Any, hi: int) -> int:
+    if isinstance(value, bool) or not 0 <= int(value) <= hi:
+        raise errors.InvalidArgument(f"{name} must be in 0..={hi}; got {value}")
+    return int(value)
+
+
+def _error_function(error_fn: Union[str, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
+    if isinstance(error_fn, (int, float)) and not isinstance(error_fn, bool):
+        return "power", float(error_fn)
+    kind = str(error_fn).lower()
+    if kind not in _ERROR_FUNCTIONS:
+        raise errors.InvalidArgument(
+            f"error_fn must be one of {sorted(_ERROR_FUNCTIONS)} or a power exponent; got {error_fn!r}"
+        )
+    return kind, (None if power is None else float(power))
+
+
+class Session:
+    """An adaptive discrete action set in this process, with the gRPC `Session`'s API.
+
+    The arguments are `Client.create_session`'s: the box `low..high` (scalars broadcast),
+    `size` discrete actions, `error_fn` ("direct", "square", "sqrt", "power" with
+    `power=`, or a bare exponent), `adaptation` ("auto": every `adapt_every` recorded
+    samples after `warmup`; "manual": only on `adapt()`; "off"), `preset_samples` (S, n)
+    to adapt to before the first query, `name`, `max_iterations`, `max_depth`; and the
+    policy fields of issue 10: `holdout_fraction` (None = 0.2, 0 = no validation),
+    `min_level` (the coverage floor), `expansion` ("demand" or "thesis").
+    `buffer_samples` is the sample buffer's capacity (the server's default).
+
+    Thread-safe: any number of threads may call `nearest` at once, and adaptation runs
+    on the session's own thread meanwhile. `close()` (or the `with` block's end) stops
+    that thread.
+    """
+
+    def __init__(
+        self,
+        low: Any,
+        high: Any,
+        size: int,
+        error_fn: Union[str, float] = "square",
+        adaptation: str = "auto",
+        adapt_every: int = 10000,
+        warmup: int = 0,
+        preset_samples: Any = None,
+        name: Optional[str] = None,
+        max_iterations: Optional[int] = None,
+        *,
+        power: Optional[float] = None,
+        max_depth: Optional[int] = None,
+        holdout_fraction: Optional[float] = None,
+        min_level: int = 0,
+        expansion: str = "demand",
+        buffer_samples: int = 100_000,
+    ):
+        lo, hi = _as_box(low, high)
+        if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
+            raise errors.InvalidArgument(f"size must be a non-negative integer; got {size!r}")
+        kind, power = _error_function(error_fn, power)
+        preset = None
+        if preset_samples is not None:
+            preset = np.ascontiguousarray(preset_samples, dtype=np.float32)
+            if preset.ndim == 2 and preset.shape[1] != lo.size:
+                raise errors.InvalidArgument(
+                    f"preset_samples have {preset.shape[1]} coordinates but the box has {lo.size} dims"
+                )
+        self._core = _native.Core(
+            str(uuid.uuid4()),
+            lo.tolist(),
+            hi.tolist(),
+            int(size),
+            kind,
+            power,
+            _u("max_depth", max_depth or 0, _U32_MAX),
+            name or "",
+            str(adaptation).lower(),
+            _u("adapt_every", adapt_every, _U64_MAX),
+            _u("warmup", warmup, _U64_MAX),
+            _u("max_iterations", max_iterations or 0, _U32_MAX),
+            None if holdout_fraction is None else float(holdout_fraction),
+            _u("min_level", min_level, _U32_MAX),
+            str(expansion).lower(),
+            preset,
+            _u("buffer_samples", buffer_samples, _U64_MAX),
+        )
+        self.info = self._info()
+        self.id = self.info.id
+
+    # -- metadata -------------------------------------------------------------------
+
+    def _info(self) -> SessionInfo:
+        d = self._core.info()
+        d["low"] = np.array(d["low"], dtype=np.float64)
+        d["high"] = np.array(d["high"], dtype=np.float64)
+        d["created_at"] = _timestamp(d.pop("created_at_ms"))
+        d["raw"] = None
+        return _build(SessionInfo, d)
+
+    @property
+    def dims(self) -> int:
+        return self.info.dims
+
+    @property
+    def low(self) -> np.ndarray:
+        return self.info.low
+
+    @property
+    def high(self) -> np.ndarray:
+        return self.info.high
+
+    @property
+    def policy(self) -> Dict[str, Any]:
+        """The resolved policy, the issue-10 fields included (`holdout_fraction`,
+        `min_level`, `expansion`), which `SessionInfo` may not carry yet."""
+        d = self._core.info()
+        keys = ("adaptation", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
+        return {k: d[k] for k in keys}
+
+    @property
+    def forked_copy(self) -> bool:
+        """Whether this object was inherited through `os.fork()` (see the module docs)."""
+        return self._core.forked_copy
+
+    def refresh(self) -> SessionInfo:
+        """Re-read the session (version, point count, policy)."""
+        self.info = self._info()
+        return self.info
+
+    def __repr__(self) -> str:
+        name = f" name={self.info.name!r}" if self.info.name else ""
+        return f"<adaspace_embedded.Session {self.id}{name} dims={self.dims}>"
+
+    def __reduce__(self) -> Any:
+        # The native object refuses too; this names the class the user holds.
+        raise TypeError(
+            "adaspace_embedded.Session cannot be pickled: it owns an adaptation thread and its "
+            "state lives in this process; create one per process, or share one session between "
+            "processes through the gRPC server"
+        )
+
+    # -- hot path -------------------------------------------------------------------
+
+    def nearest(self, proto_actions: Any, k: int = 1, record: bool = True) -> NearestResult:
+        """The `k` nearest discrete actions to each proto-action, as the gRPC `Session`
+        answers: `proto_actions` (n,) or (B, n) in box coordinates (clamped to the box;
+        read as float32, as the wire carries them; a C-contiguous float32 array is read
+        in place); a `NearestResult` with `actions` (B, K, n) float32, `keys` (B, K)
+        uint64, `distances` (B, K) float32, `version`, `k`, `k_truncated`.
+        `record=False` does not feed adaptation. The GIL is released during the search.
+        """
+        actions, keys, distances, version, kk, truncated = self._core.nearest(proto_actions, k, bool(record))
+        return NearestResult(actions, keys, distances, version, kk, truncated)
+
+    # -- adaptation and inspection --------------------------------------------------
+
+    def adapt(self, max_iterations: Optional[int] = None, timeout: Optional[float] = None) -> AdaptReport:
+        """Adapt now on the buffered samples and return the report (blocks until done,
+        or `DeadlineExceeded` after `timeout` s while it goes on in the background)."""
+        n = int(max_iterations or 0)
+        if not 0 <= n <= _U32_MAX:
+            raise errors.InvalidArgument(f"max_iterations must be in 0..={_U32_MAX}; got {max_iterations}")
+        d = self._core.adapt(n, timeout)
+        d["iterations"] = [IterationReport(**it) for it in d["iterations"]]
+        d["session_id"] = self.id
+        d["raw"] = None
+        return _build(AdaptReport, d)
+
+    def action_set(self, timeout: Optional[float] = None) -> ActionSet:
+        """All current discrete actions (points (P, n) float64, keys, levels, version)."""
+        version, points, keys, levels = self._core.action_set()
+        return ActionSet(
+            session_id=self.id, version=version, dims=self.dims, points=points, keys=keys, levels=levels
+        )
+
+    def stats(self, timeout: Optional[float] = None) -> SessionStats:
+        d = self._core.stats()
+        d["session_id"] = self.id
+        d["last_swap_at"] = _timestamp(d.pop("last_swap_at_ms"))
+        d["raw"] = None
+        return _build(SessionStats, d)
+
+    @property
+    def dropped_samples(self) -> int:
+        """Samples the buffer dropped because every shard was busy (never on one thread)."""
+        return int(self._core.stats()["dropped_samples"])
+
+    def update_policy(
+        self,
+        adaptation: Optional[str] = None,
+        adapt_every: Optional[int] = None,
+        warmup: Optional[int] = None,
+        max_iterations: Optional[int] = None,
+        timeout: Optional[float] = None,
+        *,
+        holdout_fraction: Optional[float] = None,
+        min_level: Optional[int] = None,
+        expansion: Optional[str] = None,
+    ) -> SessionInfo:
+        """Change the adaptation policy; arguments left as None keep the current values.
+        The policy is replaced whole and at once: a refused value changes nothing."""
+        cur = self.policy
+        self._core.update_policy(
+            str(cur["adaptation"] if adaptation is None else adaptation).lower(),
+            _u("adapt_every", cur["adapt_every"] if adapt_every is None else adapt_every, _U64_MAX),
+            _u("warmup", cur["warmup"] if warmup is None else warmup, _U64_MAX),
+            _u("max_iterations", cur["max_iterations"] if max_iterations is None else max_iterations, _U32_MAX),
+            float(cur["holdout_fraction"] if holdout_fraction is None else holdout_fraction),
+            _u("min_level", cur["min_level"] if min_level is None else min_level, _U32_MAX),
+            str(cur["expansion"] if expansion is None else expansion).lower(),
+        )
+        return self.refresh()
+
+    # -- lifetime -------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop the adaptation thread (after the job it is on); later calls raise
+        `StreamClosed`, as on a closed gRPC handle."""
+        self._core.close()
+
+    def delete(self) -> None:
+        """The same as `close()`: an embedded session lives only in this object."""
+        self.close()
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

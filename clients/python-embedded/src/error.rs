@@ -1,0 +1,85 @@
+//! The one error type of the embedded session. Each variant names the field or the limit
+//! and says which of the gRPC client's exceptions it raises ([`Code`]), so a program sees
+//! the same exception class whichever kind of session it uses. The messages are the
+//! server's where the same check fails there (`src/session/error.rs`).
+
+use adaspace_core::SpaceError;
+
+/// The `adaspace.errors` class a variant raises (the gRPC status the server would send).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Code {
+    InvalidArgument,
+    FailedPrecondition,
+    DeadlineExceeded,
+    DataLoss,
+    Internal,
+    /// `adaspace.StreamClosed`: the gRPC client's error for a closed handle.
+    StreamClosed,
+}
+
+impl Code {
+    /// The class name in `adaspace.errors`.
+    pub fn class_name(self) -> &'static str {
+        match self {
+            Self::InvalidArgument => "InvalidArgument",
+            Self::FailedPrecondition => "FailedPrecondition",
+            Self::DeadlineExceeded => "DeadlineExceeded",
+            Self::DataLoss => "DataLoss",
+            Self::Internal => "Internal",
+            Self::StreamClosed => "StreamClosed",
+        }
+    }
+}
+
+/// Why the embedded session refused a call. Nothing was changed when one is returned.
+#[derive(Debug, thiserror::Error)]
+pub enum EmbedError {
+    /// The core refused a value (box, size, depth, error function, holdout, floor, batch).
+    #[error(transparent)]
+    Space(#[from] SpaceError),
+    #[error("name must be 1..={max} characters of [A-Za-z0-9._-], got {got}")]
+    BadName { got: String, max: usize },
+    /// Actions come back as float32, as on the wire: a box float32 cannot hold would
+    /// answer with infinities or collapse an axis.
+    #[error("{field}[{axis}] = {got}: {why}")]
+    BeyondFloat32 { field: &'static str, axis: usize, got: String, why: String },
+    #[error("{field} must be in {min}..={max}, got {got}")]
+    OutOfRange { field: &'static str, got: u64, min: u64, max: u64 },
+    /// A value the gRPC client refuses before sending (its message, too).
+    #[error("{0}")]
+    Client(String),
+    #[error("k = {k} is above the session size {size}")]
+    KAboveSize { k: u64, size: usize },
+    #[error("proto_actions is empty: send at least one proto-action of {dims} values")]
+    EmptyBatch { dims: usize },
+    #[error("policy mode is off: session {id} never adapts (update_policy to change it)")]
+    AdaptationOff { id: String },
+    #[error("adaptation of session {id} did not finish within the call deadline; it goes on in the background")]
+    Deadline { id: String },
+    #[error("session {id} handle is closed")]
+    Closed { id: String },
+    /// `fork()` copies memory, not threads: the child has the set but no worker.
+    #[error("session {id} was inherited through fork(): this process has no adaptation thread for it, so it answers queries from the set it had at the fork but does not record, adapt or change policy; create the session in this process (or share one through the gRPC server)")]
+    Forked { id: String },
+    #[error("the adaptation thread of session {id} is gone")]
+    WorkerGone { id: String },
+}
+
+impl EmbedError {
+    pub fn code(&self) -> Code {
+        match self {
+            Self::Space(SpaceError::Snapshot { .. }) => Code::DataLoss,
+            Self::Space(_)
+            | Self::BadName { .. }
+            | Self::BeyondFloat32 { .. }
+            | Self::OutOfRange { .. }
+            | Self::Client(_)
+            | Self::KAboveSize { .. }
+            | Self::EmptyBatch { .. } => Code::InvalidArgument,
+            Self::AdaptationOff { .. } | Self::Forked { .. } => Code::FailedPrecondition,
+            Self::Deadline { .. } => Code::DeadlineExceeded,
+            Self::Closed { .. } => Code::StreamClosed,
+            Self::WorkerGone { .. } => Code::Internal,
+        }
+    }
+}
