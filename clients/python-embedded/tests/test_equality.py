@@ -120,9 +120,12 @@ def test_automatic_adaptation_matches_the_server(client):
     for i, batch in enumerate(drifting(rng, 1, rounds=3, rows=2500)):
         batch = (batch + 2) / 4  # into [0, 1]
         same_answer(remote.nearest(batch, k=4), local.nearest(batch, k=4))
-        # Past adapt_every: each worker adapts on its own; wait for both, then compare.
-        wait_for_adaptations(remote, i + 1)
-        wait_for_adaptations(local, i + 1)
+        # Past adapt_every: each worker adapts on its own. The counter moves before the
+        # swap is published, so a manual adapt() is the barrier: queued behind the
+        # automatic one, it finds the buffer already taken.
+        for s in (remote, local):
+            wait_for_adaptations(s, i + 1)
+            assert s.adapt().samples == 0
         same_set(remote, local)
     assert local.stats().swaps >= 1
     same_stats(remote.stats(), local.stats())

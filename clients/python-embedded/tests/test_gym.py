@@ -7,7 +7,14 @@ import pytest
 
 gym = pytest.importorskip("gymnasium")
 
-from adaspace.gym import ADASPACE_ACTION_KEY, ADASPACE_VERSION_KEY, ActionMapper, SnapToActionSet, box_bounds  # noqa: E402
+from adaspace.gym import (  # noqa: E402
+    ADASPACE_ACTION_KEY,
+    ADASPACE_KEY_KEY,
+    ADASPACE_VERSION_KEY,
+    ActionMapper,
+    SnapToActionSet,
+    box_bounds,
+)
 from adaspace_embedded import Session  # noqa: E402
 
 
@@ -17,17 +24,26 @@ def test_snap_wrapper_and_mapper_over_an_embedded_session():
     session = Session(low, high, size=31, adaptation="auto", adapt_every=200)
     wrapped = SnapToActionSet(env, session=session)
     wrapped.reset(seed=0)
-    points = set(session.action_set().points.ravel().astype(np.float32).tolist())
-    versions = set()
-    for _ in range(300):
+    initial = session.action_set()
+    _, _, _, _, info = wrapped.step(np.array([1.7], dtype=np.float32))
+    assert info[ADASPACE_VERSION_KEY] == 1
+    i = int(np.flatnonzero(initial.keys == info[ADASPACE_KEY_KEY])[0])
+    assert info[ADASPACE_ACTION_KEY][0] == np.float32(initial.points[i, 0])
+    before = abs(float(info[ADASPACE_ACTION_KEY][0]) - 1.7)
+    for _ in range(299):
         _, _, terminated, truncated, info = wrapped.step(np.array([1.7], dtype=np.float32))
-        versions.add(info[ADASPACE_VERSION_KEY])
         if terminated or truncated:
             wrapped.reset()
-    # The first action came from the initial set; 300 recorded steps adapted it.
-    assert len(versions) >= 2 or session.stats().adaptations >= 1
+    # The wrapper's steps were recorded and crossed adapt_every; a manual adapt() waits
+    # for the automatic one (queued behind it), so the set has adapted by now.
+    session.adapt()
+    assert session.stats().adaptations >= 1
+    _, _, _, _, info = wrapped.step(np.array([1.7], dtype=np.float32))
+    assert info[ADASPACE_VERSION_KEY] > 1
+    assert abs(float(info[ADASPACE_ACTION_KEY][0]) - 1.7) < before
     mapper = ActionMapper(session, env.action_space, record=False)
     actions, keys = mapper.candidates([0.0], k=4)
     assert actions.shape == (4, 1) and keys.dtype == np.uint64
-    wrapped.close()  # a session it was given is closed, not deleted
-    assert float(info[ADASPACE_ACTION_KEY][0]) in points or versions != {1}
+    wrapped.close()  # a session it was given is the caller's: left open
+    assert session.nearest([0.0], record=False).version > 1
+    session.close()

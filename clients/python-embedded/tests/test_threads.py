@@ -16,7 +16,7 @@ def test_queries_go_on_while_the_background_thread_adapts():
     s = Session(low=[0.0, 0.0], high=[1.0, 1.0], size=1365, adaptation="auto", adapt_every=4000)
     stop = threading.Event()
     failures = []
-    seen = {"versions": [], "points": {}}
+    seen = {"versions": {}, "points": {}}
 
     def feeder():
         # Per round, 4000 rows of a cluster that moves: they cross adapt_every and wake
@@ -39,11 +39,12 @@ def test_queries_go_on_while_the_background_thread_adapts():
 
     def checker():
         rng = np.random.default_rng(2)
+        versions = seen["versions"].setdefault(threading.get_ident(), [])
         try:
             while not stop.is_set():
                 q = rng.uniform(0, 1, size=(16, 2)).astype(np.float32)
                 r = s.nearest(q, k=8, record=False)
-                seen["versions"].append(r.version)
+                versions.append(r.version)
                 # Nearest first, and a key always names the same point: a node's point never
                 # changes, whichever version answered (a torn read would break this).
                 assert np.all(np.diff(r.distances, axis=1) >= 0)
@@ -64,9 +65,10 @@ def test_queries_go_on_while_the_background_thread_adapts():
     # The checkers recorded nothing; each of the feeder's rounds was adapted on.
     assert stats.recorded_samples == 20_000
     assert stats.adaptations == 5 and stats.swaps >= 2
-    versions = seen["versions"]
-    assert versions == sorted(versions), "a thread saw the set go back to an older version"
-    assert len(set(versions)) >= 2, "no swap happened while the checkers were querying"
+    # Per thread (two threads' appends interleave): a version once seen is never undone.
+    for versions in seen["versions"].values():
+        assert versions == sorted(versions), "a thread saw the set go back to an older version"
+        assert len(set(versions)) >= 2, "no swap happened while the checkers were querying"
     s.close()
 
 

@@ -32,6 +32,7 @@ import numpy as np
 from adaspace import errors
 from adaspace.client import _as_box
 from adaspace.types import (
+    ADAPTATION_MODES,
     ActionSet,
     AdaptReport,
     IterationReport,
@@ -71,6 +72,13 @@ def _u(name: str, value: Any, hi: int) -> int:
     if isinstance(value, bool) or not 0 <= int(value) <= hi:
         raise errors.InvalidArgument(f"{name} must be in 0..={hi}; got {value}")
     return int(value)
+
+
+def _mode(adaptation: str) -> str:
+    mode = str(adaptation).lower()
+    if mode not in ADAPTATION_MODES:
+        raise errors.InvalidArgument(f"adaptation must be one of {sorted(ADAPTATION_MODES)}; got {adaptation!r}")
+    return mode
 
 
 def _error_function(error_fn: Union[str, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
@@ -141,7 +149,7 @@ class Session:
             power,
             _u("max_depth", max_depth or 0, _U32_MAX),
             name or "",
-            str(adaptation).lower(),
+            _mode(adaptation),
             _u("adapt_every", adapt_every, _U64_MAX),
             _u("warmup", warmup, _U64_MAX),
             _u("max_iterations", max_iterations or 0, _U32_MAX),
@@ -268,7 +276,7 @@ class Session:
         The policy is replaced whole and at once: a refused value changes nothing."""
         cur = self.policy
         self._core.update_policy(
-            str(cur["adaptation"] if adaptation is None else adaptation).lower(),
+            _mode(cur["adaptation"] if adaptation is None else adaptation),
             _u("adapt_every", cur["adapt_every"] if adapt_every is None else adapt_every, _U64_MAX),
             _u("warmup", cur["warmup"] if warmup is None else warmup, _U64_MAX),
             _u("max_iterations", cur["max_iterations"] if max_iterations is None else max_iterations, _U32_MAX),

@@ -13,6 +13,9 @@ an agent's continuous proto-actions into the session's discrete actions.
   per step.
 - `DiscreteActionWrapper`: the old name of `SnapToActionSet` (deprecated).
 
+Everything here takes either kind of session, by duck typing: a gRPC `Session` or an
+embedded one (`adaspace.embedded.Session`, in-process; pass it as `session=`).
+
 Only the wrapper needs gymnasium installed (`pip install 'adaspace[gym]'`); the mapper
 works with anything that has `low`, `high`, `shape` and `dtype` like a `Box`.
 """
