@@ -56,3 +56,19 @@ fn no_build_of_the_workspace_needs_a_system_font_library() {
         assert_none_of(package, &[], &["yeslogic-fontconfig", "freetype", "font-kit"]);
     }
 }
+
+#[test]
+fn the_embedded_python_mode_links_the_core_not_the_server() {
+    // It runs inside the agent's process: the server crate would bring tokio, tonic and
+    // a gRPC stack into every Python training loop.
+    let deps = normal_dependencies("adaspace-embedded", &[]);
+    assert!(
+        !deps.iter().any(|d| d == "adaspace"),
+        "adaspace-embedded must not depend on the server crate"
+    );
+    assert_none_of(
+        "adaspace-embedded",
+        &[],
+        &["adaspace-proto", "tokio", "tonic", "prost", "hyper", "plotters"],
+    );
+}
