@@ -355,9 +355,9 @@ impl Core {
         d.set_item("version_before", report.version_before)?;
         d.set_item("version_after", report.version_after)?;
         d.set_item("seconds", report.seconds)?;
-        d.set_item("holdout_samples", report.holdout.samples)?;
-        d.set_item("holdout_error_before", report.holdout.error_before)?;
-        d.set_item("holdout_error_after", report.holdout.error_after)?;
+        d.set_item("holdout_samples", report.holdout_samples)?;
+        d.set_item("holdout_error_before", report.holdout_error_before)?;
+        d.set_item("holdout_error_after", report.holdout_error_after)?;
         let iterations = PyList::empty(py);
         for it in &report.iterations {
             let i = PyDict::new(py);

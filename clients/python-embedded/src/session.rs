@@ -19,7 +19,7 @@ use std::{
     time::{Duration, Instant, SystemTime, UNIX_EPOCH},
 };
 
-use adaspace_core::{adapt_with, AdaptOutcome, HoldoutReport, IterationReport, PointSet, Tree};
+use adaspace_core::{adapt_with, AdaptRun, IterationReport, PointSet, StopReason, Tree};
 use arc_swap::ArcSwap;
 
 use crate::{
@@ -102,27 +102,38 @@ pub struct AdaptReport {
     pub version_after: u64,
     pub seconds: f64,
     pub iterations: Vec<IterationReport>,
-    pub holdout: HoldoutReport,
+    /// Held-out samples (0 without validation) and their mean error on the set serving
+    /// before and after.
+    pub holdout_samples: u64,
+    pub holdout_error_before: f64,
+    pub holdout_error_after: f64,
 }
 
 /// Whether a driver run's result replaces the current set: the server's `decide_swap`
 /// (`src/session/worker.rs`), copied because the root crate cannot be a dependency. It is
-/// a small pure function of the core's `AdaptOutcome` and should move to the core.
+/// a small pure function of the core's `AdaptRun` and should move to the core.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum SwapDecision {
     Swap,
     NoSamples,
     Unchanged,
+    /// Updates changed the shape, but none beat the serving set: on the held-out samples
+    /// by more than their noise, or (without validation) on the samples.
     Refused,
 }
 
-fn decide_swap(outcome: &AdaptOutcome) -> SwapDecision {
+fn decide_swap(run: &AdaptRun) -> SwapDecision {
+    let outcome = &run.outcome;
+    let passed = match run.holdout.comparison {
+        Some(test) => test.better,
+        None => outcome.final_mean_error <= outcome.initial_mean_error,
+    };
     if outcome.samples == 0 {
         SwapDecision::NoSamples
+    } else if outcome.stop == StopReason::NotBetter || (outcome.changed && !passed) {
+        SwapDecision::Refused
     } else if !outcome.changed {
         SwapDecision::Unchanged
-    } else if outcome.final_mean_error > outcome.initial_mean_error {
-        SwapDecision::Refused
     } else {
         SwapDecision::Swap
     }
@@ -416,6 +427,7 @@ impl Worker {
                 }
                 Command::Wake => {
                     self.shared.wake_pending.store(false, Ordering::Release);
+                    self.sync_rules();
                     let p = self.shared.policy();
                     if p.mode == Mode::Auto
                         && self.shared.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
@@ -428,9 +440,36 @@ impl Worker {
         }
     }
 
+    /// Brings the tree's update rules in line with the policy, as the server's worker
+    /// does on a policy change: a raised floor grows the levels it keeps at once, which
+    /// is a new set, swapped in as the next version (not counted as an adaptation's swap).
+    fn sync_rules(&mut self) {
+        let rules = self.shared.policy().rules;
+        if rules == self.tree.rules() {
+            return;
+        }
+        let mut tree = self.tree.clone();
+        // `update_policy` validated the rules against this spec.
+        if tree.set_rules(rules).is_err() {
+            return;
+        }
+        let s = &self.shared;
+        if tree.fingerprint() == self.tree.fingerprint() {
+            self.tree = tree;
+            return;
+        }
+        let current = s.current();
+        let next = PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1);
+        self.tree = tree;
+        s.set.store(Arc::new(next));
+        s.stats.last_swap_ms.store(now_ms(), Ordering::Relaxed);
+    }
+
     /// The server worker's `adapt`, step for step (without metrics and, for now, the
     /// file): see the module docs.
     fn adapt(&mut self, max_iterations: Option<u32>) -> AdaptReport {
+        // A manual adapt may overtake the policy change's wake-up.
+        self.sync_rules();
         let started = Instant::now();
         let s = self.shared.clone();
         let policy = s.policy();
@@ -439,13 +478,9 @@ impl Worker {
         let current = s.current();
         let version_before = current.version();
         let mut tree = self.tree.clone();
-        // Rules were validated against this tree's config when the policy was set.
-        if tree.rules() != policy.rules {
-            let _ = tree.set_rules(policy.rules);
-        }
         let run = adapt_with(&mut tree, &samples, &policy.options(max_iterations));
         let outcome = &run.outcome;
-        let decision = decide_swap(outcome);
+        let decision = decide_swap(&run);
         let stats = &s.stats;
         if outcome.samples > 0 {
             stats.adaptations.fetch_add(1, Ordering::Relaxed);
@@ -464,7 +499,9 @@ impl Worker {
             version_after: version_before,
             seconds: 0.0,
             iterations: outcome.iterations.clone(),
-            holdout: run.holdout,
+            holdout_samples: run.holdout.samples as u64,
+            holdout_error_before: run.holdout.error_before,
+            holdout_error_after: run.holdout.error_before,
         };
         match decision {
             SwapDecision::Swap => {
@@ -487,6 +524,7 @@ impl Worker {
                 report.expanded = expanded;
                 report.swapped = true;
                 report.version_after = next.version();
+                report.holdout_error_after = run.holdout.error_after;
             }
             SwapDecision::Refused => {
                 stats.refused.fetch_add(1, Ordering::Relaxed);

@@ -148,3 +148,63 @@ def test_policy_changes_match_the_server(client):
     same_set(remote, local)
     same_stats(remote.stats(), local.stats())
     local.close()
+
+
+def _raw_policy(mode, holdout_fraction, min_level, expansion, max_iterations=10):
+    """The issue-10 policy fields as the proto carries them: the Python gRPC client's
+    `create_session` does not take them yet, so these tests build the request."""
+    from adaspace._proto import action_space_pb2 as pb
+
+    modes = {"auto": pb.AdaptationPolicy.MODE_AUTO, "manual": pb.AdaptationPolicy.MODE_MANUAL}
+    expansions = {"demand": pb.AdaptationPolicy.EXPANSION_DEMAND, "thesis": pb.AdaptationPolicy.EXPANSION_THESIS}
+    return pb.AdaptationPolicy(
+        mode=modes[mode], max_iterations=max_iterations, holdout_fraction=holdout_fraction,
+        min_level=min_level, expansion=expansions[expansion],
+    )
+
+
+@pytest.mark.parametrize(
+    "holdout_fraction,min_level,expansion",
+    [(0.0, 2, "thesis"), (0.5, 0, "demand"), (0.2, 3, "demand")],
+)
+def test_the_issue_10_policy_fields_match_the_server(client, holdout_fraction, min_level, expansion):
+    from adaspace._proto import action_space_pb2 as pb
+    from adaspace.types import SessionInfo
+
+    low, high, size = [-2.0], [2.0], 255
+    msg = client._unary(
+        "CreateSession",
+        pb.CreateSessionRequest(
+            low=low, high=high, size=size,
+            policy=_raw_policy("manual", holdout_fraction, min_level, expansion),
+        ),
+        None,
+    )
+    remote = client._handle(SessionInfo.from_proto(msg))
+    local = Embedded(
+        low, high, size, adaptation="manual", holdout_fraction=holdout_fraction, min_level=min_level,
+        expansion=expansion,
+    )
+    rng = np.random.default_rng(min_level)
+    for batch in drifting(rng, 1, rounds=3, rows=4000):
+        same_answer(remote.nearest(batch, k=5), local.nearest(batch, k=5))
+        a, b = remote.adapt(), local.adapt()
+        same_report(a, b)
+        # `raw`: the proto message over gRPC, the native report's dict embedded.
+        held = ("holdout_samples", "holdout_error_before", "holdout_error_after")
+        assert [getattr(a.raw, f) for f in held] == [b.raw[f] for f in held]
+        assert a.raw.holdout_samples == (int(4000 * holdout_fraction) if holdout_fraction else 0)
+        same_set(remote, local)
+    # Raising the floor live grows its levels at once: a new version on both.
+    client._unary(
+        "UpdateSession",
+        pb.UpdateSessionRequest(session_id=remote.id, policy=_raw_policy("manual", holdout_fraction, 4, expansion)),
+        None,
+    )
+    local.update_policy(min_level=4)
+    # The floor is completed by the worker; a manual adapt() (no samples) waits for it.
+    assert remote.adapt().samples == local.adapt().samples == 0
+    same_set(remote, local)
+    assert np.sum(local.action_set().levels <= 4) == 31
+    same_stats(remote.stats(), local.stats())
+    local.close()

@@ -235,10 +235,13 @@ class Session:
         n = int(max_iterations or 0)
         if not 0 <= n <= _U32_MAX:
             raise errors.InvalidArgument(f"max_iterations must be in 0..={_U32_MAX}; got {max_iterations}")
-        d = self._core.adapt(n, timeout)
+        native = self._core.adapt(n, timeout)
+        d = dict(native)
         d["iterations"] = [IterationReport(**it) for it in d["iterations"]]
         d["session_id"] = self.id
-        d["raw"] = None
+        # As over gRPC, where `raw` is the proto message: every field the native report
+        # has (the held-out figures included), whether the dataclass has them or not.
+        d["raw"] = native
         return _build(AdaptReport, d)
 
     def action_set(self, timeout: Optional[float] = None) -> ActionSet:
