@@ -20,8 +20,10 @@ use adaspace_agent::experiment::{
     results_csv_header, run_experiment, ExperimentConfig, NeighbourRule,
 };
 use adaspace_agent::grpc_space::{GrpcActionSpace, SessionConfig};
-use adaspace_agent::multi::{run_multi, Arm, EvalConfig as MultiEval, MultiRun};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
+
+mod cli_multi;
+use cli_multi::{run_multi_cmd, run_multi_report_cmd, MultiArgs, MultiReportArgs};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -67,65 +69,9 @@ enum Command {
     /// evaluated on several discrete sets (uniform, adaptive, a local product grid) with
     /// paired seeds; writes episodes.csv and table.md. Precision reward, unbounded tracks.
     Multi(MultiArgs),
-}
-
-#[derive(Debug, Args)]
-struct MultiArgs {
-    /// Poles, = action dimensions (2 or 3).
-    #[arg(long, default_value_t = 2)]
-    poles: usize,
-    /// Comma-separated 1-D cartpole checkpoints; pole i uses the (i mod count)-th.
-    #[arg(long, value_delimiter = ',', required = true)]
-    checkpoints: Vec<PathBuf>,
-    /// Comma-separated arms: uniform:SIZE (server session, adaptation off),
-    /// adaptive:SIZE:ITERATIONS (manual session, at most ITERATIONS tree updates per
-    /// adaptation), grid:PER_AXIS (a local product grid, ends included).
-    #[arg(long, value_delimiter = ',', required = true)]
-    arms: Vec<String>,
-    /// Neighbours the critics score, the same in every arm.
-    #[arg(long)]
-    k: usize,
-    /// Comma-separated seeds; each has its own evaluation episodes, the same in every arm.
-    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
-    seeds: Vec<u64>,
-    /// Evaluation episodes per (arm, seed).
-    #[arg(long, default_value_t = 4)]
-    episodes: usize,
-    /// Step limit of an episode.
-    #[arg(long, default_value_t = 1000)]
-    max_steps: u32,
-    /// Adaptive arms adapt before every this-many-th proto-action (counted over the run).
-    #[arg(long, default_value_t = 500)]
-    adapt_every: usize,
-    /// A running adaspace server; default: an embedded one per (arm, seed).
-    #[arg(long)]
-    server: Option<String>,
-    /// Output directory (episodes.csv, table.md).
-    #[arg(long, default_value = "runs/multi")]
-    out: PathBuf,
-    #[command(flatten)]
-    threads: ThreadArgs,
-}
-
-fn run_multi_cmd(args: &MultiArgs) -> anyhow::Result<()> {
-    args.threads.apply();
-    let arms = args.arms.iter().map(|a| Arm::parse(a)).collect::<Result<Vec<_>, _>>()?;
-    let run = MultiRun {
-        eval: MultiEval {
-            poles: args.poles,
-            k: args.k,
-            episodes: args.episodes,
-            max_steps: args.max_steps,
-            adapt_every: args.adapt_every,
-            server: args.server.clone(),
-        },
-        checkpoints: args.checkpoints.clone(),
-        arms,
-        seeds: args.seeds.clone(),
-        out: args.out.clone(),
-    };
-    print!("{}", run_multi(&run)?);
-    Ok(())
+    /// Issue 13: the equal-budget grid's report from `multi` runs' episodes.csv files:
+    /// ratios with CIs and Holm-adjusted p-values, the efficiency table and figure.
+    MultiReport(MultiReportArgs),
 }
 
 #[derive(Debug, Args)]
@@ -670,6 +616,7 @@ fn main() -> anyhow::Result<()> {
         Command::Evaluate(args) => run_evaluate(args),
         Command::Experiment(args) => run_experiment_cmd(args),
         Command::Multi(args) => run_multi_cmd(args),
+        Command::MultiReport(args) => run_multi_report_cmd(args),
     }
 }
 

@@ -1,22 +1,22 @@
-//! Issue 13's multi-dimensional cart-pole experiment: a composite of 1-D agents acting
+//! Issue 13's multi-dimensional cart-pole experiment: composites of 1-D agents acting
 //! through one n-D discrete action set.
 //!
-//! [`Composite`] holds n copies of trained 1-D cart-pole agents (pole `i` uses the
-//! `i mod m`-th of m checkpoints). Acting on a [`MultiCartPole`]: the proto-action is the
-//! concatenation of the n actors' outputs; the K nearest n-D discrete actions come from
-//! one n-D action space (an adaspace session over gRPC, or a local product grid); each
-//! candidate is scored by the sum of the n per-pole critics `Q_i(s_i, a_i)` (the poles are
-//! independent, so the sum is the composite's Q); the best is applied. Training stays
-//! 1-D, so what changes between arms is only the n-D action set: the cost of dimension.
+//! [`Composite`] holds n trained 1-D cart-pole agents (pole `i` uses the `i mod m`-th of
+//! m checkpoints). Acting on a [`MultiCartPole`]: the proto-action is the concatenation
+//! of the n actors' outputs; the candidates come from one n-D action space (an adaspace
+//! session over gRPC, or a local product grid): the K nearest, or with
+//! [`Arm::reach`] also every point within the reach the K nearest have on the uniform
+//! set; each candidate is scored by the sum of the n per-pole critics `Q_i(s_i, a_i)`
+//! (the poles are independent, so the sum is the composite's Q); the best is applied.
+//! Training stays 1-D, so what changes between arms is only the n-D action set: the cost
+//! of dimension.
 //!
-//! [`run_arm`] evaluates one arm (a set kind and size) for one seed on fixed episode
-//! seeds, so arms are paired: the same networks and the same initial states.
-//! [`summarise`] reduces per-episode records to per-seed steady-state |θ| (steps from
-//! index `SKIP` on, each step's mean over the poles of `|θ_i|`) and falls, and compares
-//! arms by per-seed log ratios with Student-t 95% CIs, reported as geometric means.
+//! A run evaluates every arm on every [`Unit`]: one composite with its own evaluation
+//! seed. [`run_arm`] evaluates one arm for one unit on fixed episode seeds, so arms are
+//! paired: the same networks and the same initial states. The statistics (per-unit
+//! steady-state |θ|, log ratios) are in [`crate::experiment::composites`].
 
-use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use rand::rngs::StdRng;
 use rand::SeedableRng;
@@ -26,7 +26,7 @@ use crate::agent::ActionScale;
 use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::multicart::{MultiCartConfig, MultiCartError, MultiCartPole};
 use crate::env::{Env, EnvError, RewardKind};
-use crate::experiment::mean_ci;
+use crate::experiment::composites::{summarise, table, EpisodeRow};
 use crate::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
 
 /// Steps skipped at the start of every episode for the steady-state |θ|.
@@ -49,8 +49,13 @@ pub enum MultiError {
     NoActions,
     #[error("writing {path}: {source}")]
     Io { path: String, source: std::io::Error },
-    #[error("bad arm {0:?}: expected uniform:SIZE, adaptive:SIZE:ITERATIONS or grid:PER_AXIS")]
+    #[error(
+        "bad arm {0:?}: expected uniform:SIZE, adaptive:SIZE:ITERATIONS or grid:PER_AXIS, \
+         optionally followed by :reach and/or :floorLEVEL (floor: adaptive arms only)"
+    )]
     Arm(String),
+    #[error("bad composite {0:?}: expected agent seeds joined by '+', e.g. 4+5+6")]
+    Composite(String),
 }
 
 /// n 1-D cart-pole agents acting as one n-D agent.
@@ -60,6 +65,14 @@ pub struct Composite {
     /// The 1-D force box `[-10, 10]` ↔ the networks' `[-1, 1]`.
     scale: ActionScale,
     column: Vec<f32>,
+}
+
+/// Candidates by reach: the K nearest plus every point within `radius` (unit cube,
+/// Euclidean), at most `max` in all.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reach {
+    pub radius: f64,
+    pub max: usize,
 }
 
 impl Composite {
@@ -115,15 +128,22 @@ impl Composite {
         Ok(total)
     }
 
-    /// The proto-action and the best-scored of its `k` nearest discrete actions.
+    /// Unit-cube distance between two n-D forces (every axis is `[-10, 10]`).
+    pub fn unit_distance(a: &[f32], b: &[f32]) -> f64 {
+        a.iter().zip(b).map(|(a, b)| f64::from((a - b) / 20.0).powi(2)).sum::<f64>().sqrt()
+    }
+
+    /// The proto-action and the best-scored of its candidates: the `k` nearest, and with
+    /// `reach` every further one within its radius (at most `reach.max`).
     pub fn act(
         &mut self,
         env: &MultiCartPole,
         space: &mut dyn DiscreteActionSpace,
         k: usize,
+        reach: Option<Reach>,
     ) -> Result<(Vec<f32>, Vec<f32>), MultiError> {
         let proto = self.proto(env)?;
-        let near = space.nearest(&proto, k)?;
+        let near = candidates(space, &proto, k, reach)?;
         let best = if near.len() == 1 {
             0
         } else {
@@ -135,9 +155,30 @@ impl Composite {
     }
 }
 
+/// The candidates for `proto`: the `k` nearest, and with `reach` every further point
+/// within its radius (at most `reach.max` in all; the `k` nearest always stay).
+pub fn candidates(
+    space: &mut dyn DiscreteActionSpace,
+    proto: &[f32],
+    k: usize,
+    reach: Option<Reach>,
+) -> Result<Vec<Vec<f32>>, MultiError> {
+    let Some(r) = reach else {
+        return Ok(space.nearest(proto, k)?);
+    };
+    let mut near = space.nearest(proto, r.max.max(k))?;
+    let keep = near
+        .iter()
+        .enumerate()
+        .take_while(|(i, a)| *i < k || Composite::unit_distance(a, proto) <= r.radius + 1e-6)
+        .count();
+    near.truncate(keep);
+    Ok(near)
+}
+
 /// Which discrete action set an arm evaluates on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Arm {
+pub enum SetKind {
     /// An adaspace session of this size, adaptation off (the initial full tree).
     Uniform(u64),
     /// An adaspace session of this size in manual mode, adapted every
@@ -147,29 +188,78 @@ pub enum Arm {
     Grid(usize),
 }
 
+/// An arm: a set, and the mitigations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Arm {
+    pub set: SetKind,
+    /// Candidates by reach: the K nearest plus every point within the distance the K-th
+    /// nearest has from the box's centre on the arm's initial (uniform) set, at most 4K.
+    pub reach: bool,
+    /// The server's coverage floor (`AdaptationPolicy.min_level`) for an adaptive arm;
+    /// `None` = the run's `--min-level` default.
+    pub floor: Option<u32>,
+}
+
 impl Arm {
-    /// `uniform:SIZE`, `adaptive:SIZE:ITERATIONS` or `grid:PER_AXIS`.
+    /// `uniform:SIZE`, `adaptive:SIZE:ITERATIONS` or `grid:PER_AXIS`, then optionally
+    /// `:reach` and (adaptive only) `:floorLEVEL`.
     pub fn parse(s: &str) -> Result<Self, MultiError> {
         let bad = || MultiError::Arm(s.to_owned());
         let parts: Vec<&str> = s.split(':').collect();
         let num = |i: usize| parts.get(i).and_then(|p| p.parse::<u64>().ok()).ok_or_else(bad);
-        match (parts[0], parts.len()) {
-            ("uniform", 2) => Ok(Self::Uniform(num(1)?)),
-            ("adaptive", 3) => {
-                Ok(Self::Adaptive(num(1)?, u32::try_from(num(2)?).map_err(|_| bad())?))
+        let (set, used) = match parts[0] {
+            "uniform" => (SetKind::Uniform(num(1)?), 2),
+            "adaptive" => {
+                (SetKind::Adaptive(num(1)?, u32::try_from(num(2)?).map_err(|_| bad())?), 3)
             }
-            ("grid", 2) => Ok(Self::Grid(usize::try_from(num(1)?).map_err(|_| bad())?)),
-            _ => Err(bad()),
+            "grid" => (SetKind::Grid(usize::try_from(num(1)?).map_err(|_| bad())?), 2),
+            _ => return Err(bad()),
+        };
+        let mut arm = Self { set, reach: false, floor: None };
+        for p in &parts[used.min(parts.len())..] {
+            if *p == "reach" && !arm.reach {
+                arm.reach = true;
+            } else if let Some(level) = p.strip_prefix("floor") {
+                let level = level.parse::<u32>().map_err(|_| bad())?;
+                if arm.floor.is_some() || !matches!(set, SetKind::Adaptive(..)) {
+                    return Err(bad());
+                }
+                arm.floor = Some(level);
+            } else {
+                return Err(bad());
+            }
         }
+        if parts.len() < used {
+            return Err(bad());
+        }
+        Ok(arm)
     }
 
     pub fn label(&self) -> String {
-        match self {
-            Self::Uniform(s) => format!("uniform:{s}"),
-            Self::Adaptive(s, i) => format!("adaptive:{s}:{i}"),
-            Self::Grid(p) => format!("grid:{p}"),
+        let mut s = match self.set {
+            SetKind::Uniform(s) => format!("uniform:{s}"),
+            SetKind::Adaptive(s, i) => format!("adaptive:{s}:{i}"),
+            SetKind::Grid(p) => format!("grid:{p}"),
+        };
+        if self.reach {
+            s.push_str(":reach");
         }
+        if let Some(l) = self.floor {
+            s.push_str(&format!(":floor{l}"));
+        }
+        s
     }
+}
+
+/// The server-side adaptation settings of the adaptive arms.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PolicyOptions {
+    /// The default coverage floor (`min_level`) of adaptive arms without `:floorL`.
+    pub min_level: u32,
+    /// Held-out validation fraction; `None` = the server's default.
+    pub holdout_fraction: Option<f64>,
+    /// The server's `Expansion` enum value; `None` = the server's default.
+    pub expansion: Option<i32>,
 }
 
 /// How an arm is evaluated.
@@ -182,48 +272,55 @@ pub struct EvalConfig {
     pub adapt_every: usize,
     /// A running adaspace server, or `None` for an embedded one.
     pub server: Option<String>,
+    pub policy: PolicyOptions,
 }
 
-/// One evaluation episode.
+/// One unit of the experiment: a composite and its evaluation seed.
 #[derive(Debug, Clone, PartialEq)]
-pub struct EpisodeRow {
-    pub arm: String,
-    pub points: usize,
+pub struct Unit {
+    /// Names the composite's agents, e.g. `4+5+6`.
+    pub label: String,
+    pub checkpoints: Vec<PathBuf>,
     pub seed: u64,
-    pub episode: usize,
-    pub length: usize,
-    pub fell: bool,
-    /// Sum and count of the per-step mean |θ| over steps `SKIP..length`.
-    pub steady_sum: f64,
-    pub steady_steps: usize,
-    pub mean_abs_theta: f64,
-    /// Adaptations run before this episode ended (whole run).
-    pub adaptations: usize,
 }
 
-impl EpisodeRow {
-    pub const CSV_HEADER: &'static str = "poles,arm,points,k,seed,episode,length,fell,steady_abs_theta,steady_steps,mean_abs_theta,adaptations";
-
-    pub fn csv_row(&self, poles: usize, k: usize) -> String {
-        format!(
-            "{poles},{},{},{k},{},{},{},{},{},{},{},{}",
-            self.arm,
-            self.points,
-            self.seed,
-            self.episode,
-            self.length,
-            u8::from(self.fell),
-            self.steady_sum / self.steady_steps.max(1) as f64,
-            self.steady_steps,
-            self.mean_abs_theta,
-            self.adaptations
-        )
-    }
+/// Units from `4+5+6`-style composites of `dir/cartpole-sN/agent.safetensors`; unit `i`
+/// gets evaluation seed `i`.
+pub fn composites(dir: &Path, specs: &[String]) -> Result<Vec<Unit>, MultiError> {
+    specs
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| {
+            let ids: Vec<u64> = spec
+                .split('+')
+                .map(|p| p.parse::<u64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| MultiError::Composite(spec.clone()))?;
+            let checkpoints =
+                ids.iter().map(|s| dir.join(format!("cartpole-s{s}/agent.safetensors"))).collect();
+            Ok(Unit { label: spec.clone(), checkpoints, seed: i as u64 })
+        })
+        .collect()
 }
 
 /// The seed of episode `e` of seed `seed` (the same in every arm: paired initial states).
 pub fn episode_seed(seed: u64, e: usize) -> u64 {
     1_000_000 + seed * 1_000 + e as u64
+}
+
+fn session_for(arm: &Arm, low: &[f64], high: &[f64], _cfg: &EvalConfig) -> SessionConfig {
+    let size = match arm.set {
+        SetKind::Uniform(s) | SetKind::Adaptive(s, _) => s,
+        SetKind::Grid(_) => 0,
+    };
+    let mut session = SessionConfig::uniform(low, high, size);
+    if let SetKind::Adaptive(_, iterations) = arm.set {
+        let mut policy = policy_manual();
+        policy.max_iterations = iterations;
+        // PRE-MERGE: min_level / holdout_fraction / expansion go here once the proto has them.
+        session.policy = policy;
+    }
+    session
 }
 
 /// Evaluate `agent` on `arm` for `seed`'s episodes, noise-free.
@@ -242,28 +339,38 @@ pub fn run_arm(
     let low: Vec<f64> = env.action_low().to_vec();
     let high: Vec<f64> = env.action_high().to_vec();
     let (mut grpc, mut grid) = (None, None);
-    match arm {
-        Arm::Uniform(size) | Arm::Adaptive(size, _) => {
-            let mut session = SessionConfig::uniform(&low, &high, size);
-            if matches!(arm, Arm::Adaptive(..)) {
-                session.policy = policy_manual();
-            }
+    match arm.set {
+        SetKind::Uniform(_) | SetKind::Adaptive(..) => {
+            let session = session_for(&arm, &low, &high, cfg);
             grpc = Some(GrpcActionSpace::connect_or_embedded(cfg.server.as_deref(), &session)?);
         }
-        Arm::Grid(per) => {
+        SetKind::Grid(per) => {
             let lo: Vec<f32> = low.iter().map(|&v| v as f32).collect();
             let hi: Vec<f32> = high.iter().map(|&v| v as f32).collect();
             grid = Some(UniformGrid::new(&lo, &hi, &vec![per; cfg.poles])?);
         }
     }
-    let space: &mut dyn DiscreteActionSpace = match (grpc.as_mut(), grid.as_mut()) {
-        (Some(g), _) => g,
-        (None, Some(g)) => g,
-        (None, None) => unreachable!("one of the two is built above"),
+    macro_rules! space {
+        () => {
+            match (grpc.as_mut(), grid.as_mut()) {
+                (Some(g), _) => g as &mut dyn DiscreteActionSpace,
+                (None, Some(g)) => g as &mut dyn DiscreteActionSpace,
+                (None, None) => unreachable!("one of the two is built above"),
+            }
+        };
+    }
+    let points = space!().len();
+    // The reach of the K nearest from the box's centre on the initial (uniform) set.
+    let reach = if arm.reach {
+        let centre = vec![0.0f32; cfg.poles];
+        let near = space!().nearest(&centre, cfg.k)?;
+        let radius = near.last().map_or(0.0, |a| Composite::unit_distance(a, &centre));
+        Some(Reach { radius, max: 4 * cfg.k })
+    } else {
+        None
     };
-    let points = space.len();
-    let iterations = match arm {
-        Arm::Adaptive(_, i) => Some(i),
+    let iterations = match arm.set {
+        SetKind::Adaptive(_, i) => Some(i),
         _ => None,
     };
     let (mut protos, mut adaptations) = (0usize, 0usize);
@@ -278,12 +385,7 @@ pub fn run_arm(
                     adaptations += 1;
                 }
             }
-            let space: &mut dyn DiscreteActionSpace = match (grpc.as_mut(), grid.as_mut()) {
-                (Some(g), _) => g,
-                (None, Some(g)) => g,
-                (None, None) => unreachable!("one of the two is built above"),
-            };
-            let (_, action) = agent.act(&env, space, cfg.k)?;
+            let (_, action) = agent.act(&env, space!(), cfg.k, reach)?;
             protos += 1;
             let step = env.step(&action.iter().map(|&a| f64::from(a)).collect::<Vec<_>>())?;
             let tilt = env.tilt();
@@ -300,6 +402,7 @@ pub fn run_arm(
         rows.push(EpisodeRow {
             arm: arm.label(),
             points,
+            unit: String::new(),
             seed,
             episode: e,
             length,
@@ -313,130 +416,66 @@ pub fn run_arm(
     Ok(rows)
 }
 
-/// One arm over seeds.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ArmSummary {
-    pub arm: String,
-    pub points: usize,
-    /// Per seed (in `seeds` order): the step-weighted steady-state mean |θ| and falls.
-    pub steady: Vec<f64>,
-    pub falls: Vec<usize>,
-}
-
-/// Per-arm, per-seed steady-state |θ| and falls, arms in first-seen order.
-pub fn summarise(rows: &[EpisodeRow], seeds: &[u64]) -> Vec<ArmSummary> {
-    let mut arms: Vec<(String, usize)> = Vec::new();
-    for r in rows {
-        if !arms.iter().any(|(a, _)| *a == r.arm) {
-            arms.push((r.arm.clone(), r.points));
-        }
-    }
-    arms.into_iter()
-        .map(|(arm, points)| {
-            let (mut steady, mut falls) = (Vec::new(), Vec::new());
-            for &s in seeds {
-                let of = || rows.iter().filter(|r| r.arm == arm && r.seed == s);
-                let (sum, n) =
-                    of().fold((0.0, 0), |(a, b), r| (a + r.steady_sum, b + r.steady_steps));
-                steady.push(if n == 0 { f64::NAN } else { sum / n as f64 });
-                falls.push(of().filter(|r| r.fell).count());
-            }
-            ArmSummary { arm, points, steady, falls }
-        })
-        .collect()
-}
-
-/// Geometric mean over seeds of `a / b` with its 95% CI `(ratio, low, high)`, from the
-/// per-seed log ratios (Student's t); the CI is `None` below two seeds.
-pub fn log_ratio(a: &[f64], b: &[f64]) -> (f64, Option<(f64, f64)>) {
-    let logs: Vec<f64> = a.iter().zip(b).map(|(x, y)| (x / y).ln()).collect();
-    let (m, h) = mean_ci(&logs);
-    (m.exp(), h.map(|h| ((m - h).exp(), (m + h).exp())))
-}
-
-/// The markdown tables: per arm (geometric mean of the per-seed steady |θ|, falls), and
-/// every arm against every earlier one.
-pub fn table(summaries: &[ArmSummary], seeds: &[u64]) -> String {
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "| arm | points | steady \\|θ\\| per seed (mrad) | geometric mean (mrad) | falls |"
-    );
-    let _ = writeln!(out, "| --- | --- | --- | --- | --- |");
-    for s in summaries {
-        let per: Vec<String> = s.steady.iter().map(|v| format!("{:.3}", v * 1e3)).collect();
-        let gm = (s.steady.iter().map(|v| v.ln()).sum::<f64>() / s.steady.len() as f64).exp();
-        let falls: usize = s.falls.iter().sum();
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {:.3} | {falls} |",
-            s.arm,
-            s.points,
-            per.join(", "),
-            gm * 1e3
-        );
-    }
-    let _ = writeln!(out, "\n{} seeds ({seeds:?}).\n", seeds.len());
-    let _ = writeln!(out, "| ratio (steady \\|θ\\|) | geometric mean | 95% CI |");
-    let _ = writeln!(out, "| --- | --- | --- |");
-    for (j, a) in summaries.iter().enumerate() {
-        for b in &summaries[..j] {
-            let (r, ci) = log_ratio(&a.steady, &b.steady);
-            let ci = ci.map_or("n/a".to_owned(), |(l, h)| format!("[{l:.3}, {h:.3}]"));
-            let _ = writeln!(out, "| {} / {} | {r:.3} | {ci} |", a.arm, b.arm);
-        }
-    }
-    out
-}
-
-/// A whole run: every arm for every seed, in that order (arm-major).
+/// A whole run: every arm for every unit.
 #[derive(Debug, Clone)]
 pub struct MultiRun {
     pub eval: EvalConfig,
-    pub checkpoints: Vec<PathBuf>,
+    pub units: Vec<Unit>,
     pub arms: Vec<Arm>,
-    pub seeds: Vec<u64>,
     pub out: PathBuf,
 }
 
-/// Run every (arm, seed), log each to stderr, write `episodes.csv` and `table.md` to
-/// `out`, and return the table.
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> MultiError {
+    let path = path.display().to_string();
+    move |source| MultiError::Io { path, source }
+}
+
+fn write_outputs(run: &MultiRun, rows: &[EpisodeRow]) -> Result<String, MultiError> {
+    let mut csv = String::from(EpisodeRow::CSV_HEADER);
+    csv.push('\n');
+    for r in rows {
+        csv.push_str(&r.csv_row(run.eval.poles, run.eval.k));
+        csv.push('\n');
+    }
+    let path = run.out.join("episodes.csv");
+    std::fs::write(&path, csv).map_err(io_error(&path))?;
+    let table = table(&summarise(rows));
+    let path = run.out.join("table.md");
+    std::fs::write(&path, &table).map_err(io_error(&path))?;
+    Ok(table)
+}
+
+/// Run every (unit, arm), log each to stderr, rewrite `episodes.csv` and `table.md` in
+/// `out` after every unit (a run stopped early keeps its finished units), and return the
+/// table.
 pub fn run_multi(run: &MultiRun) -> Result<String, MultiError> {
-    let io = |path: &std::path::Path| {
-        let path = path.display().to_string();
-        move |source| MultiError::Io { path, source }
-    };
-    std::fs::create_dir_all(&run.out).map_err(io(&run.out))?;
-    let mut agent = Composite::load(&run.checkpoints, run.eval.poles)?;
+    std::fs::create_dir_all(&run.out).map_err(io_error(&run.out))?;
     let mut rows = Vec::new();
-    for &arm in &run.arms {
-        for &seed in &run.seeds {
+    let mut table = String::new();
+    for unit in &run.units {
+        let mut agent = Composite::load(&unit.checkpoints, run.eval.poles)?;
+        for &arm in &run.arms {
             let start = std::time::Instant::now();
-            let got = run_arm(&mut agent, arm, seed, &run.eval)?;
+            let mut got = run_arm(&mut agent, arm, unit.seed, &run.eval)?;
+            for r in &mut got {
+                r.unit.clone_from(&unit.label);
+            }
             let falls = got.iter().filter(|r| r.fell).count();
             let (sum, n) =
                 got.iter().fold((0.0, 0), |(a, b), r| (a + r.steady_sum, b + r.steady_steps));
             eprintln!(
-                "{} seed {seed}: {} points, steady |θ| {:.3} mrad, {falls} falls, {:.1} s",
+                "{} unit {} seed {}: {} points, steady |θ| {:.3} mrad, {falls} falls, {:.1} s",
                 arm.label(),
+                unit.label,
+                unit.seed,
                 got.first().map_or(0, |r| r.points),
                 sum / n.max(1) as f64 * 1e3,
                 start.elapsed().as_secs_f64()
             );
             rows.extend(got);
         }
+        table = write_outputs(run, &rows)?;
     }
-    let mut csv = String::from(EpisodeRow::CSV_HEADER);
-    csv.push('\n');
-    for r in &rows {
-        csv.push_str(&r.csv_row(run.eval.poles, run.eval.k));
-        csv.push('\n');
-    }
-    let path = run.out.join("episodes.csv");
-    std::fs::write(&path, csv).map_err(io(&path))?;
-    let table = table(&summarise(&rows, &run.seeds), &run.seeds);
-    let path = run.out.join("table.md");
-    std::fs::write(&path, &table).map_err(io(&path))?;
     Ok(table)
 }
 
@@ -446,12 +485,54 @@ mod tests {
 
     #[test]
     fn arms_parse_and_print_back() {
-        for s in ["uniform:341", "adaptive:585:1", "grid:64"] {
+        for s in [
+            "uniform:341",
+            "adaptive:585:1",
+            "grid:64",
+            "adaptive:585:1:reach",
+            "adaptive:341:10:floor3",
+            "adaptive:341:1:reach:floor2",
+            "uniform:341:reach",
+        ] {
             assert_eq!(Arm::parse(s).unwrap().label(), s);
         }
-        for s in ["uniform", "adaptive:3", "grid:x", "tree:4"] {
+        for s in [
+            "uniform",
+            "adaptive:3",
+            "grid:x",
+            "tree:4",
+            "uniform:341:floor2",
+            "adaptive:341:1:reach:reach",
+            "adaptive:341:1:floor",
+            "adaptive:341:1:wide",
+        ] {
             assert!(Arm::parse(s).is_err(), "{s}");
         }
+    }
+
+    #[test]
+    fn composites_name_their_agents_and_get_one_seed_each() {
+        let units = composites(Path::new("a"), &["4+5+6".into(), "7+8+9".into()]).unwrap();
+        assert_eq!(units[1].label, "7+8+9");
+        assert_eq!(units[1].seed, 1);
+        assert_eq!(units[0].checkpoints[2], Path::new("a/cartpole-s6/agent.safetensors"));
+        assert!(composites(Path::new("a"), &["4+x".into()]).is_err());
+    }
+
+    #[test]
+    fn reach_keeps_the_k_nearest_and_whatever_else_is_close() {
+        // Spacing 2 N = 0.1 of the unit cube: around the centre, 1 point at 0 and 4 at 0.1.
+        let mut grid = UniformGrid::new(&[-10.0; 2], &[10.0; 2], &[11, 11]).unwrap();
+        let centre = [0.0f32; 2];
+        let n = |grid: &mut UniformGrid, k, radius, max| {
+            candidates(grid, &centre, k, Some(Reach { radius, max })).unwrap().len()
+        };
+        assert_eq!(n(&mut grid, 1, 0.1, 10), 5);
+        assert_eq!(n(&mut grid, 1, 0.0, 10), 1);
+        assert_eq!(n(&mut grid, 1, 0.1, 3), 3);
+        assert_eq!(n(&mut grid, 7, 0.1, 10), 7);
+        assert_eq!(candidates(&mut grid, &centre, 2, None).unwrap().len(), 2);
+        assert!((Composite::unit_distance(&[0.0, 0.0], &[2.0, 0.0]) - 0.1).abs() < 1e-6);
     }
 
     #[test]
@@ -477,37 +558,5 @@ mod tests {
             assert!((g - w).abs() < 1e-5, "{got:?} {want:?}");
         }
         assert!((c.proto(&env).unwrap()[0] - p0).abs() < 1e-5);
-    }
-
-    #[test]
-    fn log_ratio_is_a_geometric_mean() {
-        let (r, ci) = log_ratio(&[2.0, 8.0], &[1.0, 2.0]);
-        // Ratios 2 and 4: geometric mean √8.
-        assert!((r - 8f64.sqrt()).abs() < 1e-12);
-        let (l, h) = ci.unwrap();
-        assert!(l < r && r < h);
-        assert!(log_ratio(&[1.0], &[2.0]).1.is_none());
-    }
-
-    #[test]
-    fn summarise_weights_steps_and_counts_falls() {
-        let row = |seed, steady_sum, steady_steps, fell| EpisodeRow {
-            arm: "grid:3".into(),
-            points: 9,
-            seed,
-            episode: 0,
-            length: 200,
-            fell,
-            steady_sum,
-            steady_steps,
-            mean_abs_theta: 0.0,
-            adaptations: 0,
-        };
-        let rows = [row(0, 1.0, 100, false), row(0, 3.0, 100, true), row(1, 0.0, 0, true)];
-        let s = summarise(&rows, &[0, 1]);
-        assert_eq!(s.len(), 1);
-        assert!((s[0].steady[0] - 0.02).abs() < 1e-15);
-        assert!(s[0].steady[1].is_nan());
-        assert_eq!(s[0].falls, vec![1, 1]);
     }
 }

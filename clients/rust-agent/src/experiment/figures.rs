@@ -84,7 +84,7 @@ type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoor
 
 /// Registers the bundled DejaVu Sans as plotters' "sans-serif", once per process, so
 /// figures render without fontconfig or any font installed on the machine.
-fn register_bundled_font() {
+pub(super) fn register_bundled_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // A broken bundled font would only drop the text, never fail a run.

@@ -31,7 +31,9 @@
 //! [`train`]: crate::agent::train
 //! [`GrpcActionSpace::adapt_now`]: crate::grpc_space::GrpcActionSpace::adapt_now
 
+pub mod composites;
 mod figures;
+pub mod multi_report;
 mod output;
 mod protocol;
 mod statistics;
