@@ -8,6 +8,7 @@ use adaspace_agent::experiment::multi_report::{report, ReportConfig};
 use adaspace_agent::multi::{
     composites, run_multi, Arm, EvalConfig as MultiEval, MultiRun, PolicyOptions, Unit,
 };
+use adaspace_proto::v1::adaptation_policy::Expansion;
 use clap::{Args, ValueEnum};
 
 use super::ThreadArgs;
@@ -100,8 +101,8 @@ impl PolicyArgs {
             min_level: self.min_level,
             holdout_fraction: self.holdout_fraction,
             expansion: self.expansion.map(|e| match e {
-                ExpansionArg::Demand => 1,
-                ExpansionArg::Thesis => 2,
+                ExpansionArg::Demand => Expansion::Demand,
+                ExpansionArg::Thesis => Expansion::Thesis,
             }),
         }
     }

@@ -23,7 +23,7 @@ use adaspace_agent::grpc_space::{GrpcActionSpace, SessionConfig};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 
 mod cli_multi;
-use cli_multi::{run_multi_cmd, run_multi_report_cmd, MultiArgs, MultiReportArgs};
+use cli_multi::{run_multi_cmd, run_multi_report_cmd, MultiArgs, MultiReportArgs, PolicyArgs};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -145,6 +145,8 @@ struct ExperimentArgs {
     /// Refused with a reason: the experiment measures precision, so its reward is fixed.
     #[arg(long, hide = true, value_parser = refuse_reward)]
     reward: Option<String>,
+    #[command(flatten)]
+    policy: PolicyArgs,
 }
 
 fn refuse_reward(_: &str) -> Result<String, String> {
@@ -168,6 +170,7 @@ fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
         train_eval_every: args.train_eval_every,
         train_size: args.train_size,
         coverage: args.coverage,
+        policy: args.policy.options(),
         adaptive_neighbours: match args.adaptive_neighbours {
             NeighbourArg::Nearest => NeighbourRule::Nearest,
             NeighbourArg::UniformReach => NeighbourRule::UniformReach,

@@ -27,6 +27,7 @@ use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::multicart::{MultiCartConfig, MultiCartError, MultiCartPole};
 use crate::env::{Env, EnvError, RewardKind};
 use crate::experiment::composites::{summarise, table, EpisodeRow};
+pub use crate::experiment::PolicyOptions;
 use crate::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
 
 /// Steps skipped at the start of every episode for the steady-state |θ|.
@@ -251,17 +252,6 @@ impl Arm {
     }
 }
 
-/// The server-side adaptation settings of the adaptive arms.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct PolicyOptions {
-    /// The default coverage floor (`min_level`) of adaptive arms without `:floorL`.
-    pub min_level: u32,
-    /// Held-out validation fraction; `None` = the server's default.
-    pub holdout_fraction: Option<f64>,
-    /// The server's `Expansion` enum value; `None` = the server's default.
-    pub expansion: Option<i32>,
-}
-
 /// How an arm is evaluated.
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
@@ -308,7 +298,7 @@ pub fn episode_seed(seed: u64, e: usize) -> u64 {
     1_000_000 + seed * 1_000 + e as u64
 }
 
-fn session_for(arm: &Arm, low: &[f64], high: &[f64], _cfg: &EvalConfig) -> SessionConfig {
+fn session_for(arm: &Arm, low: &[f64], high: &[f64], cfg: &EvalConfig) -> SessionConfig {
     let size = match arm.set {
         SetKind::Uniform(s) | SetKind::Adaptive(s, _) => s,
         SetKind::Grid(_) => 0,
@@ -317,7 +307,10 @@ fn session_for(arm: &Arm, low: &[f64], high: &[f64], _cfg: &EvalConfig) -> Sessi
     if let SetKind::Adaptive(_, iterations) = arm.set {
         let mut policy = policy_manual();
         policy.max_iterations = iterations;
-        // PRE-MERGE: min_level / holdout_fraction / expansion go here once the proto has them.
+        cfg.policy.apply(&mut policy);
+        if let Some(level) = arm.floor {
+            policy.min_level = level;
+        }
         session.policy = policy;
     }
     session
@@ -517,6 +510,27 @@ mod tests {
         assert_eq!(units[1].seed, 1);
         assert_eq!(units[0].checkpoints[2], Path::new("a/cartpole-s6/agent.safetensors"));
         assert!(composites(Path::new("a"), &["4+x".into()]).is_err());
+    }
+
+    #[test]
+    fn the_floor_and_the_iterations_reach_the_session_policy() {
+        let cfg = EvalConfig {
+            poles: 2,
+            k: 3,
+            episodes: 1,
+            max_steps: 10,
+            adapt_every: 5,
+            server: None,
+            policy: PolicyOptions { min_level: 1, holdout_fraction: Some(0.0), expansion: None },
+        };
+        let b = ([-10.0; 2], [10.0; 2]);
+        let s = session_for(&Arm::parse("adaptive:85:1:floor2").unwrap(), &b.0, &b.1, &cfg);
+        assert_eq!((s.policy.max_iterations, s.policy.min_level), (1, 2));
+        assert_eq!(s.policy.holdout_fraction, Some(0.0));
+        let s = session_for(&Arm::parse("adaptive:85:10").unwrap(), &b.0, &b.1, &cfg);
+        assert_eq!((s.policy.max_iterations, s.policy.min_level), (10, 1));
+        let s = session_for(&Arm::parse("uniform:85").unwrap(), &b.0, &b.1, &cfg);
+        assert_eq!((s.policy.min_level, s.policy.holdout_fraction), (0, None));
     }
 
     #[test]

@@ -8,6 +8,7 @@ use adaspace_agent::experiment::{results_csv_header, run_experiment, ExperimentC
 
 fn tiny(out: std::path::PathBuf, seeds: u64) -> ExperimentConfig {
     ExperimentConfig {
+        policy: Default::default(),
         env: EnvKind::CartPole,
         env_options: EnvOptions::default(),
         sizes: vec![15],

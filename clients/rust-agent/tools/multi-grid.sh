@@ -25,7 +25,7 @@ run() { # out poles composites k arms [extra options]
   mkdir -p "$out"
   local cmd="$BIN multi --poles $poles --composites $comp --k $k --arms $arms $COMMON $* --out $out"
   echo "$cmd" >"$out/command.txt"
-  git rev-parse HEAD >"$out/commit.txt"
+  echo "agent+server commit: ${RUN_COMMIT:-$(git rev-parse HEAD)} (binary $BIN)" >"$out/commit.txt"
   local start=$(date +%s)
   $cmd >/dev/null 2>"$out/log.txt"
   echo "wall $(( $(date +%s) - start )) s, load at end: $(cut -d' ' -f1-3 /proc/loadavg)" >>"$out/log.txt"
@@ -43,5 +43,18 @@ case $stage in
   3d-s73) run 3d-s73 3 $P3 58 uniform:73,adaptive:73:1,adaptive:73:10,adaptive:73:1:reach "$@" ;;
   3d-s585) run 3d-s585 3 $P3 58 adaptive:585:10,adaptive:585:1:reach "$@" ;;
   3d-s4681) run 3d-s4681 3 $P3 58 adaptive:4681:1,adaptive:4681:10,adaptive:4681:1:reach,uniform:37449 "$@" ;;
+  # The server's coverage floor (min_level: the tree one level coarser than the initial
+  # one, 1/2^n of its points) with held-out validation pinned off, as on the server the
+  # other stages ran on; adaptive:S:1 again as the same-server reference.
+  2d-s341-floor) run 2d-s341-floor 2 $P2 34 adaptive:341:1,adaptive:341:1:floor3,adaptive:341:1:reach:floor3 --holdout-fraction 0 "$@" ;;
+  3d-s585-floor) run 3d-s585-floor 3 $P3 58 adaptive:585:1,adaptive:585:1:floor2,adaptive:585:1:reach:floor2 --holdout-fraction 0 "$@" ;;
+  2d-s85-floor) run 2d-s85-floor 2 $P2 34 adaptive:85:1:floor2,adaptive:85:1:reach:floor2 --holdout-fraction 0 "$@" ;;
+  2d-s1365-floor) run 2d-s1365-floor 2 $P2 34 adaptive:1365:1:floor4,adaptive:1365:1:reach:floor4 --holdout-fraction 0 "$@" ;;
+  2d-s21-floor) run 2d-s21-floor 2 $P2 34 adaptive:21:1:floor1,adaptive:21:1:reach:floor1 --holdout-fraction 0 "$@" ;;
+  3d-s73-floor) run 3d-s73-floor 3 $P3 58 adaptive:73:1:floor1,adaptive:73:1:reach:floor1 --holdout-fraction 0 "$@" ;;
+  3d-s4681-floor) run 3d-s4681-floor 3 $P3 58 adaptive:4681:1:floor3,adaptive:4681:1:reach:floor3 --holdout-fraction 0 "$@" ;;
+  # The server's default held-out validation (holdout_fraction unset = 0.2).
+  2d-s341-holdout) run 2d-s341-holdout 2 $P2 34 adaptive:341:1 "$@" ;;
+  3d-s585-holdout) run 3d-s585-holdout 3 $P3 58 adaptive:585:1 "$@" ;;
   *) echo "unknown stage $stage" >&2; exit 2 ;;
 esac

@@ -40,6 +40,7 @@ mod statistics;
 
 use std::path::PathBuf;
 
+use adaspace_proto::v1 as pb;
 use indicatif::{ProgressBar, ProgressStyle};
 
 pub use output::results_csv_header;
@@ -114,6 +115,9 @@ pub struct ExperimentConfig {
     ///
     /// [`GrpcActionSpace::set_coverage`]: crate::grpc_space::GrpcActionSpace::set_coverage
     pub coverage: f64,
+    /// The server-side settings of the adaptive session (floor, held-out validation,
+    /// expansion); unset fields keep the server's defaults.
+    pub policy: PolicyOptions,
     /// Environment steps of each evaluation (episodes restart within the budget).
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
@@ -122,6 +126,29 @@ pub struct ExperimentConfig {
     pub server: Option<String>,
     pub out: PathBuf,
     pub progress: bool,
+}
+
+/// The server-side adaptation settings an adaptive session pins (`AdaptationPolicy`'s
+/// `min_level`, `holdout_fraction`, `expansion`); unset = the server's defaults.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PolicyOptions {
+    /// The coverage floor: no cell at a level <= this is pruned; 0 = none.
+    pub min_level: u32,
+    /// Held-out validation fraction; `None` = the server's default (0.2), 0 = off.
+    pub holdout_fraction: Option<f64>,
+    /// The `Expansion` enum value; `None` = the server's default (demand).
+    pub expansion: Option<pb::adaptation_policy::Expansion>,
+}
+
+impl PolicyOptions {
+    /// Writes the set options into `policy`.
+    pub fn apply(&self, policy: &mut pb::AdaptationPolicy) {
+        policy.min_level = self.min_level;
+        policy.holdout_fraction = self.holdout_fraction;
+        if let Some(e) = self.expansion {
+            policy.expansion = e as i32;
+        }
+    }
 }
 
 /// Which candidates the critic scores in the adaptive evaluation.

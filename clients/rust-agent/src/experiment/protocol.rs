@@ -236,7 +236,9 @@ pub(super) fn evaluate_pair(
     // Same server as the uniform session (an embedded one lives in the uniform space,
     // which therefore must outlive this client: swapped back and dropped last).
     let url = agent.space.url().to_owned();
-    let adaptive_cfg = SessionConfig { policy: policy_manual(), ..uniform };
+    let mut policy = policy_manual();
+    cfg.policy.apply(&mut policy);
+    let adaptive_cfg = SessionConfig { policy, ..uniform };
     let mut adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
     adaptive_space.set_coverage(cfg.coverage, env.action_low(), env.action_high(), seed);
     if cfg.adaptive_neighbours == NeighbourRule::UniformReach {
