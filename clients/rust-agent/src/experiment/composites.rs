@@ -178,8 +178,17 @@ pub fn log_ratio(a: &[f64], b: &[f64]) -> LogRatio {
     } else {
         let n = logs.len() as f64;
         let sd = (logs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-        let t = m / (sd / n.sqrt());
-        StudentsT::new(0.0, 1.0, n - 1.0).map_or(f64::NAN, |d| 2.0 * (1.0 - d.cdf(t.abs())))
+        if sd == 0.0 {
+            // Identical ratios on every unit (e.g. two arms that never differ).
+            if m == 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        } else {
+            let t = m / (sd / n.sqrt());
+            StudentsT::new(0.0, 1.0, n - 1.0).map_or(f64::NAN, |d| 2.0 * (1.0 - d.cdf(t.abs())))
+        }
     };
     LogRatio { ratio: m.exp(), ci: h.map(|h| ((m - h).exp(), (m + h).exp())), p, units: logs.len() }
 }
@@ -286,6 +295,9 @@ mod tests {
         assert!(log_ratio(&[1.0], &[2.0]).ci.is_none());
         // Units without a steady step drop out.
         assert_eq!(log_ratio(&[1.0, f64::NAN, 3.0], &[1.0, 1.0, 1.0]).units, 2);
+        // Arms that never differ: p = 1, no panic.
+        assert_eq!(log_ratio(&[1.0, 2.0], &[1.0, 2.0]).p, 1.0);
+        assert_eq!(log_ratio(&[2.0, 4.0], &[1.0, 2.0]).p, 0.0);
     }
 
     #[test]
