@@ -53,6 +53,9 @@ case $stage in
   2d-s21-floor) run 2d-s21-floor 2 $P2 34 adaptive:21:1:floor1,adaptive:21:1:reach:floor1 --holdout-fraction 0 "$@" ;;
   3d-s73-floor) run 3d-s73-floor 3 $P3 58 adaptive:73:1:floor1,adaptive:73:1:reach:floor1 --holdout-fraction 0 "$@" ;;
   3d-s4681-floor) run 3d-s4681-floor 3 $P3 58 adaptive:4681:1:floor3,adaptive:4681:1:reach:floor3 --holdout-fraction 0 "$@" ;;
+  # The floor under the 10-update schedule, where the falls are.
+  2d-s85-floor10) run 2d-s85-floor10 2 $P2 34 adaptive:85:10,adaptive:85:10:floor2 --holdout-fraction 0 "$@" ;;
+  3d-s585-floor10) run 3d-s585-floor10 3 $P3 58 adaptive:585:10,adaptive:585:10:floor2 --holdout-fraction 0 "$@" ;;
   # The server's default held-out validation (holdout_fraction unset = 0.2).
   2d-s341-holdout) run 2d-s341-holdout 2 $P2 34 adaptive:341:1 "$@" ;;
   3d-s585-holdout) run 3d-s585-holdout 3 $P3 58 adaptive:585:1 "$@" ;;
