@@ -196,6 +196,17 @@ impl Stream {
         guard("stream response", self.rx.next()).await.expect("stream ended").expect("stream error")
     }
 
+    /// Half-closes the request side and reads the response stream to its end, so the
+    /// server ends the call with OK (dropping a `Stream` may instead reset it, which the
+    /// server counts as CANCELLED).
+    pub async fn finish(mut self) {
+        let Self { tx, .. } = &mut self;
+        drop(std::mem::replace(tx, mpsc::channel(1).0));
+        while let Some(item) = self.next().await {
+            item.expect("stream error while finishing");
+        }
+    }
+
     /// The next item of the response stream, whatever it is (`None`: it ended cleanly).
     pub async fn next(&mut self) -> Option<Result<pb::NearestActionsResponse, Status>> {
         guard("stream item", self.rx.next()).await

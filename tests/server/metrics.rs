@@ -462,7 +462,7 @@ async fn rpcs_are_counted_by_method_and_code_and_sessions_get_their_own_series()
     assert_eq!(err.code(), Code::FailedPrecondition);
 
     // The stream ends: counted OK, no longer open.
-    drop(stream);
+    stream.finish().await;
     let m = scrape_until(&server, |m| calls(m, "NearestActions", "OK") == 1.0).await;
     assert_eq!(m.value("adaspace_grpc_open_streams", &open), 0.0);
     assert_eq!(calls(&m, "Adapt", "FAILED_PRECONDITION"), 1.0);
