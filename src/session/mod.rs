@@ -5,9 +5,7 @@
 //! the tree, adapts it, persists, and swaps the next set in; the [`Registry`] holds the
 //! live sessions.
 
-mod buffer;
 mod error;
-mod recent;
 mod record;
 mod registry;
 mod worker;
@@ -24,9 +22,8 @@ use arc_swap::ArcSwap;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
-pub use buffer::SampleBuffer;
+pub use adaspace_core::{DistanceMedians, RecentDistances, SampleBuffer};
 pub use error::{echo, echo_f64, SessionError, ECHO_CHARS};
-pub use recent::{DistanceMedians, RecentDistances};
 pub use record::SessionRecord;
 pub use registry::{NewSession, Registry};
 pub use worker::{decide_swap, AdaptReport, AdaptStop, SwapDecision};

@@ -4,9 +4,7 @@
 //! with the gRPC client's and the server's messages, queries with the GIL released, and
 //! errors raised as the `adaspace.errors` classes the gRPC client raises.
 
-mod buffer;
 mod error;
-mod recent;
 mod session;
 mod spec;
 

@@ -19,13 +19,14 @@ use std::{
     time::{Duration, Instant, SystemTime, UNIX_EPOCH},
 };
 
-use adaspace_core::{adapt_with, AdaptRun, IterationReport, PointSet, StopReason, Tree};
+use adaspace_core::{
+    adapt_with, AdaptRun, DistanceMedians, IterationReport, PointSet, RecentDistances,
+    SampleBuffer, StopReason, Tree,
+};
 use arc_swap::ArcSwap;
 
 use crate::{
-    buffer::SampleBuffer,
     error::EmbedError,
-    recent::{DistanceMedians, RecentDistances},
     spec::{Mode, Policy, Spec},
 };
 

@@ -10,9 +10,11 @@
 mod adapt;
 pub mod baseline;
 mod bounds;
+mod buffer;
 mod error;
 mod error_fn;
 mod point_set;
+mod recent;
 pub mod samples;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
@@ -23,9 +25,11 @@ pub use adapt::{
     Holdout, HoldoutReport, IterationReport, PairedComparison, StopReason, SWAP_Z,
 };
 pub use bounds::Bounds;
+pub use buffer::SampleBuffer;
 pub use error::{SnapshotReason, SpaceError};
 pub use error_fn::ErrorFn;
 pub use point_set::{Neighbour, PointSet, Scratch};
+pub use recent::{DistanceMedians, RecentDistances};
 pub use tree::{
     full_tree_size, initial_height, key_id, Expansion, FeedReport, NodeRef, Tree, TreeConfig,
     TreeSnapshot, UpdateReport, UpdateRules, ROOT,
