@@ -2,7 +2,8 @@
 //! `adaspace-core` that uses tokio, since the core does not depend on it. What the
 //! compiler cannot see is someone adding such a dependency to a manifest; this test asks
 //! cargo for each guarded crate's normal dependency closure and refuses the crates that
-//! would break the layering.
+//! would break the layering (and, for the session-file crate, anything beyond its
+//! allow-list).
 
 use std::process::Command;
 
@@ -70,5 +71,32 @@ fn the_embedded_python_mode_links_the_core_not_the_server() {
         "adaspace-embedded",
         &[],
         &["adaspace-proto", "tokio", "tonic", "prost", "hyper", "plotters"],
+    );
+}
+
+#[test]
+fn the_session_file_crate_is_the_format_alone() {
+    // The server and the embedded mode both link it: a runtime, a transport or a log
+    // framework here would reach every Python training loop. Its direct dependencies are
+    // an allow-list, and its whole closure is checked like the core's.
+    let direct = normal_dependencies("adaspace-store", &["--depth", "1"]);
+    let allowed = ["adaspace-store", "adaspace-core", "postcard", "serde", "thiserror"];
+    let extra: Vec<&String> = direct.iter().filter(|d| !allowed.contains(&d.as_str())).collect();
+    assert!(extra.is_empty(), "adaspace-store may depend on {allowed:?} only, not {extra:?}");
+    let deps = normal_dependencies("adaspace-store", &[]);
+    assert!(!deps.iter().any(|d| d == "adaspace"), "adaspace-store must not depend on the server");
+    assert_none_of(
+        "adaspace-store",
+        &[],
+        &[
+            "adaspace-proto",
+            "tokio",
+            "tonic",
+            "prost",
+            "hyper",
+            "plotters",
+            "clap",
+            "tracing-subscriber",
+        ],
     );
 }

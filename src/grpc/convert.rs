@@ -1,14 +1,14 @@
-//! Proto ⇄ domain. Every check of a request happens here, as `TryFrom` (with the limits
-//! beside the message where a check needs them), before anything is changed; the other
-//! direction is plain `From`.
+//! Proto ⇄ domain. Every check of a request happens here, as `TryFrom` or a
+//! `*_from_proto` function (with the limits beside the message where a check needs
+//! them), before anything is changed; the other direction is plain `From` or a
+//! `*_to_proto` function (functions where both types are other crates').
 
 use prost_types::Timestamp;
 
 use crate::{
     limits::ServerLimits,
     session::{
-        echo, echo_f64, AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError,
-        SessionSpec,
+        echo, AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError, SessionSpec,
     },
 };
 use adaspace_core::{Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, UpdateRules};
@@ -67,65 +67,55 @@ fn max_iterations(field: &'static str, got: u32) -> Result<Option<u32>, SessionE
     }
 }
 
-impl TryFrom<Option<&pb::AdaptationPolicy>> for Policy {
-    type Error = SessionError;
+// The policy conversions are functions, not `TryFrom`/`From`: `Policy` lives in
+// `adaspace-store` (the embedded mode shares the file format) and the proto types in
+// `adaspace-proto`, so a trait impl between the two would be an orphan here.
 
-    /// Zeros mean the defaults, as the proto documents.
-    fn try_from(p: Option<&pb::AdaptationPolicy>) -> Result<Self, SessionError> {
-        let Some(p) = p else { return Ok(Policy::default()) };
-        let mode = match Mode::try_from(p.mode) {
-            Ok(Mode::Unspecified | Mode::Auto) => PolicyMode::Auto,
-            Ok(Mode::Manual) => PolicyMode::Manual,
-            Ok(Mode::Off) => PolicyMode::Off,
-            Err(_) => {
-                return Err(SessionError::UnknownEnum { field: "policy.mode", value: p.mode })
-            }
-        };
-        let expansion = match PbExpansion::try_from(p.expansion) {
-            Ok(PbExpansion::Unspecified | PbExpansion::Demand) => Expansion::Demand,
-            Ok(PbExpansion::Thesis) => Expansion::Thesis,
-            Err(_) => {
-                return Err(SessionError::UnknownEnum {
-                    field: "policy.expansion",
-                    value: p.expansion,
-                })
-            }
-        };
-        Ok(Policy {
-            mode,
-            adapt_every: if p.adapt_every == 0 {
-                Policy::DEFAULT_ADAPT_EVERY
-            } else {
-                p.adapt_every
-            },
-            warmup: p.warmup,
-            max_iterations: max_iterations("policy.max_iterations", p.max_iterations)?
-                .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
-            holdout: p.holdout_fraction.map_or(Ok(Holdout::DEFAULT), Holdout::new)?,
-            rules: UpdateRules { expansion, min_level: p.min_level },
-        })
-    }
+/// The request's policy, validated; unset and zeros mean the defaults, as the proto
+/// documents.
+pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, SessionError> {
+    let Some(p) = p else { return Ok(Policy::default()) };
+    let mode = match Mode::try_from(p.mode) {
+        Ok(Mode::Unspecified | Mode::Auto) => PolicyMode::Auto,
+        Ok(Mode::Manual) => PolicyMode::Manual,
+        Ok(Mode::Off) => PolicyMode::Off,
+        Err(_) => return Err(SessionError::UnknownEnum { field: "policy.mode", value: p.mode }),
+    };
+    let expansion = match PbExpansion::try_from(p.expansion) {
+        Ok(PbExpansion::Unspecified | PbExpansion::Demand) => Expansion::Demand,
+        Ok(PbExpansion::Thesis) => Expansion::Thesis,
+        Err(_) => {
+            return Err(SessionError::UnknownEnum { field: "policy.expansion", value: p.expansion })
+        }
+    };
+    Ok(Policy {
+        mode,
+        adapt_every: if p.adapt_every == 0 { Policy::DEFAULT_ADAPT_EVERY } else { p.adapt_every },
+        warmup: p.warmup,
+        max_iterations: max_iterations("policy.max_iterations", p.max_iterations)?
+            .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
+        holdout: p.holdout_fraction.map_or(Ok(Holdout::DEFAULT), Holdout::new)?,
+        rules: UpdateRules { expansion, min_level: p.min_level },
+    })
 }
 
-impl From<Policy> for pb::AdaptationPolicy {
-    fn from(p: Policy) -> Self {
-        let mode = match p.mode {
-            PolicyMode::Auto => Mode::Auto,
-            PolicyMode::Manual => Mode::Manual,
-            PolicyMode::Off => Mode::Off,
-        };
-        Self {
-            mode: mode as i32,
-            adapt_every: p.adapt_every,
-            warmup: p.warmup,
-            max_iterations: p.max_iterations,
-            holdout_fraction: Some(p.holdout.fraction()),
-            min_level: p.rules.min_level,
-            expansion: match p.rules.expansion {
-                Expansion::Demand => PbExpansion::Demand,
-                Expansion::Thesis => PbExpansion::Thesis,
-            } as i32,
-        }
+pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
+    let mode = match p.mode {
+        PolicyMode::Auto => Mode::Auto,
+        PolicyMode::Manual => Mode::Manual,
+        PolicyMode::Off => Mode::Off,
+    };
+    pb::AdaptationPolicy {
+        mode: mode as i32,
+        adapt_every: p.adapt_every,
+        warmup: p.warmup,
+        max_iterations: p.max_iterations,
+        holdout_fraction: Some(p.holdout.fraction()),
+        min_level: p.rules.min_level,
+        expansion: match p.rules.expansion {
+            Expansion::Demand => PbExpansion::Demand,
+            Expansion::Thesis => PbExpansion::Thesis,
+        } as i32,
     }
 }
 
@@ -165,7 +155,7 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
             SpaceError::Size { max, .. } => SpaceError::Size { got: req.size, max },
             other => other,
         })?;
-        let policy = Policy::try_from(req.policy.as_ref())?;
+        let policy = policy_from_proto(req.policy.as_ref())?;
         policy.rules.validate(&spec.tree_config())?;
         let rows = req.preset_samples.len() / spec.dims();
         if rows > limits.max_preset_samples {
@@ -182,64 +172,9 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
     }
 }
 
-/// Refuses a box float32 cannot carry. Actions, proto-actions and the points of an
-/// ActionSet travel as float32 on the hot path, so every bound must be a finite float32,
-/// the width `high - low` must be finite in float32 too (or the farthest points answer as
-/// infinities), and the box must not collapse in float32 (`1e-300..2e-300` is one value
-/// there, so every action would be the same number).
-///
-/// The stricter rule, "the deepest cell (width / 2^max_depth) must stay above float32's
-/// spacing at the box", is deliberately not enforced: at the default depth limit 24 even
-/// the unit box is finer than float32 near 1 (2^-24 < 2^-23), so it would refuse the most
-/// common box. The depth limit is a cap a tree rarely reaches; where it does, neighbouring
-/// deepest points can send the same float32 action and their keys still tell them apart.
-///
-/// Non-finite values and wrong lengths are left to `Bounds::new`, which names them.
-pub fn check_float32_box(low: &[f64], high: &[f64]) -> Result<(), SessionError> {
-    let max = f32::MAX as f64;
-    let beyond = |field, axis, v: f64| SessionError::BeyondFloat32 {
-        field,
-        axis,
-        got: echo_f64(v),
-        why: format!("beyond float32 (|value| <= {max:e}), which actions travel as"),
-    };
-    for (axis, (&l, &h)) in low.iter().zip(high).enumerate() {
-        if l.is_finite() && l.abs() > max {
-            return Err(beyond("low", axis, l));
-        }
-        if h.is_finite() && h.abs() > max {
-            return Err(beyond("high", axis, h));
-        }
-        if !(l.is_finite() && h.is_finite() && l < h) {
-            continue;
-        }
-        let width = h as f32 - l as f32;
-        if !width.is_finite() {
-            return Err(SessionError::BeyondFloat32 {
-                field: "high",
-                axis,
-                got: echo_f64(h),
-                why: format!(
-                    "the width high - low = {} is beyond float32 (<= {max:e}), which actions \
-                     travel as",
-                    echo_f64(h - l)
-                ),
-            });
-        }
-        if width <= 0.0 {
-            return Err(SessionError::BeyondFloat32 {
-                field: "high",
-                axis,
-                got: echo_f64(h),
-                why: format!(
-                    "low = {} and high are the same float32 value, which actions travel as",
-                    echo_f64(l)
-                ),
-            });
-        }
-    }
-    Ok(())
-}
+/// The float32 box check (the core's, which the embedded mode runs too; its doc gives
+/// the reasons).
+pub use adaspace_core::check_float32_box;
 
 /// The validated shape of one NearestActions request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -314,7 +249,7 @@ impl From<&Session> for pb::Session {
                 high: spec.bounds.high().to_vec(),
                 size: spec.size as u64,
                 error_function: Some(error_fn_to_proto(spec.error_fn)),
-                policy: Some(s.policy().into()),
+                policy: Some(policy_to_proto(s.policy())),
                 name: spec.name.clone(),
                 max_depth: spec.max_depth,
                 idle_ttl_seconds: spec.idle_ttl_secs,
@@ -422,7 +357,7 @@ mod tests {
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 2 },
             }
         );
-        let back = pb::AdaptationPolicy::from(s.policy);
+        let back = policy_to_proto(s.policy);
         assert_eq!(
             (back.holdout_fraction, back.min_level, back.expansion),
             (Some(0.5), 2, PbExpansion::Thesis as i32)
@@ -438,7 +373,7 @@ mod tests {
         };
         assert_eq!((holdout(None), holdout(Some(0.0))), (Holdout::DEFAULT, Holdout::OFF));
         assert_eq!(s.preset_unit, vec![0.5, 1.0, 1.0]);
-        assert_eq!(pb::AdaptationPolicy::from(s.policy).mode, Mode::Manual as i32);
+        assert_eq!(policy_to_proto(s.policy).mode, Mode::Manual as i32);
     }
 
     #[test]

@@ -24,7 +24,7 @@ use tokio_stream::{wrappers::BroadcastStream, Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
-    session::{NewSession, Policy, RecentDistances, Registry, Session, SessionError, SessionEvent},
+    session::{NewSession, RecentDistances, Registry, Session, SessionError, SessionEvent},
     telemetry::metric,
 };
 use adaspace_core::Scratch;
@@ -268,7 +268,7 @@ impl ActionSpace for Service {
         let Some(policy) = req.policy.as_ref() else {
             return Err(SessionError::Missing { field: "policy" }.into());
         };
-        let policy = Policy::try_from(Some(policy))?;
+        let policy = convert::policy_from_proto(Some(policy))?;
         policy.rules.validate(&session.spec().tree_config()).map_err(SessionError::from)?;
         session.set_policy(policy);
         tracing::info!(id = %session.id(), ?policy, "policy updated");

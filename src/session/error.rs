@@ -73,14 +73,12 @@ pub fn echo(s: &str) -> String {
     }
 }
 
-/// A client-supplied number as a message shows it: `Display` unless that is long
-/// (`1e308` displays as 309 digits, `1e-300` as 302), then the shortest exponent form.
-pub fn echo_f64(v: f64) -> String {
-    let s = v.to_string();
-    if s.len() <= 24 {
-        s
-    } else {
-        format!("{v:e}")
+/// The core's, shared with the embedded mode's messages.
+pub use adaspace_core::echo_f64;
+
+impl From<adaspace_core::BeyondFloat32> for SessionError {
+    fn from(e: adaspace_core::BeyondFloat32) -> Self {
+        Self::BeyondFloat32 { field: e.field, axis: e.axis, got: e.got, why: e.why }
     }
 }
 

@@ -32,12 +32,9 @@ const REAP_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 enum RestoreError {
     #[error("its id is not a UUID in canonical (hyphenated lower-case) form")]
     NotAUuid,
-    #[error("its spec or tree is refused by this server's limits: {0}")]
-    Space(#[from] adaspace_core::SpaceError),
-    #[error("the tree does not match the session spec")]
-    TreeMismatch,
-    #[error("its action-set version is 0")]
-    VersionZero,
+    /// The checks the embedded mode runs on a file too (`SessionRecord::restore_tree`).
+    #[error(transparent)]
+    Record(#[from] adaspace_store::record::RecordError),
     #[error("its name {name:?} is used by another restored session")]
     NameTaken { name: String },
 }
@@ -153,25 +150,13 @@ impl Registry {
         if canonical(&rec.id).as_deref() != Some(rec.id.as_str()) {
             return Err(RestoreError::NotAUuid);
         }
-        let l = &self.limits.space;
         // Serde skipped the constructors' checks: run them again.
-        let bounds = adaspace_core::Bounds::new(
-            rec.spec.bounds.low().to_vec(),
-            rec.spec.bounds.high().to_vec(),
-            l,
-        )?;
-        let tree = Tree::from_snapshot_with_rules(&rec.tree, rec.policy.rules, l)?;
-        if *tree.config() != rec.spec.tree_config() || bounds != rec.spec.bounds {
-            return Err(RestoreError::TreeMismatch);
-        }
-        if rec.version == 0 {
-            return Err(RestoreError::VersionZero);
-        }
+        let tree = rec.restore_tree(&self.limits.space)?;
         let mut inner = self.write();
         if !rec.spec.name.is_empty() && inner.names.contains_key(&rec.spec.name) {
             return Err(RestoreError::NameTaken { name: rec.spec.name });
         }
-        let set = PointSet::from_tree(&tree, &bounds, rec.version);
+        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
         let session =
             self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
         if !session.spec.name.is_empty() {

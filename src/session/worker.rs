@@ -6,7 +6,6 @@
 //! the serving set); persists; swaps; notifies watchers.
 
 use std::{
-    collections::HashSet,
     sync::{atomic::Ordering, Arc},
     time::Instant,
 };
@@ -17,7 +16,10 @@ use tracing::Instrument;
 use super::SessionRecord;
 use super::{now_ms, PolicyMode, Session, SessionError, SessionEvent, SwapEvent};
 use crate::telemetry::metric;
-use adaspace_core::{adapt_with, AdaptRun, IterationReport, PointSet, StopReason, Tree};
+use adaspace_core::{
+    adapt_with, best_mean_error as best, decide_swap, key_diff, IterationReport, PointSet,
+    StopReason, SwapDecision, Tree,
+};
 
 pub(crate) enum Command {
     Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
@@ -64,38 +66,6 @@ impl AdaptStop {
             Self::Driver(r) => r.as_str(),
             Self::NotBetter => "not_better",
         }
-    }
-}
-
-/// Whether a driver run's result replaces the current set.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SwapDecision {
-    Swap,
-    NoSamples,
-    Unchanged,
-    /// Updates changed the shape, but no shape was better than the serving set: on the
-    /// held-out samples by more than their noise, or (without validation) on the
-    /// samples.
-    Refused,
-}
-
-/// The swap rule. The driver starts from the serving set's tree and returns to it unless
-/// a shape passes its paired test, so a changed tree has passed; the worker checks the
-/// test's verdict again, because serving a worse set is the one thing it must never do.
-pub fn decide_swap(run: &AdaptRun) -> SwapDecision {
-    let outcome = &run.outcome;
-    let passed = match run.holdout.comparison {
-        Some(test) => test.better,
-        None => outcome.final_mean_error <= outcome.initial_mean_error,
-    };
-    if outcome.samples == 0 {
-        SwapDecision::NoSamples
-    } else if outcome.stop == StopReason::NotBetter || (outcome.changed && !passed) {
-        SwapDecision::Refused
-    } else if !outcome.changed {
-        SwapDecision::Unchanged
-    } else {
-        SwapDecision::Swap
     }
 }
 
@@ -369,81 +339,5 @@ impl Worker {
         stats
             .best_me
             .store(best(c.best_mean_error, c.adaptations, me).to_bits(), Ordering::Relaxed);
-    }
-}
-
-/// The running minimum, where the first measurement replaces the 0 placeholder.
-fn best(previous: f64, measurements: u64, me: f64) -> f64 {
-    if measurements <= 1 || me < previous {
-        me
-    } else {
-        previous
-    }
-}
-
-fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
-    let old_keys: HashSet<u64> = old.keys().iter().copied().collect();
-    let new_keys: HashSet<u64> = new.keys().iter().copied().collect();
-    (old_keys.difference(&new_keys).count() as u64, new_keys.difference(&old_keys).count() as u64)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    use adaspace_core::{compare_paired, AdaptOutcome, HoldoutReport};
-
-    fn run(
-        samples: usize,
-        changed: bool,
-        stop: StopReason,
-        held: Option<(&[f64], &[f64])>,
-    ) -> AdaptRun {
-        let (before, after) = (0.2, if changed { 0.1 } else { 0.2 });
-        AdaptRun {
-            outcome: AdaptOutcome {
-                samples,
-                initial_size: 3,
-                initial_mean_error: before,
-                final_mean_error: after,
-                final_size: 3,
-                best_iteration: 1,
-                iterations: Vec::new(),
-                stop,
-                changed,
-            },
-            holdout: HoldoutReport {
-                fraction: if held.is_some() { 0.2 } else { 0.0 },
-                samples: held.map_or(0, |(b, _)| b.len()),
-                error_before: 0.0,
-                error_after: 0.0,
-                comparison: held.map(|(b, a)| compare_paired(b, a)),
-            },
-        }
-    }
-
-    #[test]
-    fn swaps_only_a_changed_set_that_passed_the_paired_test() {
-        use StopReason::*;
-        let better: (&[f64], &[f64]) = (&[0.3, 0.2, 0.25, 0.3], &[0.1, 0.05, 0.1, 0.12]);
-        let noise: (&[f64], &[f64]) = (&[0.3, 0.2, 0.25, 0.3], &[0.2, 0.3, 0.2, 0.31]);
-        assert_eq!(decide_swap(&run(0, false, NoSamples, None)), SwapDecision::NoSamples);
-        assert_eq!(decide_swap(&run(10, false, Unchanged, None)), SwapDecision::Unchanged);
-        assert_eq!(decide_swap(&run(10, true, Unchanged, None)), SwapDecision::Swap);
-        assert_eq!(decide_swap(&run(10, true, MaxIterations, Some(better))), SwapDecision::Swap);
-        // The driver went back to the start: updates changed the shape, none was better.
-        assert_eq!(decide_swap(&run(10, false, NotBetter, Some(noise))), SwapDecision::Refused);
-        // A changed tree whose test failed is refused even if the driver kept it.
-        assert_eq!(decide_swap(&run(10, true, MaxIterations, Some(noise))), SwapDecision::Refused);
-        let mut worse = run(10, true, Unchanged, None);
-        worse.outcome.final_mean_error = 0.3;
-        assert_eq!(decide_swap(&worse), SwapDecision::Refused);
-    }
-
-    #[test]
-    fn best_error_starts_at_the_first_measurement() {
-        assert_eq!(best(0.0, 1, 0.4), 0.4);
-        assert_eq!(best(0.4, 2, 0.5), 0.4);
-        assert_eq!(best(0.4, 3, 0.1), 0.1);
     }
 }

@@ -2,7 +2,8 @@
 //! checksummed. The store knows how to write and read back any [`Record`] safely; what a
 //! record holds, and how each format version of it decodes, is the record's business.
 //!
-//! File format: the 8-byte magic `ADASPACE`, the format version (u32 LE), an FNV-1a 64
+//! File format (the `adaspace-store` crate's framing, which the embedded mode writes
+//! too): the 8-byte magic `ADASPACE`, the format version (u32 LE), an FNV-1a 64
 //! checksum of the body (u64 LE), then the body (postcard). A newer format gets a new
 //! version number and a decoder in the record's [`Record::decode_body`]; an unknown
 //! version is never guessed at.
@@ -30,48 +31,20 @@ use std::{
     time::{SystemTime, UNIX_EPOCH},
 };
 
-use serde::Serialize;
+pub use adaspace_store::{decode, encode, DecodeError, EncodeError, Record};
 
-const MAGIC: &[u8; 8] = b"ADASPACE";
-const HEADER: usize = 8 + 4 + 8;
 const EXT: &str = "session";
 /// The lock file in the data directory; it holds the pid of the process holding it.
 pub const LOCK_FILE: &str = "adaspace.lock";
-
-/// What the store can keep: a value with an id (its file name) that encodes to the
-/// current format and decodes from every format this build still reads.
-pub trait Record: Serialize + Sized {
-    /// The format version this build writes.
-    const FORMAT_VERSION: u32;
-    /// The id the file is named by; a file whose record names another id is refused.
-    fn id(&self) -> &str;
-    /// Decodes a checksummed body written at `version`.
-    fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError>;
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("{op} {path}: {source}")]
     Io { op: &'static str, path: PathBuf, source: std::io::Error },
-    #[error("encoding session {id}: {source}")]
-    Encode { id: String, source: postcard::Error },
+    #[error(transparent)]
+    Encode(#[from] EncodeError),
     #[error("{dir} is in use by another adaspace process (pid {pid}, per {LOCK_FILE}); one data directory serves one server at a time")]
     Locked { dir: PathBuf, pid: String },
-}
-
-/// Why a file could not be read back.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum DecodeError {
-    #[error("file is {len} bytes, shorter than the {HEADER}-byte header")]
-    Short { len: usize },
-    #[error("not an adaspace session file (bad magic)")]
-    Magic,
-    #[error("unsupported format version {got} (this build reads 1..={reads})")]
-    Version { got: u32, reads: u32 },
-    #[error("checksum mismatch (stored {stored:016x}, computed {computed:016x})")]
-    Checksum { stored: u64, computed: u64 },
-    #[error("body does not decode: {0}")]
-    Body(#[from] postcard::Error),
 }
 
 /// Why a stored file was moved aside instead of loaded.
@@ -83,49 +56,6 @@ pub enum LoadError {
     Decode(#[from] DecodeError),
     #[error("holds session {holds} under another file name")]
     WrongFile { holds: String },
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
-/// The bytes of a record's file, in the current format.
-pub fn encode<R: Record>(rec: &R) -> Result<Vec<u8>, StoreError> {
-    let body = postcard::to_stdvec(rec)
-        .map_err(|source| StoreError::Encode { id: rec.id().to_owned(), source })?;
-    let mut out = Vec::with_capacity(HEADER + body.len());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&R::FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&fnv1a(&body).to_le_bytes());
-    out.extend_from_slice(&body);
-    Ok(out)
-}
-
-/// Reads a record's file back, whichever format version this build reads it was
-/// written in.
-pub fn decode<R: Record>(bytes: &[u8]) -> Result<R, DecodeError> {
-    if bytes.len() < HEADER {
-        return Err(DecodeError::Short { len: bytes.len() });
-    }
-    if &bytes[..8] != MAGIC {
-        return Err(DecodeError::Magic);
-    }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version == 0 || version > R::FORMAT_VERSION {
-        return Err(DecodeError::Version { got: version, reads: R::FORMAT_VERSION });
-    }
-    let stored = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
-    let body = &bytes[HEADER..];
-    let computed = fnv1a(body);
-    if stored != computed {
-        return Err(DecodeError::Checksum { stored, computed });
-    }
-    R::decode_body(version, body)
 }
 
 /// The file operations a save or a removal is made of, in the order a save runs them.
@@ -375,7 +305,7 @@ impl Store {
 
 #[cfg(test)]
 mod tests {
-    use serde::Deserialize;
+    use serde::{Deserialize, Serialize};
 
     use super::*;
 
@@ -411,38 +341,6 @@ mod tests {
 
     fn note(id: &str) -> Note {
         Note { id: id.into(), name: "arm".into(), count: 3 }
-    }
-
-    fn framed(version: u32, body: &[u8]) -> Vec<u8> {
-        let mut out = MAGIC.to_vec();
-        out.extend_from_slice(&version.to_le_bytes());
-        out.extend_from_slice(&fnv1a(body).to_le_bytes());
-        out.extend_from_slice(body);
-        out
-    }
-
-    #[test]
-    fn round_trips_and_detects_damage() {
-        let rec = note("a");
-        let bytes = encode(&rec).unwrap();
-        assert_eq!(decode::<Note>(&bytes).unwrap(), rec);
-        let mut flipped = bytes.clone();
-        *flipped.last_mut().unwrap() ^= 1;
-        assert!(matches!(decode::<Note>(&flipped), Err(DecodeError::Checksum { .. })));
-        assert!(matches!(decode::<Note>(&bytes[..5]), Err(DecodeError::Short { len: 5 })));
-        let mut v3 = bytes.clone();
-        v3[8] = 3;
-        assert!(matches!(decode::<Note>(&v3), Err(DecodeError::Version { got: 3, reads: 2 })));
-        assert!(matches!(decode::<Note>(b"NOTADASPACE-AT-ALL-xxxx"), Err(DecodeError::Magic)));
-        // A valid frame around a body that is not a record: postcard's own error.
-        assert!(matches!(decode::<Note>(&framed(2, &[0xff; 3])), Err(DecodeError::Body(_))));
-    }
-
-    #[test]
-    fn an_older_format_still_decodes() {
-        let body = postcard::to_stdvec(&("old".to_owned(), "arm".to_owned())).unwrap();
-        let got = decode::<Note>(&framed(1, &body)).unwrap();
-        assert_eq!(got, Note { id: "old".into(), name: "arm".into(), count: 0 });
     }
 
     #[test]

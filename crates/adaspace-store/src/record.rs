@@ -1,11 +1,14 @@
-//! What survives a restart of one session, and how each stored format version of it
-//! decodes. The store frames and checksums it; this module owns its contents.
+//! What survives a restart of one session, how each stored format version of it decodes,
+//! and the checks a decoded record must pass before it is served again. The framing
+//! ([`crate::frame`]) checksums it; this module owns its contents.
 
 use serde::{Deserialize, Serialize};
 
-use super::{Counters, Policy, PolicyMode, SessionSpec};
-use crate::store::{DecodeError, Record};
-use adaspace_core::{Holdout, TreeSnapshot, UpdateRules};
+use crate::{
+    frame::{DecodeError, Record},
+    spec::{Counters, Policy, PolicyMode, SessionSpec},
+};
+use adaspace_core::{Holdout, Limits, SpaceError, Tree, TreeSnapshot, UpdateRules};
 
 /// Everything that survives a restart of one session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,6 +36,39 @@ impl Record for SessionRecord {
             1 => Ok(postcard::from_bytes::<v1::SessionRecord>(body)?.into()),
             _ => Ok(postcard::from_bytes(body)?),
         }
+    }
+}
+
+/// Why a record that decoded still cannot be served.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("its spec or tree is refused by the limits: {0}")]
+    Space(#[from] SpaceError),
+    #[error("the tree does not match the session spec")]
+    TreeMismatch,
+    #[error("its action-set version is 0")]
+    VersionZero,
+}
+
+impl SessionRecord {
+    /// The record's tree, after the checks serde skipped: the spec's box and the tree
+    /// pass the constructors' validation under `limits`, the tree is the spec's, and
+    /// the version is a real one (1 is the first). The server's restore and the
+    /// embedded mode's open both run it, so a file one serves the other serves.
+    pub fn restore_tree(&self, limits: &Limits) -> Result<Tree, RecordError> {
+        let bounds = adaspace_core::Bounds::new(
+            self.spec.bounds.low().to_vec(),
+            self.spec.bounds.high().to_vec(),
+            limits,
+        )?;
+        let tree = Tree::from_snapshot_with_rules(&self.tree, self.policy.rules, limits)?;
+        if *tree.config() != self.spec.tree_config() || bounds != self.spec.bounds {
+            return Err(RecordError::TreeMismatch);
+        }
+        if self.version == 0 {
+            return Err(RecordError::VersionZero);
+        }
+        Ok(tree)
     }
 }
 
@@ -104,12 +140,12 @@ mod v1 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::store::{decode, encode};
+    use crate::frame::{decode, encode};
     use adaspace_core::{Bounds, ErrorFn, Expansion, Limits, Tree, TreeConfig};
 
-    fn record(id: &str) -> SessionRecord {
+    pub(crate) fn record(id: &str) -> SessionRecord {
         let l = Limits::default();
         let cfg = TreeConfig { dims: 2, size: 21, error_fn: ErrorFn::Power(1.5), max_depth: 10 };
         SessionRecord {
@@ -141,7 +177,7 @@ mod tests {
     /// expansion); it must load for as long as format 1 is read.
     const V1_FILE: &[u8] = include_bytes!(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/tests/data/6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f.session"
+        "/../../tests/data/6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f.session"
     ));
 
     #[test]
@@ -166,7 +202,7 @@ mod tests {
         assert_eq!(rec.version, 4);
         assert_eq!(rec.tree.levels.len(), 28);
         assert_eq!(rec.counters.queries, 12345);
-        let tree = adaspace_core::Tree::from_snapshot(&rec.tree, &Limits::default()).unwrap();
+        let tree = rec.restore_tree(&Limits::default()).unwrap();
         assert_eq!(tree.len(), 28);
     }
 
@@ -176,5 +212,54 @@ mod tests {
         let bytes = encode(&rec).unwrap();
         assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
         assert_eq!(decode::<SessionRecord>(&bytes).unwrap(), rec);
+        rec.restore_tree(&Limits::default()).unwrap();
+    }
+
+    /// The bytes of format 2 are the postcard of the record's fields in declaration
+    /// order: moving the types into this crate must not change one byte of a file.
+    #[test]
+    fn format_2_bytes_are_the_fields_in_order() {
+        let rec = record("a");
+        let body = postcard::to_stdvec(&(
+            &rec.id,
+            rec.created_at_ms,
+            (
+                &rec.spec.bounds,
+                rec.spec.size,
+                rec.spec.error_fn,
+                rec.spec.max_depth,
+                &rec.spec.name,
+                rec.spec.idle_ttl_secs,
+            ),
+            (
+                rec.policy.mode,
+                rec.policy.adapt_every,
+                rec.policy.warmup,
+                rec.policy.max_iterations,
+                rec.policy.holdout,
+                rec.policy.rules,
+            ),
+            rec.version,
+            &rec.tree,
+            rec.counters,
+        ))
+        .unwrap();
+        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(2, &body));
+    }
+
+    #[test]
+    fn a_record_that_does_not_match_its_spec_is_refused() {
+        let l = Limits::default();
+        let mut bigger = record("a");
+        bigger.spec.size = 22;
+        assert!(matches!(bigger.restore_tree(&l), Err(RecordError::TreeMismatch)));
+        let mut zero = record("a");
+        zero.version = 0;
+        assert!(matches!(zero.restore_tree(&l), Err(RecordError::VersionZero)));
+        let tight = Limits { max_size: 10, ..l };
+        assert!(matches!(record("a").restore_tree(&tight), Err(RecordError::Space(_))));
+        let mut torn = record("a");
+        torn.tree.coords.pop();
+        assert!(matches!(torn.restore_tree(&l), Err(RecordError::Space(_))));
     }
 }

@@ -1,0 +1,27 @@
+//! The adaspace session file, shared by the server (`adaspace serve`, whose data
+//! directory holds one such file per session) and the embedded Python mode (whose
+//! `path=` is one such file), so a session moves between the two by copying a file.
+//!
+//! - [`frame`]: the framing of any [`Record`]: magic, format version, checksum, postcard
+//!   body; [`encode`] and [`decode`].
+//! - [`record`]: [`SessionRecord`], what survives a restart of one session, with its
+//!   format-1 decoder.
+//! - [`spec`]: what the record holds: [`SessionSpec`], [`Policy`] ([`PolicyMode`]) and
+//!   [`Counters`].
+//! - [`file`]: one record in one file, written atomically (temp file, fsync, rename,
+//!   fsync of the directory) and read back.
+//!
+//! It depends on the core, serde, postcard and thiserror only: no runtime, no transport
+//! (`tests/architecture.rs` checks), so the embedded mode can link it. The server's data
+//! directory (its lock, listing, quarantine, fault injection) stays in the server's
+//! `store` module, which frames its files with this crate.
+
+pub mod file;
+pub mod frame;
+pub mod record;
+pub mod spec;
+
+pub use file::{load, save, write_atomic, FileError};
+pub use frame::{decode, encode, frame, DecodeError, EncodeError, Record, HEADER_LEN, MAGIC};
+pub use record::{RecordError, SessionRecord};
+pub use spec::{Counters, Policy, PolicyMode, SessionSpec};

@@ -1,0 +1,103 @@
+//! What a session record holds besides its tree: the session's spec, its adaptation
+//! policy and its counters. The server's sessions and the embedded mode's are made of
+//! these same types, so a record one of them writes is the other's session as it was.
+
+use serde::{Deserialize, Serialize};
+
+use adaspace_core::{AdaptOptions, Bounds, ErrorFn, Holdout, TreeConfig, UpdateRules};
+
+/// When a session adapts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PolicyMode {
+    /// Every `adapt_every` recorded samples.
+    Auto,
+    /// Only on an explicit Adapt call.
+    Manual,
+    /// Never: the initial uniform tree (or the preset-adapted one) for ever.
+    Off,
+}
+
+/// A session's adaptation policy, defaults already resolved.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Policy {
+    pub mode: PolicyMode,
+    pub adapt_every: u64,
+    /// Recorded samples ignored before the first adaptation (counted over the
+    /// session's whole life, which survives restarts).
+    pub warmup: u64,
+    pub max_iterations: u32,
+    /// The share of each adaptation's samples that judges it (the driver's and the
+    /// swap's paired test).
+    pub holdout: Holdout,
+    /// The coverage floor and the expansion mode; validated against the spec.
+    pub rules: UpdateRules,
+}
+
+impl Policy {
+    /// The thesis's N: samples between adaptations.
+    pub const DEFAULT_ADAPT_EVERY: u64 = 10_000;
+    pub const DEFAULT_MAX_ITERATIONS: u32 = 10;
+    /// Each iteration is a full feed + update + exact error pass; this caps one call.
+    pub const MAX_ITERATIONS: u32 = 1000;
+
+    pub fn adapt_options(&self, max_iterations: u32) -> AdaptOptions {
+        AdaptOptions { max_iterations, holdout: self.holdout }
+    }
+}
+
+impl Default for Policy {
+    fn default() -> Self {
+        Self {
+            mode: PolicyMode::Auto,
+            adapt_every: Self::DEFAULT_ADAPT_EVERY,
+            warmup: 0,
+            max_iterations: Self::DEFAULT_MAX_ITERATIONS,
+            holdout: Holdout::DEFAULT,
+            rules: UpdateRules::default(),
+        }
+    }
+}
+
+/// What a session is; fixed at creation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionSpec {
+    pub bounds: Bounds,
+    pub size: usize,
+    pub error_fn: ErrorFn,
+    pub max_depth: u32,
+    /// Empty when the client chose none.
+    pub name: String,
+    /// Idle seconds after which the server deletes the session; 0 = never. Resolved at
+    /// creation (the request's, else the server's default) and kept in the record.
+    pub idle_ttl_secs: u64,
+}
+
+impl SessionSpec {
+    pub fn dims(&self) -> usize {
+        self.bounds.dims()
+    }
+
+    pub fn tree_config(&self) -> TreeConfig {
+        TreeConfig {
+            dims: self.dims(),
+            size: self.size,
+            error_fn: self.error_fn,
+            max_depth: self.max_depth,
+        }
+    }
+}
+
+/// The counters of a session, as persisted and reported. Mean errors are 0 until the
+/// first adaptation with samples.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    pub queries: u64,
+    pub recorded_samples: u64,
+    pub adaptations: u64,
+    pub swaps: u64,
+    pub refused_swaps: u64,
+    pub last_mean_error: f64,
+    pub best_mean_error: f64,
+    /// Unix milliseconds, 0 = never swapped.
+    pub last_swap_at_ms: u64,
+}
