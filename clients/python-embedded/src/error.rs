@@ -3,7 +3,10 @@
 //! the same exception class whichever kind of session it uses. The messages are the
 //! server's where the same check fails there (`src/session/error.rs`).
 
+use std::path::PathBuf;
+
 use adaspace_core::SpaceError;
+use adaspace_store::FileError;
 
 /// The `adaspace.errors` class a variant raises (the gRPC status the server would send).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -13,6 +16,7 @@ pub enum Code {
     DeadlineExceeded,
     DataLoss,
     Internal,
+    NotFound,
     /// `adaspace.StreamClosed`: the gRPC client's error for a closed handle.
     StreamClosed,
 }
@@ -25,6 +29,7 @@ impl Code {
             Self::FailedPrecondition => "FailedPrecondition",
             Self::DeadlineExceeded => "DeadlineExceeded",
             Self::DataLoss => "DataLoss",
+            Self::NotFound => "NotFound",
             Self::Internal => "Internal",
             Self::StreamClosed => "StreamClosed",
         }
@@ -41,8 +46,8 @@ pub enum EmbedError {
     BadName { got: String, max: usize },
     /// Actions come back as float32, as on the wire: a box float32 cannot hold would
     /// answer with infinities or collapse an axis.
-    #[error("{field}[{axis}] = {got}: {why}")]
-    BeyondFloat32 { field: &'static str, axis: usize, got: String, why: String },
+    #[error(transparent)]
+    BeyondFloat32(#[from] adaspace_core::BeyondFloat32),
     #[error("{field} must be in {min}..={max}, got {got}")]
     OutOfRange { field: &'static str, got: u64, min: u64, max: u64 },
     /// A value the gRPC client refuses before sending (its message, too).
@@ -63,6 +68,22 @@ pub enum EmbedError {
     Forked { id: String },
     #[error("the adaptation thread of session {id} is gone")]
     WorkerGone { id: String },
+    /// The server's `Persist`, with its message: durable before visible, so a failed
+    /// write changes nothing (at creation: no session).
+    #[error("session {id} could not be persisted, nothing was swapped: {source}")]
+    Persist { id: String, source: FileError },
+    /// The file holds another session than the constructor describes.
+    #[error("{path} holds session {id} with another spec ({diff}; file vs asked): pass the spec it was made with, or open it with Session.open(path), or use another path")]
+    SpecMismatch { path: PathBuf, id: String, diff: String },
+    /// The file is damaged or is not one this build can serve: decoding or the server's
+    /// restore checks refused it. Nothing was changed, the file included.
+    #[error("{path} is not a session file this build can serve: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
+    /// The file could not be read (permissions, a directory, an I/O error).
+    #[error("cannot read the session file: {source}")]
+    Unreadable { source: FileError },
+    #[error("no session file at {path}")]
+    NoFile { path: PathBuf },
 }
 
 impl EmbedError {
@@ -71,7 +92,7 @@ impl EmbedError {
             Self::Space(SpaceError::Snapshot { .. }) => Code::DataLoss,
             Self::Space(_)
             | Self::BadName { .. }
-            | Self::BeyondFloat32 { .. }
+            | Self::BeyondFloat32(_)
             | Self::OutOfRange { .. }
             | Self::Client(_)
             | Self::KAboveSize { .. }
@@ -79,7 +100,12 @@ impl EmbedError {
             Self::AdaptationOff { .. } | Self::Forked { .. } => Code::FailedPrecondition,
             Self::Deadline { .. } => Code::DeadlineExceeded,
             Self::Closed { .. } => Code::StreamClosed,
-            Self::WorkerGone { .. } => Code::Internal,
+            Self::SpecMismatch { .. } => Code::FailedPrecondition,
+            Self::Corrupt { .. } => Code::DataLoss,
+            Self::NoFile { .. } => Code::NotFound,
+            Self::WorkerGone { .. } | Self::Persist { .. } | Self::Unreadable { .. } => {
+                Code::Internal
+            }
         }
     }
 }

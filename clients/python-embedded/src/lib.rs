@@ -10,6 +10,7 @@ mod spec;
 
 use std::{
     cell::RefCell,
+    path::PathBuf,
     sync::atomic::{AtomicBool, AtomicU64, Ordering},
     time::Duration,
 };
@@ -27,7 +28,7 @@ use pyo3::{
 
 use error::EmbedError;
 use session::Session;
-use spec::{PolicyArgs, Spec};
+use spec::PolicyArgs;
 
 /// Bumped in every child after `fork()` (the Python package registers the hook), so a
 /// session created before the fork knows it is a copy without a worker thread.
@@ -139,6 +140,14 @@ struct Core {
 }
 
 impl Core {
+    fn wrap(session: Session) -> Self {
+        Self {
+            session,
+            generation: FORK_GENERATION.load(Ordering::Acquire),
+            closed: AtomicBool::new(false),
+        }
+    }
+
     fn live(&self) -> Res<()> {
         if self.closed.load(Ordering::Acquire) {
             return Err(EmbedError::Closed { id: self.session.shared.id.clone() }.into());
@@ -177,11 +186,15 @@ impl Core {
     /// Validates the spec and policy as the server does, builds the initial tree
     /// (adapted to `preset`, a (S, n) float32 array, if it has rows) and starts the
     /// adaptation thread. The GIL is released while the preset is adapted to.
+    ///
+    /// With `path`: a file there is opened instead (its spec must be this one; its
+    /// policy, tree, version and counters are the session's; `id` and `preset` are not
+    /// used), and without one the new session is written there before this returns.
     #[new]
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (id, low, high, size, error_fn_kind, power, max_depth, name, mode,
         adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion,
-        preset, buffer_samples))]
+        preset, buffer_samples, path=None))]
     fn new(
         py: Python<'_>,
         id: String,
@@ -201,9 +214,10 @@ impl Core {
         expansion: String,
         preset: Option<&Bound<'_, PyArrayDyn<f32>>>,
         buffer_samples: usize,
+        path: Option<PathBuf>,
     ) -> PyResult<Self> {
         let ef = error_fn(error_fn_kind, power)?;
-        let spec = Spec::new(low, high, size, ef, max_depth, name).map_err(Failed)?;
+        let spec = spec::new_spec(low, high, size, ef, max_depth, name).map_err(Failed)?;
         let policy = policy_args(
             mode,
             adapt_every,
@@ -213,8 +227,14 @@ impl Core {
             min_level,
             expansion,
         )
-        .resolve(&spec.tree_config())
+        .resolve(&spec)
         .map_err(Failed)?;
+        if let Some(p) = &path {
+            let opened = py.detach(|| Session::open(p, Some(&spec), buffer_samples));
+            if let Some(session) = opened.map_err(Failed)? {
+                return Ok(Self::wrap(session));
+            }
+        }
         let mut preset_unit = Vec::new();
         if let Some(p) = preset {
             let p = p.readonly();
@@ -224,13 +244,18 @@ impl Core {
                 .map_err(Failed::from)?;
         }
         let session = py
-            .detach(|| Session::create(id, spec, policy, &preset_unit, buffer_samples))
+            .detach(|| Session::create(id, spec, policy, &preset_unit, buffer_samples, path))
             .map_err(Failed)?;
-        Ok(Self {
-            session,
-            generation: FORK_GENERATION.load(Ordering::Acquire),
-            closed: AtomicBool::new(false),
-        })
+        Ok(Self::wrap(session))
+    }
+
+    /// The session stored at `path`, whatever its spec (`NotFound` without a file).
+    #[staticmethod]
+    fn open(py: Python<'_>, path: PathBuf, buffer_samples: usize) -> PyResult<Self> {
+        match py.detach(|| Session::open(&path, None, buffer_samples)).map_err(Failed)? {
+            Some(session) => Ok(Self::wrap(session)),
+            None => Err(Failed(EmbedError::NoFile { path }).into()),
+        }
     }
 
     /// The k nearest actions to each proto-action: `(actions (B, K, n) float32, keys
@@ -413,6 +438,7 @@ impl Core {
         d.set_item("resolution_p50", s.distances.resolution)?;
         d.set_item("reach_p50", s.distances.reach)?;
         d.set_item("dropped_samples", s.dropped_samples)?;
+        d.set_item("persist_failures", s.persist_failures)?;
         Ok(d)
     }
 
@@ -438,7 +464,7 @@ impl Core {
         d.set_item("size", spec.size)?;
         d.set_item("error_fn", kind)?;
         d.set_item("power", power)?;
-        d.set_item("adaptation", p.mode.as_str())?;
+        d.set_item("adaptation", spec::mode_str(p.mode))?;
         d.set_item("adapt_every", p.adapt_every)?;
         d.set_item("warmup", p.warmup)?;
         d.set_item("max_iterations", p.max_iterations)?;
@@ -449,6 +475,7 @@ impl Core {
         d.set_item("holdout_fraction", p.holdout.fraction())?;
         d.set_item("min_level", p.rules.min_level)?;
         d.set_item("expansion", p.rules.expansion.as_str())?;
+        d.set_item("path", shared.path.as_ref().map(|p| p.to_string_lossy().into_owned()))?;
         Ok(d)
     }
 
@@ -466,7 +493,6 @@ impl Core {
         expansion: String,
     ) -> PyResult<()> {
         self.owned()?;
-        let cfg = self.session.shared.spec.tree_config();
         let policy = policy_args(
             mode,
             adapt_every,
@@ -476,7 +502,7 @@ impl Core {
             min_level,
             expansion,
         )
-        .resolve(&cfg)
+        .resolve(&self.session.shared.spec)
         .map_err(Failed)?;
         self.session.set_policy(policy);
         Ok(())

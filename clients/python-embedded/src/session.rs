@@ -5,12 +5,17 @@
 //! in the server, a query never waits on adaptation.
 //!
 //! The adaptation is the server worker's (`src/session/worker.rs`): take the buffer,
-//! run the core's driver, apply the same swap rule, count the same counters. Given the
+//! run the core's driver, apply the core's swap rule, count the same counters. Given the
 //! same spec, policy and samples in the same order, the points, keys and versions are
 //! the server's.
+//!
+//! With a file (`path=`), the session is persisted as the server persists its own, in
+//! the same format (`adaspace_store`): at creation, on every swap and policy change,
+//! and when it stops; always durable before visible (write, then swap). Only the worker
+//! writes after creation, so writes never race.
 
 use std::{
-    collections::HashSet,
+    path::{Path, PathBuf},
     sync::{
         atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering},
         mpsc, Arc,
@@ -20,31 +25,16 @@ use std::{
 };
 
 use adaspace_core::{
-    adapt_with, AdaptRun, DistanceMedians, IterationReport, PointSet, RecentDistances,
-    SampleBuffer, StopReason, Tree,
+    adapt_with, best_mean_error as best, decide_swap, key_diff, DistanceMedians, IterationReport,
+    PointSet, RecentDistances, SampleBuffer, SwapDecision, Tree,
 };
+use adaspace_store::{Counters, FileError, Policy, PolicyMode, SessionRecord, SessionSpec};
 use arc_swap::ArcSwap;
 
-use crate::{
-    error::EmbedError,
-    spec::{Mode, Policy, Spec},
-};
+use crate::{error::EmbedError, spec};
 
 pub fn now_ms() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
-}
-
-/// The counters of a session (the server's `Counters`).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Counters {
-    pub queries: u64,
-    pub recorded_samples: u64,
-    pub adaptations: u64,
-    pub swaps: u64,
-    pub refused_swaps: u64,
-    pub last_mean_error: f64,
-    pub best_mean_error: f64,
-    pub last_swap_at_ms: u64,
 }
 
 #[derive(Debug, Default)]
@@ -57,9 +47,26 @@ struct Stats {
     last_me: AtomicU64,
     best_me: AtomicU64,
     last_swap_ms: AtomicU64,
+    /// Failed writes of the session's file since this process created or opened it
+    /// (the server's `persist_failures`; not persisted, as there).
+    persist_failures: AtomicU64,
 }
 
 impl Stats {
+    fn from_counters(c: &Counters) -> Self {
+        Self {
+            queries: c.queries.into(),
+            recorded: c.recorded_samples.into(),
+            adaptations: c.adaptations.into(),
+            swaps: c.swaps.into(),
+            refused: c.refused_swaps.into(),
+            last_me: c.last_mean_error.to_bits().into(),
+            best_me: c.best_mean_error.to_bits().into(),
+            last_swap_ms: c.last_swap_at_ms.into(),
+            persist_failures: 0.into(),
+        }
+    }
+
     fn counters(&self) -> Counters {
         let r = Ordering::Relaxed;
         Counters {
@@ -85,6 +92,7 @@ pub struct StatsView {
     pub version: u64,
     pub points: u64,
     pub distances: DistanceMedians,
+    pub persist_failures: u64,
 }
 
 /// What one adaptation did (the server's `AdaptReport`, plus the held-out figures).
@@ -110,55 +118,10 @@ pub struct AdaptReport {
     pub holdout_error_after: f64,
 }
 
-/// Whether a driver run's result replaces the current set: the server's `decide_swap`
-/// (`src/session/worker.rs`), copied because the root crate cannot be a dependency. It is
-/// a small pure function of the core's `AdaptRun` and should move to the core.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum SwapDecision {
-    Swap,
-    NoSamples,
-    Unchanged,
-    /// Updates changed the shape, but none beat the serving set: on the held-out samples
-    /// by more than their noise, or (without validation) on the samples.
-    Refused,
-}
-
-fn decide_swap(run: &AdaptRun) -> SwapDecision {
-    let outcome = &run.outcome;
-    let passed = match run.holdout.comparison {
-        Some(test) => test.better,
-        None => outcome.final_mean_error <= outcome.initial_mean_error,
-    };
-    if outcome.samples == 0 {
-        SwapDecision::NoSamples
-    } else if outcome.stop == StopReason::NotBetter || (outcome.changed && !passed) {
-        SwapDecision::Refused
-    } else if !outcome.changed {
-        SwapDecision::Unchanged
-    } else {
-        SwapDecision::Swap
-    }
-}
-
-/// The running minimum, where the first measurement replaces the 0 placeholder.
-fn best(previous: f64, measurements: u64, me: f64) -> f64 {
-    if measurements <= 1 || me < previous {
-        me
-    } else {
-        previous
-    }
-}
-
-fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
-    let old_keys: HashSet<u64> = old.keys().iter().copied().collect();
-    let new_keys: HashSet<u64> = new.keys().iter().copied().collect();
-    (old_keys.difference(&new_keys).count() as u64, new_keys.difference(&old_keys).count() as u64)
-}
-
 enum Command {
     Adapt {
         max_iterations: Option<u32>,
-        reply: mpsc::Sender<AdaptReport>,
+        reply: mpsc::Sender<Result<AdaptReport, EmbedError>>,
     },
     /// The auto threshold was crossed, or the policy changed.
     Wake,
@@ -170,8 +133,12 @@ enum Command {
 pub struct Shared {
     pub id: String,
     pub created_at_ms: u64,
-    pub spec: Spec,
+    pub spec: SessionSpec,
+    /// The session's file, if it has one.
+    pub path: Option<PathBuf>,
     policy: ArcSwap<Policy>,
+    /// The policy changed since the worker last persisted it.
+    policy_dirty: AtomicBool,
     set: ArcSwap<PointSet>,
     buffer: SampleBuffer,
     stats: Stats,
@@ -262,7 +229,7 @@ impl Shared {
     /// nothing; crossing `adapt_every` in `auto` wakes the worker once.
     fn record(&self, unit_rows: &[f64], hint: usize) -> u64 {
         let policy = self.policy.load();
-        if policy.mode == Mode::Off {
+        if policy.mode == PolicyMode::Off {
             return 0;
         }
         let n = self.spec.dims();
@@ -278,7 +245,7 @@ impl Shared {
         }
         let kept = rows - skip;
         let since = self.since_adapt.fetch_add(kept, Ordering::Relaxed) + kept;
-        if policy.mode == Mode::Auto
+        if policy.mode == PolicyMode::Auto
             && since >= policy.adapt_every
             && !self.wake_pending.swap(true, Ordering::AcqRel)
         {
@@ -299,6 +266,7 @@ impl Shared {
             version: set.version(),
             points: set.len() as u64,
             distances: self.recent.medians(),
+            persist_failures: self.stats.persist_failures.load(Ordering::Relaxed),
         }
     }
 }
@@ -325,28 +293,86 @@ impl std::fmt::Debug for CommandBox {
 
 impl Session {
     /// Builds the initial tree (adapted to `preset`, unit-cube rows, if any: the
-    /// server's creation), publishes it as version 1 and starts the worker.
+    /// server's creation), writes it to `path` if there is one (before anything can see
+    /// it, as the server's registry does), publishes it as version 1 and starts the
+    /// worker.
     pub fn create(
         id: String,
-        spec: Spec,
+        spec: SessionSpec,
         policy: Policy,
         preset: &[f64],
         buffer_samples: usize,
+        path: Option<PathBuf>,
     ) -> Result<Self, EmbedError> {
-        let (tx, rx) = mpsc::channel();
-        let mut tree = Tree::with_rules(spec.tree_config(), policy.rules, &crate::spec::limits())?;
+        let mut tree = Tree::with_rules(spec.tree_config(), policy.rules, &spec::limits())?;
         if !preset.is_empty() {
-            adapt_with(&mut tree, preset, &policy.options(None));
+            adapt_with(&mut tree, preset, &spec::options(&policy, None));
         }
-        let set = PointSet::from_tree(&tree, &spec.bounds, 1);
-        let shared = Arc::new(Shared {
+        let rec = SessionRecord {
             id,
             created_at_ms: now_ms(),
-            buffer: SampleBuffer::new(spec.dims(), buffer_samples),
             spec,
-            policy: ArcSwap::from_pointee(policy),
+            policy,
+            version: 1,
+            tree: tree.snapshot(),
+            counters: Counters::default(),
+        };
+        if let Some(path) = &path {
+            adaspace_store::save(path, &rec)
+                .map_err(|source| EmbedError::Persist { id: rec.id.clone(), source })?;
+        }
+        Self::start(rec, tree, path, buffer_samples)
+    }
+
+    /// The session stored at `path`, after the server's restore checks (a canonical
+    /// UUID id, the spec and tree within the limits and matching, a real version), or
+    /// `None` when there is no file. `expect`: the spec the caller describes, which the
+    /// file's must equal.
+    pub fn open(
+        path: &Path,
+        expect: Option<&SessionSpec>,
+        buffer_samples: usize,
+    ) -> Result<Option<Self>, EmbedError> {
+        let corrupt = |reason: String| EmbedError::Corrupt { path: path.to_owned(), reason };
+        let rec = match adaspace_store::load::<SessionRecord>(path) {
+            Ok(Some(rec)) => rec,
+            Ok(None) => return Ok(None),
+            Err(FileError::Decode { source, .. }) => return Err(corrupt(source.to_string())),
+            Err(source) => return Err(EmbedError::Unreadable { source }),
+        };
+        if !spec::is_canonical_uuid(&rec.id) {
+            return Err(corrupt(format!(
+                "its id {} is not a UUID in canonical (hyphenated lower-case) form",
+                spec::echo(&rec.id)
+            )));
+        }
+        let tree = rec.restore_tree(&spec::limits()).map_err(|e| corrupt(e.to_string()))?;
+        if let Some(diff) = expect.and_then(|want| spec::spec_mismatch(&rec.spec, want)) {
+            return Err(EmbedError::SpecMismatch { path: path.to_owned(), id: rec.id, diff });
+        }
+        Self::start(rec, tree, Some(path.to_owned()), buffer_samples).map(Some)
+    }
+
+    /// Publishes the record's set (its tree is `tree`) at its version, with its
+    /// counters, and starts the worker.
+    fn start(
+        rec: SessionRecord,
+        tree: Tree,
+        path: Option<PathBuf>,
+        buffer_samples: usize,
+    ) -> Result<Self, EmbedError> {
+        let (tx, rx) = mpsc::channel();
+        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
+        let shared = Arc::new(Shared {
+            id: rec.id,
+            created_at_ms: rec.created_at_ms,
+            buffer: SampleBuffer::new(rec.spec.dims(), buffer_samples),
+            spec: rec.spec,
+            path,
+            policy: ArcSwap::from_pointee(rec.policy),
+            policy_dirty: AtomicBool::new(false),
             set: ArcSwap::from_pointee(set),
-            stats: Stats::default(),
+            stats: Stats::from_counters(&rec.counters),
             recent: RecentDistances::default(),
             since_adapt: AtomicU64::new(0),
             hint: AtomicUsize::new(0),
@@ -368,9 +394,10 @@ impl Session {
             .map_err(|_| EmbedError::WorkerGone { id: self.shared.id.clone() })
     }
 
-    /// Replaces the policy; the worker re-checks the auto trigger.
+    /// Replaces the policy; the worker re-checks the auto trigger and persists it.
     pub fn set_policy(&self, policy: Policy) {
         self.shared.policy.store(Arc::new(policy));
+        self.shared.policy_dirty.store(true, Ordering::Release);
         let _ = self.send(Command::Wake);
     }
 
@@ -382,21 +409,22 @@ impl Session {
         timeout: Option<Duration>,
     ) -> Result<AdaptReport, EmbedError> {
         let id = || self.shared.id.clone();
-        if self.shared.policy().mode == Mode::Off {
+        if self.shared.policy().mode == PolicyMode::Off {
             return Err(EmbedError::AdaptationOff { id: id() });
         }
         let (reply, rx) = mpsc::channel();
         self.send(Command::Adapt { max_iterations, reply })?;
         match timeout {
-            None => rx.recv().map_err(|_| EmbedError::WorkerGone { id: id() }),
+            None => rx.recv().map_err(|_| EmbedError::WorkerGone { id: id() })?,
             Some(t) => rx.recv_timeout(t).map_err(|e| match e {
                 mpsc::RecvTimeoutError::Timeout => EmbedError::Deadline { id: id() },
                 mpsc::RecvTimeoutError::Disconnected => EmbedError::WorkerGone { id: id() },
-            }),
+            })?,
         }
     }
 
-    /// Stops the worker after its current job and waits for it. Idempotent.
+    /// Stops the worker after its current job (it writes the file a last time, as the
+    /// server does at shutdown) and waits for it. Idempotent.
     pub fn stop(&self) {
         let _ = self.send(Command::Stop);
         let handle = self.worker.lock().unwrap_or_else(|p| p.into_inner()).take();
@@ -428,49 +456,93 @@ impl Worker {
                 }
                 Command::Wake => {
                     self.shared.wake_pending.store(false, Ordering::Release);
-                    self.sync_rules();
+                    if self.shared.policy_dirty.swap(false, Ordering::AcqRel) {
+                        // Nobody waits for this job: a failed write is counted in
+                        // `persist_failures`, and the next write carries the policy.
+                        let _ = match self.sync_rules() {
+                            Ok(true) => Ok(()),
+                            Ok(false) => self.persist(),
+                            Err(e) => Err(e),
+                        };
+                    }
                     let p = self.shared.policy();
-                    if p.mode == Mode::Auto
+                    if p.mode == PolicyMode::Auto
                         && self.shared.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
                     {
-                        self.adapt(None);
+                        let _ = self.adapt(None);
                     }
                 }
-                Command::Stop => return,
+                Command::Stop => {
+                    // The counters (queries, recorded samples) move on between swaps.
+                    let _ = self.persist();
+                    return;
+                }
             }
         }
     }
 
+    /// Writes the session with `tree` at `version` and `counters`, if it has a file.
+    /// Every failed write is counted here, whichever job made it.
+    fn save(&self, tree: &Tree, version: u64, counters: Counters) -> Result<(), EmbedError> {
+        let s = &self.shared;
+        let Some(path) = &s.path else { return Ok(()) };
+        let rec = SessionRecord {
+            id: s.id.clone(),
+            created_at_ms: s.created_at_ms,
+            spec: s.spec.clone(),
+            policy: s.policy(),
+            version,
+            tree: tree.snapshot(),
+            counters,
+        };
+        adaspace_store::save(path, &rec).map_err(|source| {
+            s.stats.persist_failures.fetch_add(1, Ordering::Relaxed);
+            EmbedError::Persist { id: s.id.clone(), source }
+        })
+    }
+
+    /// Writes the serving session as it is now.
+    fn persist(&self) -> Result<(), EmbedError> {
+        let s = &self.shared;
+        self.save(&self.tree, s.current().version(), s.stats.counters())
+    }
+
     /// Brings the tree's update rules in line with the policy, as the server's worker
     /// does on a policy change: a raised floor grows the levels it keeps at once, which
-    /// is a new set, swapped in as the next version (not counted as an adaptation's swap).
-    fn sync_rules(&mut self) {
+    /// is a new set, persisted and then swapped in as the next version (not counted as
+    /// an adaptation's swap). Returns whether the session was persisted.
+    fn sync_rules(&mut self) -> Result<bool, EmbedError> {
         let rules = self.shared.policy().rules;
         if rules == self.tree.rules() {
-            return;
+            return Ok(false);
         }
         let mut tree = self.tree.clone();
         // `update_policy` validated the rules against this spec.
-        if tree.set_rules(rules).is_err() {
-            return;
-        }
-        let s = &self.shared;
+        tree.set_rules(rules)?;
+        let s = self.shared.clone();
+        let current = s.current();
         if tree.fingerprint() == self.tree.fingerprint() {
             self.tree = tree;
-            return;
+            self.persist()?;
+            return Ok(true);
         }
-        let current = s.current();
         let next = PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1);
+        let swapped_at_ms = now_ms();
+        let mut counters = s.stats.counters();
+        counters.last_swap_at_ms = swapped_at_ms;
+        // Durable before visible; on a failed write the old tree and set stay.
+        self.save(&tree, next.version(), counters)?;
         self.tree = tree;
         s.set.store(Arc::new(next));
-        s.stats.last_swap_ms.store(now_ms(), Ordering::Relaxed);
+        s.stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
+        Ok(true)
     }
 
-    /// The server worker's `adapt`, step for step (without metrics and, for now, the
-    /// file): see the module docs.
-    fn adapt(&mut self, max_iterations: Option<u32>) -> AdaptReport {
+    /// The server worker's `adapt`, step for step (without metrics): see the module
+    /// docs.
+    fn adapt(&mut self, max_iterations: Option<u32>) -> Result<AdaptReport, EmbedError> {
         // A manual adapt may overtake the policy change's wake-up.
-        self.sync_rules();
+        self.sync_rules()?;
         let started = Instant::now();
         let s = self.shared.clone();
         let policy = s.policy();
@@ -479,7 +551,7 @@ impl Worker {
         let current = s.current();
         let version_before = current.version();
         let mut tree = self.tree.clone();
-        let run = adapt_with(&mut tree, &samples, &policy.options(max_iterations));
+        let run = adapt_with(&mut tree, &samples, &spec::options(&policy, max_iterations));
         let outcome = &run.outcome;
         let decision = decide_swap(&run);
         let stats = &s.stats;
@@ -509,15 +581,20 @@ impl Worker {
                 let next = PointSet::from_tree(&tree, &s.spec.bounds, version_before + 1);
                 let swapped_at_ms = now_ms();
                 let me = outcome.final_mean_error;
-                let c = stats.counters();
-                let best_me = best(c.best_mean_error, c.adaptations, me);
+                let mut counters = stats.counters();
+                counters.swaps += 1;
+                counters.last_mean_error = me;
+                counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
+                counters.last_swap_at_ms = swapped_at_ms;
+                // Durable before visible: a version anyone has seen is in the file.
+                self.save(&tree, next.version(), counters)?;
                 self.tree = tree;
                 let (pruned, expanded) = key_diff(&current, &next);
                 let next = Arc::new(next);
                 s.set.store(next.clone());
                 stats.swaps.fetch_add(1, Ordering::Relaxed);
                 stats.last_me.store(me.to_bits(), Ordering::Relaxed);
-                stats.best_me.store(best_me.to_bits(), Ordering::Relaxed);
+                stats.best_me.store(counters.best_mean_error.to_bits(), Ordering::Relaxed);
                 stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
                 report.mean_error_after = me;
                 report.size_after = next.len() as u64;
@@ -536,7 +613,7 @@ impl Worker {
             _ => {}
         }
         report.seconds = started.elapsed().as_secs_f64();
-        report
+        Ok(report)
     }
 
     fn note_unswapped_error(&self, me: f64) {

@@ -1,68 +1,42 @@
 //! What an embedded session is and how it adapts, validated as the server validates a
 //! CreateSession or UpdateSession request (`src/grpc/convert.rs`), so a spec the server
 //! refuses is refused here with the same exception, and one it accepts behaves the same.
+//! The types are the server's own (`adaspace_store`: the session file holds them), so a
+//! session written here is a server session and the other way round.
 
 use adaspace_core::{
-    AdaptOptions, Bounds, ErrorFn, Expansion, Holdout, Limits, SpaceError, TreeConfig, UpdateRules,
+    check_float32_box, Bounds, ErrorFn, Expansion, Holdout, Limits, SpaceError, UpdateRules,
 };
+use adaspace_store::{Policy, PolicyMode, SessionSpec};
 
 use crate::error::EmbedError;
 
 /// Longest session name (the server's `MAX_NAME_LEN`).
 pub const MAX_NAME_LEN: usize = 128;
 
-/// When a session adapts (the server's `PolicyMode`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    Auto,
-    Manual,
-    Off,
-}
-
-impl Mode {
-    pub fn parse(s: &str) -> Result<Self, EmbedError> {
-        match s {
-            "auto" => Ok(Self::Auto),
-            "manual" => Ok(Self::Manual),
-            "off" => Ok(Self::Off),
-            other => Err(EmbedError::Client(format!(
-                "adaptation must be one of ['auto', 'manual', 'off']; got {other:?}"
-            ))),
-        }
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Auto => "auto",
-            Self::Manual => "manual",
-            Self::Off => "off",
-        }
+pub fn parse_mode(s: &str) -> Result<PolicyMode, EmbedError> {
+    match s {
+        "auto" => Ok(PolicyMode::Auto),
+        "manual" => Ok(PolicyMode::Manual),
+        "off" => Ok(PolicyMode::Off),
+        other => Err(EmbedError::Client(format!(
+            "adaptation must be one of ['auto', 'manual', 'off']; got {other:?}"
+        ))),
     }
 }
 
-/// A session's adaptation policy, defaults resolved: the server's `Policy` plus the
-/// held-out fraction and the update rules of issue 10, which the core already has.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Policy {
-    pub mode: Mode,
-    pub adapt_every: u64,
-    pub warmup: u64,
-    pub max_iterations: u32,
-    pub holdout: Holdout,
-    pub rules: UpdateRules,
+pub fn mode_str(mode: PolicyMode) -> &'static str {
+    match mode {
+        PolicyMode::Auto => "auto",
+        PolicyMode::Manual => "manual",
+        PolicyMode::Off => "off",
+    }
 }
 
-impl Policy {
-    pub const DEFAULT_ADAPT_EVERY: u64 = 10_000;
-    pub const DEFAULT_MAX_ITERATIONS: u32 = 10;
-    pub const MAX_ITERATIONS: u32 = 1000;
-
-    pub fn options(&self, max_iterations: Option<u32>) -> AdaptOptions {
-        AdaptOptions {
-            max_iterations: max_iterations.unwrap_or(self.max_iterations),
-            holdout: self.holdout,
-        }
-    }
+/// The adapt driver's options for one run: `max_iterations` of the call, else the
+/// policy's.
+pub fn options(policy: &Policy, max_iterations: Option<u32>) -> adaspace_core::AdaptOptions {
+    policy.adapt_options(max_iterations.unwrap_or(policy.max_iterations))
 }
 
 /// The policy as Python passes it: zeros and `None` mean the defaults, as in the proto.
@@ -92,13 +66,13 @@ pub fn max_iterations(field: &'static str, got: u32) -> Result<Option<u32>, Embe
 }
 
 impl PolicyArgs {
-    /// Validates the policy for a tree of `cfg` (the floor must fit in it).
-    pub fn resolve(&self, cfg: &TreeConfig) -> Result<Policy, EmbedError> {
-        let mode = Mode::parse(&self.mode)?;
+    /// Validates the policy for a session of `spec` (the floor must fit in it).
+    pub fn resolve(&self, spec: &SessionSpec) -> Result<Policy, EmbedError> {
+        let mode = parse_mode(&self.mode)?;
         let holdout = Holdout::new(self.holdout_fraction.unwrap_or(Holdout::DEFAULT.fraction()))?;
         let expansion: Expansion = self.expansion.parse()?;
         let rules = UpdateRules { expansion, min_level: self.min_level };
-        rules.validate(cfg)?;
+        rules.validate(&spec.tree_config())?;
         Ok(Policy {
             mode,
             adapt_every: if self.adapt_every == 0 {
@@ -115,59 +89,61 @@ impl PolicyArgs {
     }
 }
 
-/// What a session is; fixed at creation.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Spec {
-    pub bounds: Bounds,
-    pub size: usize,
-    pub error_fn: ErrorFn,
-    pub max_depth: u32,
-    pub name: String,
+/// Validates a spec in the server's order: float32 box, box, error function, depth,
+/// name, then the tree config against the server's default limits. An embedded session
+/// never expires (`idle_ttl_secs` 0), also once a server serves its file.
+pub fn new_spec(
+    low: Vec<f64>,
+    high: Vec<f64>,
+    size: u64,
+    error_fn: ErrorFn,
+    max_depth: u32,
+    name: String,
+) -> Result<SessionSpec, EmbedError> {
+    let limits = limits();
+    check_float32_box(&low, &high)?;
+    let bounds = Bounds::new(low, high, &limits)?;
+    let error_fn = error_fn.validate()?;
+    let max_depth = if max_depth == 0 { limits.max_depth } else { max_depth };
+    check_name(&name)?;
+    let spec = SessionSpec {
+        bounds,
+        size: usize::try_from(size).unwrap_or(usize::MAX),
+        error_fn,
+        max_depth,
+        name,
+        idle_ttl_secs: 0,
+    };
+    spec.tree_config().validate(&limits).map_err(|e| match e {
+        SpaceError::Size { max, .. } => SpaceError::Size { got: size, max },
+        other => other,
+    })?;
+    Ok(spec)
 }
 
-impl Spec {
-    pub fn dims(&self) -> usize {
-        self.bounds.dims()
+/// Where a file's spec differs from the constructor's, as `field: file vs asked`
+/// (`None`: they agree). The idle TTL is the server's business and never differs here.
+pub fn spec_mismatch(file: &SessionSpec, asked: &SessionSpec) -> Option<String> {
+    let mut diffs = Vec::new();
+    if file.bounds.low() != asked.bounds.low() {
+        diffs.push(format!("low {:?} vs {:?}", file.bounds.low(), asked.bounds.low()));
     }
-
-    pub fn tree_config(&self) -> TreeConfig {
-        TreeConfig {
-            dims: self.dims(),
-            size: self.size,
-            error_fn: self.error_fn,
-            max_depth: self.max_depth,
-        }
+    if file.bounds.high() != asked.bounds.high() {
+        diffs.push(format!("high {:?} vs {:?}", file.bounds.high(), asked.bounds.high()));
     }
-
-    /// Validates a spec in the server's order: float32 box, box, error function, depth,
-    /// name, then the tree config against the server's default limits.
-    pub fn new(
-        low: Vec<f64>,
-        high: Vec<f64>,
-        size: u64,
-        error_fn: ErrorFn,
-        max_depth: u32,
-        name: String,
-    ) -> Result<Self, EmbedError> {
-        let limits = limits();
-        check_float32_box(&low, &high)?;
-        let bounds = Bounds::new(low, high, &limits)?;
-        let error_fn = error_fn.validate()?;
-        let max_depth = if max_depth == 0 { limits.max_depth } else { max_depth };
-        check_name(&name)?;
-        let spec = Self {
-            bounds,
-            size: usize::try_from(size).unwrap_or(usize::MAX),
-            error_fn,
-            max_depth,
-            name,
-        };
-        spec.tree_config().validate(&limits).map_err(|e| match e {
-            SpaceError::Size { max, .. } => SpaceError::Size { got: size, max },
-            other => other,
-        })?;
-        Ok(spec)
+    if file.size != asked.size {
+        diffs.push(format!("size {} vs {}", file.size, asked.size));
     }
+    if file.error_fn != asked.error_fn {
+        diffs.push(format!("error_fn {} vs {}", file.error_fn, asked.error_fn));
+    }
+    if file.max_depth != asked.max_depth {
+        diffs.push(format!("max_depth {} vs {}", file.max_depth, asked.max_depth));
+    }
+    if file.name != asked.name {
+        diffs.push(format!("name {} vs {}", echo(&file.name), echo(&asked.name)));
+    }
+    (!diffs.is_empty()).then(|| diffs.join(", "))
 }
 
 /// The server's default space limits (`ServerLimits::default().space`): 2^20 points per
@@ -189,15 +165,6 @@ pub fn echo(s: &str) -> String {
     }
 }
 
-fn echo_f64(v: f64) -> String {
-    let s = v.to_string();
-    if s.len() <= 24 {
-        s
-    } else {
-        format!("{v:e}")
-    }
-}
-
 fn check_name(name: &str) -> Result<(), EmbedError> {
     let ok = name.len() <= MAX_NAME_LEN
         && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
@@ -208,50 +175,12 @@ fn check_name(name: &str) -> Result<(), EmbedError> {
     }
 }
 
-/// The server's `check_float32_box` (`src/grpc/convert.rs`, whose doc gives the reasons):
-/// actions come back as float32 here too. A pure function that belongs in the core.
-fn check_float32_box(low: &[f64], high: &[f64]) -> Result<(), EmbedError> {
-    let max = f32::MAX as f64;
-    let beyond = |field, axis, v: f64| EmbedError::BeyondFloat32 {
-        field,
-        axis,
-        got: echo_f64(v),
-        why: format!("beyond float32 (|value| <= {max:e}), which actions travel as"),
-    };
-    for (axis, (&l, &h)) in low.iter().zip(high).enumerate() {
-        if l.is_finite() && l.abs() > max {
-            return Err(beyond("low", axis, l));
-        }
-        if h.is_finite() && h.abs() > max {
-            return Err(beyond("high", axis, h));
-        }
-        if !(l.is_finite() && h.is_finite() && l < h) {
-            continue;
-        }
-        let width = h as f32 - l as f32;
-        if !width.is_finite() {
-            return Err(EmbedError::BeyondFloat32 {
-                field: "high",
-                axis,
-                got: echo_f64(h),
-                why: format!(
-                    "the width high - low = {} is beyond float32 (<= {max:e}), which actions \
-                     travel as",
-                    echo_f64(h - l)
-                ),
-            });
-        }
-        if width <= 0.0 {
-            return Err(EmbedError::BeyondFloat32 {
-                field: "high",
-                axis,
-                got: echo_f64(h),
-                why: format!(
-                    "low = {} and high are the same float32 value, which actions travel as",
-                    echo_f64(l)
-                ),
-            });
-        }
-    }
-    Ok(())
+/// Whether `id` is a UUID in hyphenated lower-case form: the only form the server keys
+/// and restores sessions by (its registry refuses a file holding any other).
+pub fn is_canonical_uuid(id: &str) -> bool {
+    id.len() == 36
+        && id.bytes().enumerate().all(|(i, b)| match i {
+            8 | 13 | 18 | 23 => b == b'-',
+            _ => b.is_ascii_digit() || (b'a'..=b'f').contains(&b),
+        })
 }

@@ -17,6 +17,12 @@ Differences, each because there is no server: no `watch()`; no transport limits 
 size, k up to the session size); several threads may query one session at once (no
 `ConcurrentUseError`); pickling raises `TypeError`; after `os.fork()` the child's copy
 answers queries from the set it had but does not record or adapt (README, "Processes").
+
+Persistence: `Session(..., path="arm.session")` keeps the session in a file in the
+server's session format (README, "Persistence"): opened if it exists, else created
+there; every swap is written before it is served. `Session.open(path)` opens one
+whatever its spec. Copied into a server's `--data-dir` as `<session.id>.session`, the
+server serves it; a server's file opens here.
 """
 
 from __future__ import annotations
@@ -104,6 +110,17 @@ class Session:
     `min_level` (the coverage floor), `expansion` ("demand" or "thesis").
     `buffer_samples` is the sample buffer's capacity (the server's default).
 
+    `path` (keyword): the session's file, in the server's format. If a file is there, it
+    is opened: its spec must equal the arguments' (`low`, `high`, `size`, `error_fn`,
+    `max_depth`, `name`), else `FailedPrecondition`; the file's policy, points, version
+    and counters are the session's (the policy arguments and `preset_samples` are
+    checked but not used; `update_policy` changes the policy). A file that is damaged or
+    that the server's restore checks refuse raises `DataLoss`, one that cannot be read
+    `Internal`. Without a file, the new session is written there before the constructor
+    returns. Each swap, policy change and `close()` rewrites the file atomically (temp
+    file, fsync, rename), durable before the new set is served; a failed write raises
+    `Internal` from `adapt()` and swaps nothing.
+
     Thread-safe: any number of threads may call `nearest` at once, and adaptation runs
     on the session's own thread meanwhile. `close()` (or the `with` block's end) stops
     that thread.
@@ -128,6 +145,7 @@ class Session:
         min_level: int = 0,
         expansion: str = "demand",
         buffer_samples: int = 100_000,
+        path: Union[str, "os.PathLike[str]", None] = None,
     ):
         lo, hi = _as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -158,14 +176,27 @@ class Session:
             str(expansion).lower(),
             preset,
             _u("buffer_samples", buffer_samples, _U64_MAX),
+            None if path is None else os.fspath(path),
         )
         self.info = self._info()
         self.id = self.info.id
+
+    @classmethod
+    def open(cls, path: Union[str, "os.PathLike[str]"], *, buffer_samples: int = 100_000) -> "Session":
+        """The session stored at `path` (written by this mode or by a server), whatever
+        its spec: `NotFound` without a file, `DataLoss` for a damaged one. It keeps
+        persisting there, as a `Session(..., path=path)` does."""
+        self = cls.__new__(cls)
+        self._core = _native.Core.open(os.fspath(path), _u("buffer_samples", buffer_samples, _U64_MAX))
+        self.info = self._info()
+        self.id = self.info.id
+        return self
 
     # -- metadata -------------------------------------------------------------------
 
     def _info(self) -> SessionInfo:
         d = self._core.info()
+        d.pop("path")
         d["low"] = np.array(d["low"], dtype=np.float64)
         d["high"] = np.array(d["high"], dtype=np.float64)
         d["created_at"] = _timestamp(d.pop("created_at_ms"))
@@ -191,6 +222,16 @@ class Session:
         d = self._core.info()
         keys = ("adaptation", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
         return {k: d[k] for k in keys}
+
+    @property
+    def path(self) -> Optional[str]:
+        """The session's file, or None when it has none."""
+        return self._core.info()["path"]
+
+    @property
+    def persist_failures(self) -> int:
+        """Failed writes of the session's file since this object opened or created it."""
+        return int(self._core.stats()["persist_failures"])
 
     @property
     def forked_copy(self) -> bool:
@@ -292,13 +333,27 @@ class Session:
     # -- lifetime -------------------------------------------------------------------
 
     def close(self) -> None:
-        """Stop the adaptation thread (after the job it is on); later calls raise
-        `StreamClosed`, as on a closed gRPC handle."""
+        """Stop the adaptation thread (after the job it is on; with a file, it writes the
+        session a last time, counters included); later calls raise `StreamClosed`, as
+        on a closed gRPC handle."""
         self._core.close()
 
     def delete(self) -> None:
-        """The same as `close()`: an embedded session lives only in this object."""
+        """Close the session and, if it has a file, remove the file: as over gRPC, a
+        deleted session is gone. A forked copy cannot delete its parent's file
+        (`FailedPrecondition`)."""
+        path = self.path
+        if path is not None and self.forked_copy:
+            raise errors.FailedPrecondition(
+                f"session {self.id} was inherited through fork(): deleting it would remove the "
+                f"parent's file {path}; delete it in the process that created it"
+            )
         self.close()
+        if path is not None:
+            try:
+                os.remove(path)
+            except FileNotFoundError:
+                pass
 
     def __enter__(self) -> "Session":
         return self
