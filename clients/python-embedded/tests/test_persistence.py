@@ -202,6 +202,29 @@ def test_damaged_and_unreadable_files_raise_typed_errors(tmp_path):
         Session(**SPEC, path=tmp_path / "no" / "such" / "dir.session")
 
 
+def fnv1a64(data: bytes) -> int:
+    h = 0xCBF29CE484222325
+    for b in data:
+        h = ((h ^ b) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def test_a_file_the_server_would_refuse_is_refused_here(tmp_path):
+    """A well-framed file whose record fails the server's restore checks: the id in
+    upper case (the server keys and restores canonical ids only)."""
+    path = tmp_path / "s.session"
+    with Session(**SPEC, path=path) as local:
+        sid = local.id
+    data = path.read_bytes()
+    # The body (after the 20-byte header) starts with the id: its length, then its bytes.
+    assert data[20] == 36 and data[21:57].decode() == sid
+    body = bytes([36]) + sid.upper().encode() + data[57:]
+    assert fnv1a64(data[20:]) == int.from_bytes(data[12:20], "little"), "the checksum is FNV-1a 64"
+    path.write_bytes(data[:12] + fnv1a64(body).to_bytes(8, "little") + body)
+    with pytest.raises(errors.DataLoss, match="not a UUID in canonical"):
+        Session.open(path)
+
+
 def test_a_failed_write_swaps_nothing_and_leaves_no_temp_file(tmp_path):
     path = tmp_path / "s.session"
     local = Session(**SPEC, path=path)
