@@ -113,8 +113,8 @@ class Session:
     `path` (keyword): the session's file, in the server's format. If a file is there, it
     is opened: its spec must equal the arguments' (`low`, `high`, `size`, `error_fn`,
     `max_depth`, `name`), else `FailedPrecondition`; the file's policy, points, version
-    and counters are the session's (the policy arguments and `preset_samples` are
-    checked but not used; `update_policy` changes the policy). A file that is damaged or
+    and counters are the session's (the policy arguments are checked but not used,
+    `preset_samples` is not used; `update_policy` changes the policy). A file that is damaged or
     that the server's restore checks refuse raises `DataLoss`, one that cannot be read
     `Internal`. Without a file, the new session is written there before the constructor
     returns. Each swap, policy change and `close()` rewrites the file atomically (temp
