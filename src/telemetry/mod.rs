@@ -48,9 +48,14 @@ pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
 /// Time one metrics connection may last in all, head, render and response included: a
 /// client that sends its request and never reads the answer is cut here.
 pub const CONNECTION_TIMEOUT: Duration = Duration::from_secs(30);
-/// How often histogram samples are drained into their buckets when nobody scrapes
-/// (until then each sample is kept, 24 bytes apiece). The exporter's own default.
-const UPKEEP_EVERY: Duration = Duration::from_secs(5);
+/// How often histogram samples are drained into their buckets. The exporter keeps every
+/// observation raw until then (a 16-byte sample in 64-sample blocks, freed through an
+/// epoch collector), so what it holds is rate × this interval: at the exporter's default
+/// of 5 s and ~50 000 requests/s (two observations each) that was ~500 000 samples, and
+/// the allocator kept the high-water mark of every throughput burst, so the server's RSS
+/// crept over a soak. At 100 ms it is ~10 000 samples (~200 KiB); the drain does the same
+/// work per sample either way, only in smaller pieces.
+const UPKEEP_EVERY: Duration = Duration::from_millis(100);
 
 /// Metric names. Latencies are seconds, as Prometheus convention has it.
 pub mod metric {
