@@ -42,7 +42,7 @@ pub fn code_of(e: &SessionError) -> Code {
         | SessionError::UnknownEnum { .. }
         | SessionError::Missing { .. }
         | SessionError::BeyondFloat32 { .. } => Code::InvalidArgument,
-        SessionError::NotFound { .. } => Code::NotFound,
+        SessionError::NotFound { .. } | SessionError::Deleted { .. } => Code::NotFound,
         SessionError::NameTaken { .. } => Code::AlreadyExists,
         SessionError::TooManySessions { .. } | SessionError::OverBudget { .. } => {
             Code::ResourceExhausted

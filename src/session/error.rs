@@ -15,6 +15,11 @@ pub enum SessionError {
     BadId { id: String },
     #[error("session {id} not found")]
     NotFound { id: String },
+    /// The session was deleted while the call ran (an adaptation above all): whatever it
+    /// would have changed was dropped with the session. NOT_FOUND, like any call on it
+    /// afterwards.
+    #[error("session {id} was deleted during the call; nothing was swapped")]
+    Deleted { id: String },
     /// `got` is already bounded ([`echo`]).
     #[error("name must be 1..={max} characters of [A-Za-z0-9._-], got {got}")]
     BadName { got: String, max: usize },

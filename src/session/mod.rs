@@ -367,11 +367,17 @@ impl Session {
             return Err(SessionError::AdaptationOff { id: self.id.clone() });
         }
         let (reply, rx) = oneshot::channel();
+        // The worker is gone when the server shuts down, or when the session was deleted
+        // after the caller found it: the second is NOT_FOUND, not UNAVAILABLE.
+        let gone = || match self.is_deleted() {
+            true => SessionError::Deleted { id: self.id.clone() },
+            false => SessionError::ShuttingDown,
+        };
         self.commands
             .send(worker::Command::Adapt { max_iterations, reply })
             .await
-            .map_err(|_| SessionError::ShuttingDown)?;
-        rx.await.map_err(|_| SessionError::ShuttingDown)?
+            .map_err(|_| gone())?;
+        rx.await.map_err(|_| gone())?
     }
 
     /// Stops the worker after the job it is on; with `persist`, it writes the session a
@@ -393,12 +399,13 @@ impl Session {
         Ok(())
     }
 
-    /// Writes `rec` unless the session was deleted. Blocking: call off the runtime.
-    fn save(&self, rec: &SessionRecord) -> Result<(), crate::store::StoreError> {
+    /// Writes `rec` unless the session was deleted; `Ok(false)`: deleted, nothing
+    /// written (a write must never resurrect the file). Blocking: call off the runtime.
+    fn save(&self, rec: &SessionRecord) -> Result<bool, crate::store::StoreError> {
         let deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
         if *deleted {
-            return Ok(());
+            return Ok(false);
         }
-        self.store.save(rec)
+        self.store.save(rec).map(|()| true)
     }
 }

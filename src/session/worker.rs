@@ -126,8 +126,9 @@ impl Worker {
                         }
                         Some(Command::Stop { persist, reply }) => {
                             if persist {
-                                if let Err(e) = self.persist(self.session.current_arc().version()).await {
-                                    tracing::error!(error = %e, "final persist failed");
+                                match self.persist(self.session.current_arc().version()).await {
+                                    Ok(()) | Err(SessionError::Deleted { .. }) => {}
+                                    Err(e) => tracing::error!(error = %e, "final persist failed"),
                                 }
                             }
                             let _ = reply.send(());
@@ -151,16 +152,22 @@ impl Worker {
                 Ok(false) => self.persist(self.session.current_arc().version()).await,
                 Err(e) => Err(e),
             };
-            if let Err(e) = persisted {
-                tracing::error!(error = %e, "persisting the policy change failed");
+            match persisted {
+                // A deleted session's policy has nowhere to go, and needs none.
+                Ok(()) | Err(SessionError::Deleted { .. }) => {}
+                Err(e) => tracing::error!(error = %e, "persisting the policy change failed"),
             }
         }
         let p = self.session.policy();
         if p.mode == PolicyMode::Auto
             && self.session.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
         {
-            if let Err(e) = self.adapt(None, "auto").await {
-                tracing::error!(error = %e, "automatic adaptation failed");
+            match self.adapt(None, "auto").await {
+                Ok(_) => {}
+                Err(SessionError::Deleted { .. }) => {
+                    tracing::info!("session deleted during an automatic adaptation; not swapped")
+                }
+                Err(e) => tracing::error!(error = %e, "automatic adaptation failed"),
             }
         }
     }
@@ -185,15 +192,21 @@ impl Worker {
         let saved = tokio::task::spawn_blocking(move || session.save(&rec))
             .await
             .map_err(SessionError::Worker)?;
-        // Every failed write of this session is counted and logged here, whichever job
-        // (swap, policy change, final write) made it.
-        saved.map_err(|source| {
-            self.session.stats.persist_failures.fetch_add(1, Ordering::Relaxed);
-            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-            tracing::error!(version, error = %source, "persisting the session failed; the \
-                previous snapshot stays on disk");
-            SessionError::Persist { id, source }
-        })
+        match saved {
+            Ok(true) => Ok(()),
+            // The file is gone and must stay gone; whatever this write was for (a swap
+            // above all) never happened, and the caller must not say it did.
+            Ok(false) => Err(SessionError::Deleted { id }),
+            // Every failed write of this session is counted and logged here, whichever
+            // job (swap, policy change, final write) made it.
+            Err(source) => {
+                self.session.stats.persist_failures.fetch_add(1, Ordering::Relaxed);
+                metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+                tracing::error!(version, error = %source, "persisting the session failed; \
+                    the previous snapshot stays on disk");
+                Err(SessionError::Persist { id, source })
+            }
+        }
     }
 
     async fn persist(&self, version: u64) -> Result<(), SessionError> {
@@ -218,32 +231,59 @@ impl Worker {
             self.persist(current.version()).await?;
             return Ok(true);
         }
-        let next = Arc::new(PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1));
-        let swapped_at_ms = now_ms();
+        let next = PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1);
         let mut counters = s.stats.counters();
-        counters.last_swap_at_ms = swapped_at_ms;
-        let old_tree = std::mem::replace(&mut self.tree, tree);
-        if let Err(e) = self.save(self.record(next.version(), counters)).await {
-            self.tree = old_tree;
-            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-            return Err(e);
-        }
-        s.set.store(next.clone());
-        s.stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
+        counters.last_swap_at_ms = now_ms();
+        // The same points at more depth: the error the session last measured stands.
+        let me = counters.last_mean_error;
+        let next = self.swap_in(tree, next, counters, me).await?;
         tracing::info!(
             version = next.version(),
             points = next.len(),
             min_level = rules.min_level,
             "coverage floor completed"
         );
-        let me = f64::from_bits(s.stats.last_me.load(Ordering::Relaxed));
-        let _ = s.events.send(SessionEvent::Swapped(Arc::new(SwapEvent {
-            set: next,
-            mean_error_before: me,
-            mean_error_after: me,
-            swapped_at_ms,
-        })));
         Ok(true)
+    }
+
+    /// Makes `tree` (whose set is `next`) the session's: persisted with `counters`, then
+    /// swapped in, then announced to watchers. Durable before visible, so a version a
+    /// client has seen always survives a crash; when the write fails (or the session
+    /// was deleted meanwhile) nothing changes, the old tree and set stay, and the error
+    /// says why. `counters` are what the file records and the stats then show (the
+    /// caller's count of swaps, errors and the swap time); `mean_error_before` is what
+    /// the watchers hear the set replaced.
+    async fn swap_in(
+        &mut self,
+        tree: Tree,
+        next: PointSet,
+        counters: super::Counters,
+        mean_error_before: f64,
+    ) -> Result<Arc<PointSet>, SessionError> {
+        let old_tree = std::mem::replace(&mut self.tree, tree);
+        if let Err(e) = self.save(self.record(next.version(), counters)).await {
+            self.tree = old_tree;
+            return Err(e);
+        }
+        let s = &self.session;
+        let next = Arc::new(next);
+        s.set.store(next.clone());
+        // The worker is the only writer of these: storing the recorded values is the
+        // in-memory side of the write that just succeeded.
+        let r = Ordering::Relaxed;
+        s.stats.swaps.store(counters.swaps, r);
+        s.stats.last_me.store(counters.last_mean_error.to_bits(), r);
+        s.stats.best_me.store(counters.best_mean_error.to_bits(), r);
+        s.stats.last_swap_ms.store(counters.last_swap_at_ms, r);
+        metrics::gauge!(metric::LAST_SWAP).set(counters.last_swap_at_ms as f64 / 1000.0);
+        // No receivers is fine: nobody is watching.
+        let _ = s.events.send(SessionEvent::Swapped(Arc::new(SwapEvent {
+            set: next.clone(),
+            mean_error_before,
+            mean_error_after: counters.last_mean_error,
+            swapped_at_ms: counters.last_swap_at_ms,
+        })));
+        Ok(next)
     }
 
     async fn adapt(
@@ -300,28 +340,15 @@ impl Worker {
         };
         match (decision, next) {
             (SwapDecision::Swap, Some(next)) => {
-                let swapped_at_ms = now_ms();
                 let me = outcome.final_mean_error;
                 let mut counters = stats.counters();
                 counters.swaps += 1;
                 counters.last_mean_error = me;
                 counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
-                counters.last_swap_at_ms = swapped_at_ms;
-                // Durable before visible: a version a client has seen always survives.
-                let old_tree = std::mem::replace(&mut self.tree, tree);
-                if let Err(e) = self.save(self.record(next.version(), counters)).await {
-                    self.tree = old_tree;
-                    return Err(e);
-                }
+                counters.last_swap_at_ms = now_ms();
                 let (pruned, expanded) = key_diff(&current, &next);
-                let next = Arc::new(next);
-                s.set.store(next.clone());
-                stats.swaps.fetch_add(1, Ordering::Relaxed);
-                stats.last_me.store(me.to_bits(), Ordering::Relaxed);
-                stats.best_me.store(counters.best_mean_error.to_bits(), Ordering::Relaxed);
-                stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
+                let next = self.swap_in(tree, next, counters, outcome.initial_mean_error).await?;
                 metrics::counter!(metric::SWAPS).increment(1);
-                metrics::gauge!(metric::LAST_SWAP).set(swapped_at_ms as f64 / 1000.0);
                 report.mean_error_after = me;
                 report.size_after = next.len() as u64;
                 report.pruned = pruned;
@@ -329,13 +356,6 @@ impl Worker {
                 report.swapped = true;
                 report.version_after = next.version();
                 report.holdout_error_after = run.holdout.error_after;
-                // No receivers is fine: nobody is watching.
-                let _ = s.events.send(SessionEvent::Swapped(Arc::new(SwapEvent {
-                    set: next,
-                    mean_error_before: outcome.initial_mean_error,
-                    mean_error_after: me,
-                    swapped_at_ms,
-                })));
             }
             (SwapDecision::Refused, _) => {
                 stats.refused.fetch_add(1, Ordering::Relaxed);

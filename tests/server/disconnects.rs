@@ -273,3 +273,52 @@ async fn vanishing_clients_and_deletes_leave_no_trace() {
     let names = file_names(dir.path());
     assert!(!names.iter().any(|n| n.ends_with(".tmp") || n.contains(".corrupt-")), "{names:?}");
 }
+
+/// An `Adapt` whose session is deleted while the adaptation runs: the set it built was
+/// never written (the file is gone) nor served, so the call must not report a swap. It
+/// gets NOT_FOUND saying the session was deleted, and the deleted file stays deleted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_adapt_overtaken_by_a_delete_reports_no_swap() {
+    let dir = temp_dir();
+    let running = InProcess::bind(ServerConfig::local(dir.path())).await.unwrap();
+    let addr = running.addr();
+    let mut c = ActionSpaceClient::connect(format!("http://{addr}")).await.unwrap();
+    let mut rng = StdRng::seed_from_u64(0xde1);
+    // Catching the adaptation in flight takes one try in practice (it runs for seconds on
+    // 100 000 samples, the delete reaches the file in milliseconds); a try where it had
+    // already answered proves nothing, so it is retried rather than judged.
+    for attempt in 0..3 {
+        let v = c.create_session(spec(vec![-1.0, -1.0], vec![1.0, 1.0], VICTIM_SIZE, MANUAL, 0));
+        let v = v.await.unwrap().into_inner().id;
+        fill_buffer(&mut c, &v, &mut rng).await;
+        let mut own = ActionSpaceClient::connect(format!("http://{addr}")).await.unwrap();
+        let req = pb::AdaptRequest { session_id: v.clone(), max_iterations: 20 };
+        let call = tokio::spawn(async move { own.adapt(req).await });
+        until("the adaptation took the samples", async || buffer_fill(&mut c, &v).await < 50_000)
+            .await;
+        let in_flight = !call.is_finished();
+        c.delete_session(pb::DeleteSessionRequest { session_id: v.clone() }).await.unwrap();
+        let answer = guard("the adapt call of a deleted session", call).await.unwrap();
+        if !in_flight {
+            eprintln!("attempt {attempt}: the adaptation answered before the delete; again");
+            continue;
+        }
+        let status = match answer {
+            Ok(report) => panic!("an adaptation of a deleted session answered {report:?}"),
+            Err(status) => status,
+        };
+        assert_eq!(status.code(), Code::NotFound, "{status:?}");
+        assert!(status.message().contains("deleted"), "{}", status.message());
+        assert!(status.message().contains("nothing was swapped"), "{}", status.message());
+        let gone = c.get_stats(pb::GetStatsRequest { session_id: v.clone() }).await.unwrap_err();
+        assert_eq!(gone.code(), Code::NotFound);
+        assert_eq!(session_files(dir.path()), 0, "the deleted session's file came back");
+        // A later Adapt on the deleted id is NOT_FOUND too.
+        let again = pb::AdaptRequest { session_id: v, max_iterations: 1 };
+        assert_eq!(c.adapt(again).await.unwrap_err().code(), Code::NotFound);
+        drop(c);
+        running.shutdown().await.unwrap();
+        return;
+    }
+    panic!("the adaptation never ran long enough to be deleted under");
+}
