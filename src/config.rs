@@ -10,7 +10,7 @@ use adaspace_core::Limits;
 
 use crate::{
     limits::ServerLimits,
-    server::{ServerConfig, TlsFiles},
+    server::{ListenAddr, ServerConfig, TlsFiles},
     telemetry::LogFormat,
 };
 
@@ -30,7 +30,8 @@ impl From<LogFormatFlag> for LogFormat {
     }
 }
 
-/// Where the Prometheus endpoint listens: an address, or `off`.
+/// Where the Prometheus endpoint (or the health-only listener) listens: an address, or
+/// `off`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct MetricsListen(pub Option<SocketAddr>);
 
@@ -57,12 +58,20 @@ impl fmt::Display for MetricsListen {
 /// `adaspace serve`: the gRPC action-space server.
 #[derive(Debug, Clone, Args)]
 pub struct ServeArgs {
-    /// gRPC listen address (port 0: an ephemeral port, printed on stdout).
-    #[arg(long, env = "ADASPACE_LISTEN", default_value = "127.0.0.1:50051")]
-    pub listen: SocketAddr,
+    /// gRPC listener: HOST:PORT (TCP; port 0: an ephemeral port, printed on stdout) or
+    /// unix:PATH (a Unix-domain socket, plaintext, mode 0660; a stale socket file is
+    /// replaced). Repeat it (or separate with commas) for several; the default applies
+    /// only when none is given.
+    #[arg(long, env = "ADASPACE_LISTEN", default_value = "127.0.0.1:50051", value_delimiter = ',')]
+    pub listen: Vec<ListenAddr>,
     /// Prometheus `/metrics` listen address, or `off` (port 0 allowed).
     #[arg(long, env = "ADASPACE_METRICS_LISTEN", default_value = "127.0.0.1:9464")]
     pub metrics_listen: MetricsListen,
+    /// A plaintext TCP listener serving grpc.health.v1 only (no API, no reflection), for
+    /// probes that can speak neither TLS nor a token, such as kubelet's `grpc` probe; or
+    /// `off`.
+    #[arg(long, env = "ADASPACE_HEALTH_LISTEN", default_value = "off")]
+    pub health_listen: MetricsListen,
     /// Where session snapshots are kept.
     #[arg(long, env = "ADASPACE_DATA_DIR", default_value = "./adaspace-data")]
     pub data_dir: PathBuf,
@@ -203,8 +212,9 @@ impl ServeArgs {
             None => None,
         };
         Ok(ServerConfig {
-            listen: args.listen,
+            listen: args.listen.clone(),
             metrics_listen: args.metrics_listen.0,
+            health_listen: args.health_listen.0,
             data_dir: args.data_dir.clone(),
             tls,
             auth_token,
@@ -234,11 +244,12 @@ mod tests {
     #[test]
     fn defaults_are_the_documented_ones() {
         let c = parse(&[]).unwrap();
-        assert_eq!(c.listen, "127.0.0.1:50051".parse().unwrap());
+        assert_eq!(c.listen, vec![ListenAddr::Tcp("127.0.0.1:50051".parse().unwrap())]);
         assert_eq!(c.metrics_listen, Some("127.0.0.1:9464".parse().unwrap()));
         assert_eq!(c.data_dir, PathBuf::from("./adaspace-data"));
         assert_eq!(c.limits, ServerLimits::default());
         assert!(c.tls.is_none() && c.auth_token.is_none());
+        assert_eq!(c.health_listen, None);
     }
 
     #[test]
@@ -250,5 +261,31 @@ mod tests {
         let e = parse(&["--auth-token-file", "/nonexistent/token"]).unwrap_err().to_string();
         assert!(e.starts_with("cannot read --auth-token-file file /nonexistent/token"), "{e}");
         assert_eq!(parse(&["--metrics-listen", "off"]).unwrap().metrics_listen, None);
+    }
+
+    #[test]
+    fn listen_is_repeatable_and_takes_unix_sockets() {
+        let c = parse(&["--listen", "0.0.0.0:50051", "--listen", "unix:/run/a.sock"]).unwrap();
+        let tcp = ListenAddr::Tcp("0.0.0.0:50051".parse().unwrap());
+        assert_eq!(c.listen, vec![tcp.clone(), ListenAddr::Unix("/run/a.sock".into())]);
+        // Only a socket: no TCP listener at all.
+        let c = parse(&["--listen", "unix:///run/b.sock"]).unwrap();
+        assert_eq!(c.listen, vec![ListenAddr::Unix("/run/b.sock".into())]);
+        assert_eq!(c.listen[0].to_string(), "unix:/run/b.sock");
+        // The environment variable's form: comma-separated.
+        let c = parse(&["--listen", "0.0.0.0:50051,unix:rel.sock"]).unwrap();
+        assert_eq!(c.listen, vec![tcp, ListenAddr::Unix("rel.sock".into())]);
+    }
+
+    #[test]
+    fn bad_listen_values_say_what_is_wrong() {
+        let bad = |v: &str| {
+            let cli = Cli::try_parse_from(["t", "--listen", v]).unwrap_err();
+            cli.to_string()
+        };
+        assert!(bad("unix:").contains("needs a socket path"), "{}", bad("unix:"));
+        let long = format!("unix:/{}", "a".repeat(120));
+        assert!(bad(&long).contains("at most 107 bytes, this one is 121"), "{}", bad(&long));
+        assert!(bad("localhost:1").contains("not HOST:PORT"), "{}", bad("localhost:1"));
     }
 }

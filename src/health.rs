@@ -13,8 +13,8 @@ use tonic_health::pb::{
 /// `adaspace health`: ask a server whether it is serving.
 #[derive(Debug, Clone, Args)]
 pub struct HealthArgs {
-    /// The server to ask (http:// only: the probe runs beside the server, as a
-    /// container's HEALTHCHECK does).
+    /// The server to ask: http://HOST:PORT or unix:PATH (no TLS: the probe runs beside
+    /// the server, as a container's HEALTHCHECK does).
     #[arg(long, env = "ADASPACE_HEALTH_TARGET", default_value = "http://127.0.0.1:50051")]
     pub target: String,
     /// The service to ask about; empty = the server as a whole.

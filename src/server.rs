@@ -1,16 +1,37 @@
 //! The server, assembled in one place: [`Server::bind`] opens the data directory and
-//! restores every session, binds the metrics listener and the gRPC listener, and starts
-//! serving ActionSpace (behind the optional bearer auth), grpc.health.v1 (always open)
-//! and reflection (v1 and v1alpha), over optional TLS. `adaspace serve`, the integration tests and the
-//! agent's embedded server all start it through this one entry point.
+//! restores every session, binds the metrics listener and the gRPC listeners (TCP and/or
+//! Unix-domain sockets, [`ListenAddr`]), and starts serving ActionSpace (behind the
+//! optional bearer auth), grpc.health.v1 (always open) and reflection (v1 and v1alpha),
+//! over optional TLS on TCP. `adaspace serve`, the integration tests and the agent's
+//! embedded server all start it through this one entry point.
 //!
-//! Shutdown ([`Running::shutdown`]): health turns NOT_SERVING, the listener stops
+//! Unix sockets serve the same services behind the same auth, in plaintext: TLS between
+//! two processes of one host would protect nothing the socket file's permissions do not.
+//! A stale socket file (left by a server that was killed) is replaced only if it is a
+//! socket and nothing answers on it; the file is removed when the server stops.
+//!
+//! Shutdown ([`Running::shutdown`]): health turns NOT_SERVING, the listeners stop
 //! accepting, open streams end with UNAVAILABLE, in-flight calls get the grace period to
 //! finish, every worker finishes its current job and persists its session.
 
-use std::{future::Future, io::Write, net::SocketAddr, path::PathBuf, sync::Arc, time::Duration};
+use std::{
+    fmt,
+    future::Future,
+    io::Write,
+    net::SocketAddr,
+    os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt},
+    path::{Path, PathBuf},
+    str::FromStr,
+    sync::Arc,
+    time::Duration,
+};
 
-use tokio::{net::TcpListener, sync::watch, task::JoinHandle};
+use tokio::{
+    net::{TcpListener, UnixListener},
+    sync::watch,
+    task::{JoinHandle, JoinSet},
+};
+use tokio_stream::wrappers::UnixListenerStream;
 use tonic::{
     service::interceptor::InterceptedService,
     transport::{server::TcpIncoming, Identity, ServerTlsConfig},
@@ -30,9 +51,14 @@ use crate::{
 /// Everything the server needs, validated (the CLI builds it from flags; see `config`).
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
-    pub listen: SocketAddr,
+    /// The gRPC listeners, at least one: each a TCP address or a Unix socket path.
+    pub listen: Vec<ListenAddr>,
     /// The Prometheus endpoint; `None` = off.
     pub metrics_listen: Option<SocketAddr>,
+    /// A plaintext TCP listener serving grpc.health.v1 alone, for probes that can carry
+    /// neither TLS nor a token (kubelet's `grpc` probe); `None` = off. It exposes only
+    /// SERVING / NOT_SERVING.
+    pub health_listen: Option<SocketAddr>,
     pub data_dir: PathBuf,
     pub tls: Option<TlsFiles>,
     /// The bearer token every ActionSpace call must carry; `None` = open.
@@ -47,8 +73,9 @@ impl ServerConfig {
     /// auth, default limits, a 1 s grace.
     pub fn local(data_dir: impl Into<PathBuf>) -> Self {
         Self {
-            listen: SocketAddr::from(([127, 0, 0, 1], 0)),
+            listen: vec![ListenAddr::Tcp(SocketAddr::from(([127, 0, 0, 1], 0)))],
             metrics_listen: None,
+            health_listen: None,
             data_dir: data_dir.into(),
             tls: None,
             auth_token: None,
@@ -56,6 +83,116 @@ impl ServerConfig {
             limits: ServerLimits::default(),
         }
     }
+}
+
+/// Where a gRPC listener listens: `HOST:PORT` (TCP) or `unix:PATH` (a Unix-domain socket;
+/// `unix:///abs/path` is accepted too, as gRPC's naming spells it). Displayed the same
+/// way, which is how `adaspace serve` announces it and how clients (tonic, grpcio) take it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ListenAddr {
+    Tcp(SocketAddr),
+    Unix(PathBuf),
+}
+
+/// The longest Unix socket path the kernel takes: `sun_path` is 108 bytes on Linux,
+/// NUL included.
+pub const MAX_UNIX_PATH_BYTES: usize = 107;
+
+/// Why a `--listen` value was refused.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ListenParseError {
+    #[error("{0:?}: `unix:` needs a socket path (unix:/run/adaspace/adaspace.sock)")]
+    EmptyPath(String),
+    #[error(
+        "{value:?}: a Unix socket path is at most {MAX_UNIX_PATH_BYTES} bytes, this one is {len}"
+    )]
+    PathTooLong { value: String, len: usize },
+    #[error("{value:?}: not HOST:PORT (an IP address and a port) nor unix:PATH: {reason}")]
+    Invalid { value: String, reason: String },
+}
+
+impl FromStr for ListenAddr {
+    type Err = ListenParseError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Some(rest) = s.strip_prefix("unix:") {
+            // `unix:///abs` (URI form) and `unix:/abs` or `unix:rel` (gRPC's short form).
+            let path = rest.strip_prefix("//").unwrap_or(rest);
+            if path.is_empty() {
+                return Err(ListenParseError::EmptyPath(s.into()));
+            }
+            if path.len() > MAX_UNIX_PATH_BYTES {
+                return Err(ListenParseError::PathTooLong { value: s.into(), len: path.len() });
+            }
+            return Ok(Self::Unix(PathBuf::from(path)));
+        }
+        s.parse()
+            .map(Self::Tcp)
+            .map_err(|e| ListenParseError::Invalid { value: s.into(), reason: e.to_string() })
+    }
+}
+
+impl fmt::Display for ListenAddr {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Tcp(a) => write!(f, "{a}"),
+            Self::Unix(p) => write!(f, "unix:{}", p.display()),
+        }
+    }
+}
+
+/// A Unix socket file this server created: removed when dropped (on shutdown, or when
+/// the `Running` is dropped), but only if the path still names the same file, so a
+/// socket another server has since bound there is left alone.
+#[derive(Debug)]
+struct SocketFile {
+    path: PathBuf,
+    dev: u64,
+    ino: u64,
+}
+
+impl Drop for SocketFile {
+    fn drop(&mut self) {
+        match std::fs::symlink_metadata(&self.path) {
+            Ok(m) if m.dev() == self.dev && m.ino() == self.ino => {
+                if let Err(e) = std::fs::remove_file(&self.path) {
+                    tracing::warn!(path = %self.path.display(), error = %e, "could not remove the socket file");
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Binds a Unix socket at `path`, replacing a stale one: an existing file is removed
+/// only if it is a socket and connecting to it is refused (its server is gone). Anything
+/// else there (a regular file, a directory, a socket something answers on) is an error,
+/// never deleted. The socket is made `0660`: its owner and group may connect.
+async fn bind_unix(path: &Path) -> Result<(UnixListener, SocketFile), ServerError> {
+    let addr = ListenAddr::Unix(path.to_owned());
+    let bind_err = |source| ServerError::Bind { addr: addr.clone(), source };
+    match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(bind_err(e)),
+        Ok(m) if !m.file_type().is_socket() => {
+            return Err(ServerError::NotASocket { path: path.to_owned() })
+        }
+        Ok(_) => match tokio::net::UnixStream::connect(path).await {
+            Ok(_) => return Err(ServerError::SocketInUse { path: path.to_owned() }),
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+                tracing::warn!(path = %path.display(), "removing a stale socket file (nothing listens on it)");
+                std::fs::remove_file(path).map_err(bind_err)?;
+            }
+            Err(e) => return Err(bind_err(e)),
+        },
+    }
+    let listener = UnixListener::bind(path).map_err(bind_err)?;
+    let meta = std::fs::symlink_metadata(path).map_err(bind_err)?;
+    // From here on the file is ours: the guard removes it on every way out.
+    let file = SocketFile { path: path.to_owned(), dev: meta.dev(), ino: meta.ino() };
+    // Explicit rather than the umask's: connecting needs write permission on the file.
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660)).map_err(bind_err)?;
+    Ok((listener, file))
 }
 
 /// A PEM certificate chain and its private key.
@@ -78,8 +215,16 @@ pub enum ServerError {
     Store(#[from] StoreError),
     #[error(transparent)]
     Telemetry(#[from] TelemetryError),
+    #[error("--listen: no listener given")]
+    NoListener,
     #[error("binding --listen {addr}: {source}")]
-    Bind { addr: SocketAddr, source: std::io::Error },
+    Bind { addr: ListenAddr, source: std::io::Error },
+    #[error("binding --health-listen {addr}: {source}")]
+    HealthBind { addr: SocketAddr, source: std::io::Error },
+    #[error("--listen unix:{}: the path exists and is not a socket; not removing it", path.display())]
+    NotASocket { path: PathBuf },
+    #[error("--listen unix:{}: another process is listening on this socket", path.display())]
+    SocketInUse { path: PathBuf },
     #[error("TLS (--tls-cert/--tls-key): {0}")]
     Tls(tonic::transport::Error),
     #[error("reflection descriptor set: {0}")]
@@ -162,12 +307,30 @@ impl Server {
             None => None,
         };
 
-        let listener = TcpListener::bind(cfg.listen)
-            .await
-            .map_err(|source| ServerError::Bind { addr: cfg.listen, source })?;
-        let addr = listener
-            .local_addr()
-            .map_err(|source| ServerError::Bind { addr: cfg.listen, source })?;
+        if cfg.listen.is_empty() {
+            return Err(ServerError::NoListener);
+        }
+        // Every listener is bound before anything serves, so a bad one fails the start.
+        let mut tcp = Vec::new();
+        let mut unix = Vec::new();
+        let mut bound = Vec::new();
+        let mut socket_files = Vec::new();
+        for want in &cfg.listen {
+            match want {
+                ListenAddr::Tcp(addr) => {
+                    let bind_err = |source| ServerError::Bind { addr: want.clone(), source };
+                    let listener = TcpListener::bind(addr).await.map_err(bind_err)?;
+                    bound.push(ListenAddr::Tcp(listener.local_addr().map_err(bind_err)?));
+                    tcp.push(listener);
+                }
+                ListenAddr::Unix(path) => {
+                    let (listener, file) = bind_unix(path).await?;
+                    bound.push(want.clone());
+                    unix.push(listener);
+                    socket_files.push(file);
+                }
+            }
+        }
 
         let (health, health_svc) = tonic_health::server::health_reporter();
         health.set_serving::<ActionSpaceServer<Service>>().await;
@@ -189,33 +352,76 @@ impl Server {
             .max_encoding_message_size(max);
         let auth = BearerAuth::new(cfg.auth_token.as_deref());
 
-        let mut builder = tonic::transport::Server::builder();
-        if let Some(tls) = &cfg.tls {
-            let identity = Identity::from_pem(&tls.cert_pem, &tls.key_pem);
-            builder = builder
-                .tls_config(ServerTlsConfig::new().identity(identity))
-                .map_err(ServerError::Tls)?;
+        // One router per listener kind: TLS applies to TCP only (see the module doc).
+        let router = |tls: Option<&TlsFiles>| -> Result<_, ServerError> {
+            let mut builder = tonic::transport::Server::builder();
+            if let Some(tls) = tls {
+                let identity = Identity::from_pem(&tls.cert_pem, &tls.key_pem);
+                builder = builder
+                    .tls_config(ServerTlsConfig::new().identity(identity))
+                    .map_err(ServerError::Tls)?;
+            }
+            // Outermost, so auth refusals and unknown paths are counted too. Without a
+            // recorder (metrics off) its counts go nowhere.
+            Ok(builder
+                .layer(telemetry::rpc::RpcMetricsLayer::new(methods.clone()))
+                .add_service(health_svc.clone())
+                .add_service(InterceptedService::new(reflection.clone(), auth.clone()))
+                .add_service(InterceptedService::new(reflection_alpha.clone(), auth.clone()))
+                .add_service(InterceptedService::new(api.clone(), auth.clone())))
+        };
+        let stop_accepting = |mut drain: watch::Receiver<bool>| async move {
+            let _ = drain.wait_for(|d| *d).await;
+        };
+        let mut servers = JoinSet::new();
+        for listener in tcp {
+            // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
+            let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+            servers.spawn(
+                router(cfg.tls.as_ref())?
+                    .serve_with_incoming_shutdown(incoming, stop_accepting(drain_rx.clone())),
+            );
         }
-        // Outermost, so auth refusals and unknown paths are counted too. Without a
-        // recorder (metrics off) its counts go nowhere.
-        let router = builder
-            .layer(telemetry::rpc::RpcMetricsLayer::new(methods))
-            .add_service(health_svc)
-            .add_service(InterceptedService::new(reflection, auth.clone()))
-            .add_service(InterceptedService::new(reflection_alpha, auth.clone()))
-            .add_service(InterceptedService::new(api, auth));
-
-        // Nagle would hold each small response for the peer's delayed ACK (~40 ms).
-        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-        let mut stop_accepting = drain_rx;
-        let serving = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async move {
-            let _ = stop_accepting.wait_for(|d| *d).await;
-        }));
-        tracing::info!(%addr, tls = cfg.tls.is_some(), auth = cfg.auth_token.is_some(),
+        for listener in unix {
+            let incoming = UnixListenerStream::new(listener);
+            servers.spawn(
+                router(None)?
+                    .serve_with_incoming_shutdown(incoming, stop_accepting(drain_rx.clone())),
+            );
+        }
+        let health_addr = match cfg.health_listen {
+            Some(addr) => {
+                let bind_err = |source| ServerError::HealthBind { addr, source };
+                let listener = TcpListener::bind(addr).await.map_err(bind_err)?;
+                let bound = listener.local_addr().map_err(bind_err)?;
+                let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+                servers.spawn(
+                    tonic::transport::Server::builder()
+                        .layer(telemetry::rpc::RpcMetricsLayer::new(methods.clone()))
+                        .add_service(health_svc.clone())
+                        .serve_with_incoming_shutdown(incoming, stop_accepting(drain_rx.clone())),
+                );
+                tracing::info!(%bound, "health (grpc.health.v1 only, plaintext) listening on {bound}");
+                Some(bound)
+            }
+            None => None,
+        };
+        // One task for all listeners: the first to fail ends it, and aborting it (the
+        // grace period over) drops the set, which aborts the others.
+        let serving = tokio::spawn(async move {
+            while let Some(r) = servers.join_next().await {
+                r??;
+            }
+            Ok(())
+        });
+        let listening: Vec<String> = bound.iter().map(ToString::to_string).collect();
+        tracing::info!(listen = ?listening, tls = cfg.tls.is_some(), auth = cfg.auth_token.is_some(),
             data_dir = %cfg.data_dir.display(), "serving");
         Ok(Running {
-            addr,
+            listeners: bound,
+            socket_files,
             metrics_addr,
+            health_addr,
             registry,
             health,
             drain: drain_tx,
@@ -229,19 +435,45 @@ impl Server {
 /// but does not persist; call `shutdown` to keep the promise that sessions survive.
 #[derive(Debug)]
 pub struct Running {
-    addr: SocketAddr,
+    /// As bound: TCP with its real port, in `--listen` order.
+    listeners: Vec<ListenAddr>,
+    /// Removed (each only if still ours) when the listeners are closed.
+    socket_files: Vec<SocketFile>,
     metrics_addr: Option<SocketAddr>,
+    health_addr: Option<SocketAddr>,
     registry: Arc<Registry>,
     health: HealthReporter,
     drain: watch::Sender<bool>,
-    serving: JoinHandle<Result<(), tonic::transport::Error>>,
+    serving: JoinHandle<Result<(), ServerError>>,
     grace: Duration,
 }
 
 impl Running {
-    /// The bound gRPC address (the real port when the config asked for port 0).
+    /// The first TCP listener's bound address (the real port when the config asked for
+    /// port 0).
+    ///
+    /// # Panics
+    ///
+    /// If the server listens on Unix sockets only (never for [`ServerConfig::local`]);
+    /// [`Running::listeners`] has every listener.
     pub fn addr(&self) -> SocketAddr {
-        self.addr
+        self.listeners
+            .iter()
+            .find_map(|l| match l {
+                ListenAddr::Tcp(a) => Some(*a),
+                ListenAddr::Unix(_) => None,
+            })
+            .expect("Running::addr on a server without a TCP listener")
+    }
+
+    /// Every gRPC listener as bound, in the configuration's order.
+    pub fn listeners(&self) -> &[ListenAddr] {
+        &self.listeners
+    }
+
+    /// The bound health-only address, when `health_listen` is set.
+    pub fn health_addr(&self) -> Option<SocketAddr> {
+        self.health_addr
     }
 
     /// The bound `/metrics` address, when metrics are on.
@@ -255,8 +487,9 @@ impl Running {
         tokio::select! {
             r = &mut self.serving => {
                 // The transport ended on its own: still persist what we have.
+                self.socket_files.clear();
                 self.registry.shutdown().await;
-                return Ok(r??);
+                return r?;
             }
             () = signal => {}
         }
@@ -279,17 +512,20 @@ impl Running {
                 None
             }
         };
+        // Nothing accepts any more: a client now finds no socket file rather than a dead one.
+        self.socket_files.clear();
         self.registry.shutdown().await;
         tracing::info!("stopped");
         match ended {
-            Some(r) => Ok(r??),
+            Some(r) => r?,
             None => Ok(()),
         }
     }
 }
 
-/// `adaspace serve`: binds, prints exactly `adaspace listening on ADDR` as the first
-/// stdout line (the contract with tests and tools; logs go to stderr), serves until
+/// `adaspace serve`: binds, prints exactly `adaspace listening on ADDR` for each
+/// listener, in `--listen` order, as the first stdout lines (the contract with tests and
+/// tools; logs go to stderr; a Unix socket prints as `unix:PATH`), serves until
 /// `shutdown` completes, then drains and persists.
 pub async fn serve(
     cfg: ServerConfig,
@@ -298,7 +534,9 @@ pub async fn serve(
     let running = Server::bind(cfg).await?;
     {
         let mut out = std::io::stdout().lock();
-        let _ = writeln!(out, "adaspace listening on {}", running.addr());
+        for addr in running.listeners() {
+            let _ = writeln!(out, "adaspace listening on {addr}");
+        }
         let _ = out.flush();
     }
     running.run_until(shutdown).await

@@ -1,6 +1,7 @@
 //! Finding a server without its proto: reflection answers in both versions tools speak
 //! (v1, and v1alpha for grpcurl < 1.9, Postman, Evans, grpcio-reflection), and
-//! `adaspace health` probes it the way a container's HEALTHCHECK does.
+//! `adaspace health` probes it the way a container's HEALTHCHECK does, over the API port
+//! or the plaintext health-only one (`--health-listen`).
 
 use std::process::Command;
 
@@ -102,4 +103,36 @@ fn the_health_probe_exits_0_only_on_serving() {
     assert!(!ok);
     assert!(text.contains("cannot connect"), "{text}");
     assert_eq!(text.lines().count(), 1, "one line: {text}");
+}
+
+/// `--health-listen`: the plaintext port kubelet's grpc probe asks when the API port
+/// serves TLS. It answers health and nothing else, and goes away with the server.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_health_only_listener_serves_health_alone_in_plaintext() {
+    use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+    let dir = temp_dir();
+    let ck = rcgen::generate_simple_self_signed(vec!["localhost".into()]).unwrap();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let (cert, key) = (cert.to_str().unwrap(), key.to_str().unwrap());
+    let server = Server::start(
+        &dir.path().join("data"),
+        &["--tls-cert", cert, "--tls-key", key, "--health-listen", "127.0.0.1:0"],
+    );
+    let line = server.wait_for_log("health (grpc.health.v1 only, plaintext) listening on ");
+    let rest = line.split("listening on ").nth(1).unwrap();
+    let addr = rest.split_whitespace().next().unwrap().to_owned();
+    let target = format!("http://{addr}");
+    for service in ["", "adaspace.v1.ActionSpace"] {
+        let (ok, text) = health(&["--target", &target, "--service", service]);
+        assert!(ok, "{service:?}: {text}");
+    }
+    // No API there (and no reflection): only health is routed.
+    let mut c = ActionSpaceClient::connect(target.clone()).await.unwrap();
+    let err = c.list_sessions(pb::ListSessionsRequest {}).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::Unimplemented, "{err:?}");
+    assert!(server.terminate().success());
+    let (ok, _) = health(&["--target", &target, "--timeout-secs", "2"]);
+    assert!(!ok);
 }

@@ -1,6 +1,7 @@
 //! Integration tests of `adaspace serve`: the built binary, spawned on loopback TCP with
 //! ephemeral ports and a temporary data directory, driven through the generated client
-//! (and, for `/metrics`, raw HTTP). One test binary; `harness` is what every file shares.
+//! (and, for `/metrics`, raw HTTP; `unix_socket` adds a Unix-domain socket). One test
+//! binary; `harness` is what every file shares.
 
 mod harness;
 
@@ -19,3 +20,4 @@ mod safe_adaptation;
 mod security;
 mod shutdown;
 mod store_faults;
+mod unix_socket;

@@ -545,5 +545,23 @@ def test_latency_bench_runs(real_server):
     assert out.returncode == 0, out.stderr
     rows = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
     names = [r["name"] for r in rows]
-    assert names[:3] == ["nearest B=1", "nearest B=256", "Ping (transport floor)"]
+    for row in ("nearest B=1 [tcp]", "nearest B=256 [tcp]", "Ping (transport floor) [tcp]"):
+        assert row in names, names
+    assert {r["transport"] for r in rows} <= {"tcp", "in-process"}
     assert all(r["p50_us"] > 0 for r in rows)
+
+
+def test_latency_bench_compares_tcp_and_a_unix_socket_in_one_run():
+    import json
+    import sys
+
+    # No --target: it starts its own server on both transports.
+    out = subprocess.run(
+        [sys.executable, str(HERE / "bench_latency.py"), "--iters", "50", "--warmup", "5", "--json"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = {json.loads(line)["name"]: json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")}
+    for transport in ("tcp", "unix"):
+        for row in ("nearest B=1", "nearest B=256", "Ping (transport floor)"):
+            assert rows[f"{row} [{transport}]"]["transport"] == transport

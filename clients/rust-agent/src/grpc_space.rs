@@ -121,8 +121,10 @@ pub struct GrpcActionSpace {
 }
 
 impl GrpcActionSpace {
-    /// Connects to a running server at `url` (e.g. `http://127.0.0.1:50051`) and creates
-    /// a session there; the session is deleted when this is dropped.
+    /// Connects to a running server at `url` (e.g. `http://127.0.0.1:50051`, or
+    /// `unix:/run/adaspace/adaspace.sock` for one on this host: tonic's `Endpoint` dials
+    /// Unix sockets itself) and creates a session there; the session is deleted when this
+    /// is dropped.
     pub fn connect(url: &str, session: &SessionConfig) -> Result<Self, ActionSpaceError> {
         let runtime = runtime()?;
         let client = runtime.block_on(connect(url.to_owned()))?;
@@ -460,6 +462,37 @@ mod tests {
         let err = GrpcActionSpace::connect_or_embedded(None, &session).unwrap_err();
         assert_eq!(err, ActionSpaceError::NoServer);
         assert!(err.to_string().contains("--server"), "{err}");
+    }
+}
+
+/// `--server unix:PATH`: the agent's client over a Unix socket, against the server
+/// library started in this process on a socket only (no TCP listener).
+#[cfg(all(test, feature = "embedded"))]
+mod unix_socket_tests {
+    use adaspace::server::{ListenAddr, Server, ServerConfig};
+
+    use super::*;
+
+    #[test]
+    fn the_agent_queries_a_server_over_a_unix_socket() {
+        let dir = tempfile::tempdir().unwrap();
+        let sock = dir.path().join("adaspace.sock");
+        let config = ServerConfig {
+            listen: vec![ListenAddr::Unix(sock.clone())],
+            ..ServerConfig::local(dir.path().join("data"))
+        };
+        let server_rt = runtime().unwrap();
+        let running = server_rt.block_on(Server::bind(config)).unwrap();
+        let url = format!("unix:{}", sock.display());
+        let mut space =
+            GrpcActionSpace::connect(&url, &SessionConfig::uniform(&[0.0], &[1.0], 255)).unwrap();
+        let actions = space.nearest(&[0.3], 5).unwrap();
+        assert_eq!(actions.len(), 5);
+        // The nearest of 255 uniform points is within half a cell of the query.
+        assert!((actions[0][0] - 0.3).abs() <= 0.5 / 255.0 + 1e-6, "{actions:?}");
+        drop(space);
+        server_rt.block_on(running.shutdown()).unwrap();
+        assert!(!sock.exists(), "the socket file outlived the server");
     }
 }
 

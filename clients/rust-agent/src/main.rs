@@ -213,7 +213,8 @@ struct SpaceArgs {
     /// K as a fraction of the set size, rounded down (thesis: 0.1 to 0.3; 255 points give K = 25).
     #[arg(long, default_value_t = 0.1)]
     k_ratio: f64,
-    /// A running adaspace server (e.g. http://127.0.0.1:50051); default: start one
+    /// A running adaspace server (e.g. http://127.0.0.1:50051, or
+    /// unix:/run/adaspace/adaspace.sock on this host); default: start one
     /// in-process on a loopback port and talk gRPC to it (builds without the `embedded`
     /// feature require this or --local-grid).
     #[arg(long, conflicts_with = "local_grid")]

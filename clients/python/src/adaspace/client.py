@@ -50,7 +50,11 @@ TlsArg = Union[None, bool, bytes, str, "os.PathLike[str]", grpc.ChannelCredentia
 
 
 def _strip_scheme(target: str) -> Tuple[str, Optional[bool]]:
-    """`http://h:p` / `https://h:p` -> (`h:p`, tls?) so a URL printed by a server works."""
+    """`http://h:p` / `https://h:p` -> (`h:p`, tls?) so a URL printed by a server works.
+    `unix:PATH` / `unix:///abs/path` pass through: grpcio dials Unix sockets itself, and
+    the server serves them in plaintext (tls? = False)."""
+    if target.startswith("unix:"):
+        return target, False
     for scheme, tls in (("https://", True), ("http://", False), ("grpcs://", True), ("grpc://", False)):
         if target.startswith(scheme):
             return target[len(scheme) :].rstrip("/"), tls
@@ -491,7 +495,9 @@ class Session:
 class Client:
     """A connection to an adaspace server.
 
-    `target`: "host:port" (an `http://` / `https://` prefix is accepted). `token`: sent as
+    `target`: "host:port" (an `http://` / `https://` prefix is accepted), or
+    "unix:/path/adaspace.sock" for a server on this host (`serve --listen unix:PATH`;
+    plaintext, so `tls` must stay unset, the token still applies). `token`: sent as
     `authorization: Bearer <token>` on every call. `tls`: None/False for plaintext, True
     for TLS with the system roots, PEM bytes or a path for a custom root certificate, or a
     ready `grpc.ChannelCredentials` (e.g. for mutual TLS). `tls_server_name` overrides the
@@ -514,6 +520,9 @@ class Client:
         target, scheme_tls = _strip_scheme(target)
         if tls is None and scheme_tls:
             tls = True
+        if scheme_tls is False and target.startswith("unix:") and tls not in (None, False):
+            # The server never speaks TLS on a socket; a TLS handshake would just hang up.
+            raise ValueError(f"{target}: Unix sockets are served in plaintext; drop tls=")
         self.target = target
         self._timeout = timeout
         self._wait_for_ready = wait_for_ready
@@ -526,6 +535,11 @@ class Client:
             ("grpc.initial_reconnect_backoff_ms", 250),
             ("grpc.max_reconnect_backoff_ms", 5000),
         ]
+        if target.startswith("unix:"):
+            # grpcio sends the socket path as :authority, which the server's HTTP/2 layer
+            # (h2) refuses as malformed (RST_STREAM PROTOCOL_ERROR, hyperium/h2#487);
+            # "localhost" is what tonic, grpc-go and kubelet send over a socket.
+            opts.append(("grpc.default_authority", "localhost"))
         if tls_server_name:
             opts.append(("grpc.ssl_target_name_override", tls_server_name))
         opts.extend(options or ())

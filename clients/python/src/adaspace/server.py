@@ -1,10 +1,12 @@
 """Start and stop a local `adaspace serve` process from Python (tests, benchmarks,
 examples, notebooks).
 
-The server is started on port 0 and prints `adaspace listening on ADDR` as its first
-stdout line; `LocalServer` reads the address from there, keeps draining the server's
+By default the server listens on a Unix-domain socket in a fresh temporary directory
+(`transport="tcp"` asks for `127.0.0.1:0` instead, `listen=` for anything else, several
+at once included). It prints `adaspace listening on ADDR` once per listener as its first
+stdout lines; `LocalServer` reads the addresses from there, keeps draining the server's
 output (so a full pipe never blocks it) and stops it with SIGTERM, which lets the server
-persist its sessions before exiting.
+persist its sessions (and remove its socket file) before exiting.
 """
 
 from __future__ import annotations
@@ -79,7 +81,11 @@ def find_binary() -> Optional[str]:
 class LocalServer:
     """A child `adaspace serve --listen LISTEN --data-dir DIR` process.
 
-    `data_dir=None` uses a fresh temp dir (removed on `cleanup()`); pass the same dir to a
+    `transport`: "unix" (default: a socket `adaspace.sock` in a fresh temp dir, the
+    fastest way to a server on this host) or "tcp" (`127.0.0.1:0`). `listen`: one
+    `--listen` value or a list of them, overriding `transport`; `target` is the first
+    one's address as bound, `targets` all of them. `data_dir=None` uses a fresh temp dir
+    (removed on `cleanup()`); pass the same dir to a
     second `LocalServer` to restart on the same data. `metrics_listen` defaults to "off"
     because the server's default metrics port is fixed, so two local servers would
     collide on it; None leaves the flag out. Use as a context manager, or call
@@ -90,11 +96,12 @@ class LocalServer:
         self,
         binary: Optional[str] = None,
         data_dir: Union[str, os.PathLike, None] = None,
-        listen: str = "127.0.0.1:0",
+        listen: Union[str, Sequence[str], None] = None,
         metrics_listen: Optional[str] = "off",
         args: Sequence[str] = (),
         env: Optional[dict] = None,
         startup_timeout: float = 60.0,
+        transport: str = "unix",
     ):
         found = binary or find_binary()
         if not found:
@@ -107,12 +114,25 @@ class LocalServer:
             self._own_dir = tempfile.TemporaryDirectory(prefix="adaspace-data-")
             data_dir = self._own_dir.name
         self.data_dir = str(data_dir)
-        self.listen = listen
+        self._sock_dir: Optional[tempfile.TemporaryDirectory] = None
+        if listen is None:
+            if transport == "unix":
+                # Its own short directory: a socket path has at most 107 bytes.
+                self._sock_dir = tempfile.TemporaryDirectory(prefix="adaspace-sock-")
+                listen = "unix:" + os.path.join(self._sock_dir.name, "adaspace.sock")
+            elif transport == "tcp":
+                listen = "127.0.0.1:0"
+            else:
+                raise ValueError(f"transport must be 'unix' or 'tcp', got {transport!r}")
+        self.listen: List[str] = [listen] if isinstance(listen, str) else list(listen)
+        if not self.listen:
+            raise ValueError("listen: at least one address")
         self.metrics_listen = metrics_listen
         self.args = list(args)
         self.env = env
         self.startup_timeout = startup_timeout
         self.address: Optional[str] = None
+        self.addresses: List[str] = []
         self.proc: Optional[subprocess.Popen] = None
         # The tail of stdout+stderr, for failure messages.
         self._log: Deque[str] = collections.deque(maxlen=200)
@@ -120,25 +140,36 @@ class LocalServer:
 
     @property
     def target(self) -> str:
+        """The first listener's address: `host:port`, or `unix:PATH` (both `Client` targets)."""
         if self.address is None:
             raise RuntimeError("server not started")
         return self.address
 
+    @property
+    def targets(self) -> List[str]:
+        """Every listener's address, in `listen` order."""
+        if self.address is None:
+            raise RuntimeError("server not started")
+        return list(self.addresses)
+
     def log_tail(self, lines: int = 40) -> str:
         return "\n".join(list(self._log)[-lines:])
 
-    def _drain(self, stream, first_line: "Optional[queue.Queue[Optional[str]]]") -> None:
+    def _drain(self, stream, first_lines: "Optional[queue.Queue[Optional[str]]]", wanted: int = 0) -> None:
         for line in stream:
             line = line.rstrip("\n")
-            if first_line is not None:
-                first_line.put(line)
-                first_line = None
+            if first_lines is not None and wanted > 0:
+                first_lines.put(line)
+                wanted -= 1
             self._log.append(line)
-        if first_line is not None:
-            first_line.put(None)
+        if first_lines is not None and wanted > 0:
+            first_lines.put(None)
 
     def start(self) -> "LocalServer":
-        cmd = [self.binary, "serve", "--listen", self.listen, "--data-dir", self.data_dir]
+        cmd = [self.binary, "serve"]
+        for listen in self.listen:
+            cmd += ["--listen", listen]
+        cmd += ["--data-dir", self.data_dir]
         if self.metrics_listen is not None:
             cmd += ["--metrics-listen", self.metrics_listen]
         cmd += self.args
@@ -152,29 +183,34 @@ class LocalServer:
             env=self.env,
         )
         first: "queue.Queue[Optional[str]]" = queue.Queue()
-        for stream, q in ((self.proc.stdout, first), (self.proc.stderr, None)):
-            t = threading.Thread(target=self._drain, args=(stream, q), daemon=True, name="adaspace-serve-log")
+        banners = len(self.listen)
+        for stream, q, n in ((self.proc.stdout, first, banners), (self.proc.stderr, None, 0)):
+            t = threading.Thread(target=self._drain, args=(stream, q, n), daemon=True, name="adaspace-serve-log")
             t.start()
             self._threads.append(t)
-        try:
-            line = first.get(timeout=self.startup_timeout)
-        except queue.Empty:
-            self.kill()
-            raise ServerStartError(
-                f"{' '.join(cmd)}: no banner within {self.startup_timeout} s\n{self.log_tail()}"
-            ) from None
-        if line is None or not line.startswith(_BANNER):
-            code = self.proc.poll()
-            self.kill()
-            raise ServerStartError(
-                f"{' '.join(cmd)}: expected '{_BANNER}ADDR' as the first stdout line, got {line!r} "
-                f"(exit code {code})\n{self.log_tail()}"
-            )
-        addr = line[len(_BANNER) :].strip()
-        for scheme in ("http://", "https://"):
-            if addr.startswith(scheme):
-                addr = addr[len(scheme) :]
-        self.address = addr.rstrip("/")
+        addresses = []
+        for _ in range(banners):
+            try:
+                line = first.get(timeout=self.startup_timeout)
+            except queue.Empty:
+                self.kill()
+                raise ServerStartError(
+                    f"{' '.join(cmd)}: no banner within {self.startup_timeout} s\n{self.log_tail()}"
+                ) from None
+            if line is None or not line.startswith(_BANNER):
+                code = self.proc.poll()
+                self.kill()
+                raise ServerStartError(
+                    f"{' '.join(cmd)}: expected '{_BANNER}ADDR' for each --listen, got {line!r} "
+                    f"(exit code {code})\n{self.log_tail()}"
+                )
+            addr = line[len(_BANNER) :].strip()
+            for scheme in ("http://", "https://"):
+                if addr.startswith(scheme):
+                    addr = addr[len(scheme) :]
+            addresses.append(addr.rstrip("/"))
+        self.addresses = addresses
+        self.address = addresses[0]
         return self
 
     def stop(self, timeout: float = 30.0) -> Optional[int]:
@@ -210,6 +246,9 @@ class LocalServer:
         if self._own_dir is not None:
             self._own_dir.cleanup()
             self._own_dir = None
+        if self._sock_dir is not None:
+            self._sock_dir.cleanup()
+            self._sock_dir = None
 
     def __enter__(self) -> "LocalServer":
         return self.start()
