@@ -142,13 +142,18 @@ async fn main() {
             }
         }
     }
-    println!("size={size} K={k} B=1, {} round trips per row", iters.div_ceil(block) * block);
+    let names: Vec<&str> = open_targets.iter().map(|t| t.name.as_str()).collect();
+    println!(
+        "size={size} K={k} B=1, {} round trips per row; {names:?}",
+        iters.div_ceil(block) * block
+    );
     println!("{:44} {:>9} {:>9} {:>9}", "", "p50 µs", "p90 µs", "p99 µs");
     for t in &mut open_targets {
         for (row, s) in ["NearestActions B=1", "Ping"].iter().zip(t.samples.iter_mut()) {
             s.sort_by(f64::total_cmp);
             let (p50, p90, p99) = (percentile(s, 0.5), percentile(s, 0.9), percentile(s, 0.99));
-            println!("{:44} {p50:9.1} {p90:9.1} {p99:9.1}", format!("{row} {}", t.name));
+            let transport = if t.name.starts_with("unix:") { "unix" } else { "tcp" };
+            println!("{:44} {p50:9.1} {p90:9.1} {p99:9.1}", format!("{row} [{transport}]"));
         }
         let _ = t
             .client
