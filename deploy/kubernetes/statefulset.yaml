@@ -109,7 +109,10 @@ spec:
               port: 8081
               service: adaspace.v1.ActionSpace
             periodSeconds: 5
-            failureThreshold: 1
+            timeoutSeconds: 2
+            # Two misses, not one: a probe can be slow on a busy node without the pod
+            # being unwell; a drain is seen within 10 s either way.
+            failureThreshold: 2
           livenessProbe:
             grpc:
               port: 8081
