@@ -11,6 +11,7 @@ use adaspace_core::Limits;
 use crate::{
     limits::ServerLimits,
     server::{ServerConfig, TlsFiles},
+    session::{NodeId, MAX_NODE_ID_CHARS},
     telemetry::LogFormat,
 };
 
@@ -119,6 +120,35 @@ pub struct ServeArgs {
     /// `idle_ttl_seconds`; 0 = never.
     #[arg(long, env = "ADASPACE_SESSION_IDLE_TTL", default_value_t = 0)]
     pub session_idle_ttl: u64,
+    /// This replica's node id: 1..=32 characters of [a-z0-9-]; the session ids it
+    /// issues are `<node>.<uuid>`. Default: the StatefulSet ordinal of the hostname
+    /// (`adaspace-2` → `2`); none when the hostname has no ordinal (plain-UUID ids,
+    /// single node). `--node-id none` forces none.
+    #[arg(long, env = "ADASPACE_NODE_ID")]
+    pub node_id: Option<String>,
+}
+
+/// The host's name, as a pod sees it: `HOSTNAME` (set by Kubernetes and shells), else
+/// the kernel's.
+fn hostname() -> String {
+    std::env::var("HOSTNAME")
+        .ok()
+        .filter(|h| !h.trim().is_empty())
+        .or_else(|| std::fs::read_to_string("/proc/sys/kernel/hostname").ok())
+        .unwrap_or_default()
+}
+
+/// `--node-id`'s value, or the default from `hostname`.
+fn node_id(flag: Option<&str>, hostname: &str) -> Result<Option<NodeId>, ConfigError> {
+    match flag {
+        Some("none") => Ok(None),
+        Some(s) => NodeId::new(s).map(Some).map_err(|e| ConfigError::OutOfRange {
+            flag: "node-id",
+            range: format!("1..={MAX_NODE_ID_CHARS} characters of [a-z0-9-] (or `none`)"),
+            got: e.got,
+        }),
+        None => Ok(NodeId::from_hostname(hostname)),
+    }
 }
 
 /// Why a configuration was refused; each names the flag.
@@ -210,6 +240,7 @@ impl ServeArgs {
             auth_token,
             shutdown_grace: Duration::from_secs_f64(grace),
             limits,
+            node_id: node_id(args.node_id.as_deref(), &hostname())?,
         })
     }
 }
@@ -250,5 +281,19 @@ mod tests {
         let e = parse(&["--auth-token-file", "/nonexistent/token"]).unwrap_err().to_string();
         assert!(e.starts_with("cannot read --auth-token-file file /nonexistent/token"), "{e}");
         assert_eq!(parse(&["--metrics-listen", "off"]).unwrap().metrics_listen, None);
+        let e = parse(&["--node-id", "Node.1"]).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "--node-id must be 1..=32 characters of [a-z0-9-] (or `none`), got \"Node.1\""
+        );
+        assert_eq!(parse(&["--node-id", "eu-2"]).unwrap().node_id, NodeId::new("eu-2").ok());
+    }
+
+    #[test]
+    fn the_node_id_defaults_to_the_statefulset_ordinal() {
+        assert_eq!(node_id(None, "adaspace-2").unwrap(), NodeId::new("2").ok());
+        assert_eq!(node_id(None, "vm").unwrap(), None);
+        assert_eq!(node_id(Some("none"), "adaspace-2").unwrap(), None);
+        assert_eq!(node_id(Some("7"), "adaspace-2").unwrap(), NodeId::new("7").ok());
     }
 }

@@ -22,7 +22,7 @@ use adaspace_proto::{v1::action_space_server::ActionSpaceServer, FILE_DESCRIPTOR
 use crate::{
     grpc::{auth::BearerAuth, Service},
     limits::ServerLimits,
-    session::Registry,
+    session::{NodeId, Registry},
     store::{Store, StoreError},
     telemetry::{self, TelemetryError},
 };
@@ -40,6 +40,9 @@ pub struct ServerConfig {
     /// How long in-flight calls get to finish after shutdown begins.
     pub shutdown_grace: Duration,
     pub limits: ServerLimits,
+    /// This replica's node id (`--node-id`): session ids it issues name it. `None`: a
+    /// single-node server issuing plain UUIDs.
+    pub node_id: Option<NodeId>,
 }
 
 impl ServerConfig {
@@ -54,6 +57,7 @@ impl ServerConfig {
             auth_token: None,
             shutdown_grace: Duration::from_secs(1),
             limits: ServerLimits::default(),
+            node_id: None,
         }
     }
 }
@@ -138,7 +142,7 @@ impl Server {
     /// [`Server::bind`] over a store the caller opened: the fault-injection tests pass one
     /// with [`crate::store::StoreFaults`]. `store` must be opened on `cfg.data_dir`.
     pub async fn bind_with_store(cfg: ServerConfig, store: Store) -> Result<Running, ServerError> {
-        let registry = Registry::restore(store, cfg.limits)?;
+        let registry = Registry::restore_on(store, cfg.limits, cfg.node_id.clone())?;
         registry.spawn_reaper();
 
         let methods = Arc::new(telemetry::rpc::Methods::from_descriptor_sets(&[
@@ -212,7 +216,7 @@ impl Server {
             let _ = stop_accepting.wait_for(|d| *d).await;
         }));
         tracing::info!(%addr, tls = cfg.tls.is_some(), auth = cfg.auth_token.is_some(),
-            data_dir = %cfg.data_dir.display(), "serving");
+            node_id = cfg.node_id.as_ref().map_or("none", |n| n.as_str()), data_dir = %cfg.data_dir.display(), "serving");
         Ok(Running {
             addr,
             metrics_addr,

@@ -24,7 +24,10 @@ use tokio_stream::{wrappers::BroadcastStream, Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
-    session::{NewSession, Policy, RecentDistances, Registry, Session, SessionError, SessionEvent},
+    session::{
+        decode_export, encode_export, NewSession, NodeId, Policy, RecentDistances, Registry,
+        Session, SessionError, SessionEvent,
+    },
     telemetry::metric,
 };
 use adaspace_core::Scratch;
@@ -269,6 +272,7 @@ impl ActionSpace for Service {
             return Err(SessionError::Missing { field: "policy" }.into());
         };
         let policy = Policy::try_from(Some(policy))?;
+        session.check_unsealed()?;
         policy.rules.validate(&session.spec().tree_config()).map_err(SessionError::from)?;
         session.set_policy(policy);
         tracing::info!(id = %session.id(), ?policy, "policy updated");
@@ -386,6 +390,61 @@ impl ActionSpace for Service {
             reach_p50: s.distances.reach,
             persist_failures: s.persist_failures,
         }))
+    }
+
+    async fn get_server_info(
+        &self,
+        _: Request<pb::GetServerInfoRequest>,
+    ) -> Result<Response<pb::ServerInfo>, Status> {
+        let (sessions, points) = self.registry.load();
+        let limits = self.registry.limits();
+        Ok(Response::new(pb::ServerInfo {
+            node_id: self.registry.node().map(|n| n.to_string()).unwrap_or_default(),
+            sessions: sessions as u64,
+            points_in_use: points,
+            max_total_points: limits.max_total_points,
+            max_sessions: limits.max_sessions as u64,
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+        }))
+    }
+
+    async fn export_session(
+        &self,
+        req: Request<pb::ExportSessionRequest>,
+    ) -> Result<Response<pb::SessionExport>, Status> {
+        let req = req.into_inner();
+        let session = self.registry.get(&req.session_id)?;
+        let (record, samples) = session.export(req.include_samples, req.seal_seconds).await?;
+        let source = self.registry.node().map(|n| n.to_string()).unwrap_or_default();
+        let version = record.version;
+        let data = encode_export(&record, &source, samples)
+            .map_err(|source| SessionError::Persist { id: session.id().to_owned(), source })?;
+        tracing::info!(id = %session.id(), version, seal_secs = req.seal_seconds, "session exported");
+        Ok(Response::new(pb::SessionExport {
+            session_id: session.id().to_owned(),
+            version,
+            source_node: source,
+            data,
+        }))
+    }
+
+    async fn import_session(
+        &self,
+        req: Request<pb::ImportSessionRequest>,
+    ) -> Result<Response<pb::Session>, Status> {
+        let exported = decode_export(&req.get_ref().data)?;
+        let session = self.registry.import(exported).await?;
+        Ok(Response::new(pb::Session::from(&*session)))
+    }
+
+    async fn complete_move(
+        &self,
+        req: Request<pb::CompleteMoveRequest>,
+    ) -> Result<Response<pb::DeleteSessionResponse>, Status> {
+        let req = req.into_inner();
+        let to = NodeId::new(&req.moved_to).map_err(SessionError::from)?;
+        self.registry.delete_moved(&req.session_id, &to).await?;
+        Ok(Response::new(pb::DeleteSessionResponse {}))
     }
 
     type PingStream = BoxStream<pb::PingResponse>;

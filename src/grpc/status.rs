@@ -34,6 +34,8 @@ pub fn code_of(e: &SessionError) -> Code {
             SpaceError::Snapshot { .. } => Code::DataLoss,
         },
         SessionError::BadId { .. }
+        | SessionError::BadExport { .. }
+        | SessionError::BadNodeId(_)
         | SessionError::BadName { .. }
         | SessionError::OutOfRange { .. }
         | SessionError::KAboveSize { .. }
@@ -43,11 +45,16 @@ pub fn code_of(e: &SessionError) -> Code {
         | SessionError::Missing { .. }
         | SessionError::BeyondFloat32 { .. } => Code::InvalidArgument,
         SessionError::NotFound { .. } => Code::NotFound,
-        SessionError::NameTaken { .. } => Code::AlreadyExists,
+        SessionError::NameTaken { .. } | SessionError::IdTaken { .. } => Code::AlreadyExists,
         SessionError::TooManySessions { .. } | SessionError::OverBudget { .. } => {
             Code::ResourceExhausted
         }
-        SessionError::AdaptationOff { .. } => Code::FailedPrecondition,
+        // The wrong replica is never NOT_FOUND: the session exists, elsewhere, and the
+        // client can be told where.
+        SessionError::AdaptationOff { .. }
+        | SessionError::WrongNode { .. }
+        | SessionError::Moved { .. }
+        | SessionError::Sealed { .. } => Code::FailedPrecondition,
         SessionError::Deadline { .. } | SessionError::DeadlineTooShort { .. } => {
             Code::DeadlineExceeded
         }
@@ -73,9 +80,29 @@ pub fn message_of(e: &SessionError) -> String {
     m
 }
 
+/// The trailer naming a session's owner on a wrong-replica FAILED_PRECONDITION, so a
+/// routing client need not parse the message (which says the same in words).
+pub const OWNER_NODE_HEADER: &str = "adaspace-owner-node";
+
+/// The node that owns the session `e` is about, when `e` says the call went to the
+/// wrong replica.
+pub fn owner_of(e: &SessionError) -> Option<&str> {
+    match e {
+        SessionError::WrongNode { owner, .. } | SessionError::Moved { owner, .. } => Some(owner),
+        _ => None,
+    }
+}
+
 impl From<SessionError> for Status {
     fn from(e: SessionError) -> Self {
-        Status::new(code_of(&e), message_of(&e))
+        let mut status = Status::new(code_of(&e), message_of(&e));
+        if let Some(owner) = owner_of(&e) {
+            // Node ids are [a-z0-9-]: always a valid header value.
+            if let Ok(v) = owner.parse() {
+                status.metadata_mut().insert(OWNER_NODE_HEADER, v);
+            }
+        }
+        status
     }
 }
 

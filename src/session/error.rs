@@ -11,8 +11,27 @@ pub enum SessionError {
     #[error(transparent)]
     Space(#[from] SpaceError),
     /// `id` is already bounded ([`echo`]): a client may send megabytes.
-    #[error("session_id {id} is not a session id (a UUID)")]
+    #[error("session_id {id} is not a session id (a UUID or <node>.<UUID>)")]
     BadId { id: String },
+    /// The id names another node and this replica does not hold it: the client routed
+    /// it wrong. Clients find the owner in the message's last words (`send the call to
+    /// node N`) or the `adaspace-owner-node` trailer.
+    #[error("session {id} is owned by node {owner}, not this node ({here}): send the call to node {owner}")]
+    WrongNode { id: String, owner: String, here: String },
+    /// The session was moved away from this replica (`adaspace drain`).
+    #[error("session {id} moved to node {owner}: send the call to node {owner}")]
+    Moved { id: String, owner: String },
+    /// Sealed by an export in progress: it answers queries but does not change.
+    #[error("session {id} is being moved (sealed by an export for {secs} s more): it answers queries but does not adapt or change its policy until the move ends")]
+    Sealed { id: String, secs: u64 },
+    /// ImportSession of an id this replica already holds.
+    #[error("session {id} already exists on this node")]
+    IdTaken { id: String },
+    #[error("moved_to: {0}")]
+    BadNodeId(#[from] super::BadNodeId),
+    /// ImportSession data that is not a whole adaspace export.
+    #[error("data is not a valid adaspace session export: {why}")]
+    BadExport { why: String },
     #[error("session {id} not found")]
     NotFound { id: String },
     /// `got` is already bounded ([`echo`]).

@@ -6,7 +6,10 @@
 //! live sessions.
 
 mod error;
+mod export;
+mod ids;
 mod record;
+mod redirects;
 mod registry;
 mod worker;
 
@@ -24,7 +27,10 @@ use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
 pub use adaspace_core::{DistanceMedians, RecentDistances, SampleBuffer};
 pub use error::{echo, echo_f64, SessionError, ECHO_CHARS};
+pub use export::{decode_export, encode_export, Exported};
+pub use ids::{BadNodeId, NodeId, SessionId, MAX_NODE_ID_CHARS};
 pub use record::SessionRecord;
+pub use redirects::FILE as REDIRECTS_FILE;
 pub use registry::{NewSession, Registry};
 pub use worker::{decide_swap, AdaptReport, AdaptStop, SwapDecision};
 
@@ -241,6 +247,9 @@ pub struct Session {
     /// [`mono_ms`] of the last request or call that used the session (the idle TTL's
     /// clock; starts at creation or restore).
     last_used_ms: AtomicU64,
+    /// [`mono_ms`] until which an export sealed the session: it answers, but neither
+    /// adapts nor changes policy, so the copy taken stays exact while it moves.
+    sealed_until_ms: AtomicU64,
 }
 
 impl Session {
@@ -287,6 +296,50 @@ impl Session {
     pub fn is_expired(&self) -> bool {
         let ttl = self.spec.idle_ttl_secs;
         ttl > 0 && self.idle_ms() >= ttl.saturating_mul(1000)
+    }
+
+    /// Seconds the session stays sealed by an export (0: not sealed).
+    pub fn sealed_secs(&self) -> u64 {
+        self.sealed_until_ms.load(Ordering::Acquire).saturating_sub(mono_ms()).div_ceil(1000)
+    }
+
+    /// Refuses a change while sealed.
+    pub fn check_unsealed(&self) -> Result<(), SessionError> {
+        match self.sealed_secs() {
+            0 => Ok(()),
+            secs => Err(SessionError::Sealed { id: self.id.clone(), secs }),
+        }
+    }
+
+    /// The session's full state, for ExportSession: the record its file would hold now
+    /// (taken by its worker, after any adaptation in progress, so tree and version
+    /// agree) and, with `include_samples`, a copy of its buffered samples (which stay
+    /// buffered). With `seal_secs > 0` it stops adapting for that long first, so no
+    /// swap can follow the copy.
+    pub async fn export(
+        &self,
+        include_samples: bool,
+        seal_secs: u32,
+    ) -> Result<(SessionRecord, Vec<f64>), SessionError> {
+        if seal_secs > 0 {
+            let until = mono_ms().saturating_add(u64::from(seal_secs) * 1000);
+            self.sealed_until_ms.fetch_max(until, Ordering::AcqRel);
+        }
+        let (reply, rx) = oneshot::channel();
+        self.commands
+            .send(worker::Command::Export { reply })
+            .await
+            .map_err(|_| SessionError::ShuttingDown)?;
+        let record = rx.await.map_err(|_| SessionError::ShuttingDown)?;
+        let samples = if include_samples {
+            let samples = self.buffer.take();
+            // Put back at once: the export copies the buffer, it does not move it.
+            let _ = self.buffer.record(&samples, 0);
+            samples
+        } else {
+            Vec::new()
+        };
+        Ok((record, samples))
     }
 
     pub fn is_deleted(&self) -> bool {
@@ -366,6 +419,7 @@ impl Session {
         if self.policy().mode == PolicyMode::Off {
             return Err(SessionError::AdaptationOff { id: self.id.clone() });
         }
+        self.check_unsealed()?;
         let (reply, rx) = oneshot::channel();
         self.commands
             .send(worker::Command::Adapt { max_iterations, reply })

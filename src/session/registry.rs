@@ -14,8 +14,9 @@ use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, Notify};
 
 use super::{
-    now_ms, worker::Worker, Counters, Policy, RecentDistances, SampleBuffer, Session, SessionError,
-    SessionRecord, SessionSpec, Stats,
+    export::Exported, now_ms, redirects::Redirects, worker::Worker, Counters, NodeId, Policy,
+    RecentDistances, SampleBuffer, Session, SessionError, SessionId, SessionRecord, SessionSpec,
+    Stats,
 };
 use crate::{
     limits::ServerLimits,
@@ -30,7 +31,7 @@ const REAP_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 /// Why a stored session that decoded is still not restored (the file is moved aside).
 #[derive(Debug, thiserror::Error)]
 enum RestoreError {
-    #[error("its id is not a UUID in canonical (hyphenated lower-case) form")]
+    #[error("its id is not a session id (a UUID or <node>.<UUID>) in canonical form")]
     NotAUuid,
     #[error("its spec or tree is refused by this server's limits: {0}")]
     Space(#[from] adaspace_core::SpaceError),
@@ -61,6 +62,8 @@ struct Inner {
     /// The sum of live sessions' sizes and of creations in flight: what the memory
     /// budget (`--max-total-points`) is measured against.
     points: u64,
+    /// Ids of imports in flight, so two imports of one id cannot both succeed.
+    importing: std::collections::HashSet<String>,
 }
 
 #[derive(Debug)]
@@ -71,6 +74,10 @@ pub struct Registry {
     shutting_down: AtomicBool,
     /// Spreads hot-path writers over buffer shards.
     next_hint: AtomicU64,
+    /// This replica's node id: new session ids name it; `None` issues plain UUIDs.
+    node: Option<NodeId>,
+    /// Sessions that moved away from this replica, and where to.
+    redirects: Arc<Redirects>,
 }
 
 /// Undoes a reservation unless the creation completed.
@@ -78,6 +85,8 @@ struct Reservation<'a> {
     registry: &'a Registry,
     name: String,
     points: u64,
+    /// The id of an import.
+    id: Option<String>,
     done: bool,
 }
 
@@ -90,6 +99,9 @@ impl Drop for Reservation<'_> {
             if !self.name.is_empty() {
                 inner.names.remove(&self.name);
             }
+        }
+        if let Some(id) = &self.id {
+            self.registry.write().importing.remove(id);
         }
     }
 }
@@ -106,12 +118,24 @@ impl Registry {
     /// Restores every session in `store`; files that cannot be restored are moved aside.
     /// Must run inside a tokio runtime (it spawns the workers).
     pub fn restore(store: Store, limits: ServerLimits) -> Result<Arc<Self>, StoreError> {
+        Self::restore_on(store, limits, None)
+    }
+
+    /// [`Registry::restore`] for the replica `node`: the sessions it creates get ids
+    /// naming it, and it redirects calls for sessions of other nodes.
+    pub fn restore_on(
+        store: Store,
+        limits: ServerLimits,
+        node: Option<NodeId>,
+    ) -> Result<Arc<Self>, StoreError> {
         let registry = Arc::new(Self {
             inner: RwLock::default(),
+            redirects: Arc::new(Redirects::load(store.dir())),
             store: store.clone(),
             limits,
             shutting_down: AtomicBool::new(false),
             next_hint: AtomicU64::new(0),
+            node,
         });
         for (path, rec) in store.load_all::<SessionRecord>()? {
             match registry.restore_one(rec) {
@@ -148,9 +172,11 @@ impl Registry {
         Ok(registry)
     }
 
-    fn restore_one(&self, rec: SessionRecord) -> Result<(), RestoreError> {
+    /// The checks a record from outside the process (a file, an import) must pass
+    /// before it serves; its tree, rebuilt.
+    fn check_record(&self, rec: &SessionRecord) -> Result<Tree, RestoreError> {
         // Live ids are keyed in canonical form; this build only ever wrote that form.
-        if canonical(&rec.id).as_deref() != Some(rec.id.as_str()) {
+        if SessionId::parse(&rec.id).map(|p| p.canonical).as_deref() != Some(rec.id.as_str()) {
             return Err(RestoreError::NotAUuid);
         }
         let l = &self.limits.space;
@@ -167,11 +193,17 @@ impl Registry {
         if rec.version == 0 {
             return Err(RestoreError::VersionZero);
         }
+        Ok(tree)
+    }
+
+    fn restore_one(&self, rec: SessionRecord) -> Result<(), RestoreError> {
+        let tree = self.check_record(&rec)?;
+        let bounds = &rec.spec.bounds;
         let mut inner = self.write();
         if !rec.spec.name.is_empty() && inner.names.contains_key(&rec.spec.name) {
             return Err(RestoreError::NameTaken { name: rec.spec.name });
         }
-        let set = PointSet::from_tree(&tree, &bounds, rec.version);
+        let set = PointSet::from_tree(&tree, bounds, rec.version);
         let session =
             self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
         if !session.spec.name.is_empty() {
@@ -214,6 +246,7 @@ impl Registry {
             deleted: AtomicBool::new(false),
             store: self.store.clone(),
             last_used_ms: AtomicU64::new(super::mono_ms()),
+            sealed_until_ms: AtomicU64::new(0),
         });
         tokio::spawn(Worker::new(session.clone(), tree, rx).run());
         session
@@ -228,22 +261,52 @@ impl Registry {
         self.next_hint.fetch_add(1, Ordering::Relaxed) as usize
     }
 
-    /// The registry key of a client's session id: the id parsed as a UUID (any form the
-    /// uuid crate reads: hyphenated, simple, braced, urn; any case) in hyphenated
-    /// lower-case form, the form ids are issued in. Not a UUID: INVALID_ARGUMENT.
-    fn key(id: &str) -> Result<String, SessionError> {
-        canonical(id).ok_or_else(|| SessionError::BadId { id: super::echo(id) })
+    /// This replica's node id (`None`: single-node).
+    pub fn node(&self) -> Option<&NodeId> {
+        self.node.as_ref()
+    }
+
+    /// Live sessions and the sum of their sizes (creations in flight included).
+    pub fn load(&self) -> (usize, u64) {
+        let inner = self.read();
+        (inner.sessions.len(), inner.points)
+    }
+
+    /// A client's session id parsed: a UUID (any form the uuid crate reads: hyphenated,
+    /// simple, braced, urn; any case) or `<node>.<UUID>`; its canonical form (hyphenated
+    /// lower case, the form ids are issued in) is the registry key. Neither form:
+    /// INVALID_ARGUMENT.
+    fn key(id: &str) -> Result<SessionId, SessionError> {
+        SessionId::parse(id).ok_or_else(|| SessionError::BadId { id: super::echo(id) })
+    }
+
+    /// Why `id` is not here: it moved away (a redirect), it names another node (the
+    /// client routed it wrong), or it does not exist. Never NOT_FOUND for a session
+    /// another node owns.
+    fn missing(&self, id: SessionId) -> SessionError {
+        if let Some(owner) = self.redirects.get(&id.canonical) {
+            return SessionError::Moved { id: id.canonical, owner };
+        }
+        match id.node {
+            Some(owner) if Some(&owner) != self.node.as_ref() => SessionError::WrongNode {
+                id: id.canonical,
+                owner: owner.to_string(),
+                here: self.node.as_ref().map_or_else(|| "none".into(), |n| n.to_string()),
+            },
+            _ => SessionError::NotFound { id: id.canonical },
+        }
     }
 
     /// The live session `id`, marked used (its idle clock restarts).
     pub fn get(&self, id: &str) -> Result<Arc<Session>, SessionError> {
         let key = Self::key(id)?;
-        match self.read().sessions.get(&key) {
+        let found = self.read().sessions.get(&key.canonical).cloned();
+        match found {
             Some(s) => {
                 s.touch();
-                Ok(s.clone())
+                Ok(s)
             }
-            None => Err(SessionError::NotFound { id: key }),
+            None => Err(self.missing(key)),
         }
     }
 
@@ -254,11 +317,21 @@ impl Registry {
         all
     }
 
-    fn reserve(&self, name: &str, size: u64) -> Result<Reservation<'_>, SessionError> {
+    fn reserve(
+        &self,
+        name: &str,
+        size: u64,
+        id: Option<&str>,
+    ) -> Result<Reservation<'_>, SessionError> {
         if self.shutting_down.load(Ordering::Acquire) {
             return Err(SessionError::ShuttingDown);
         }
         let mut inner = self.write();
+        if let Some(id) = id {
+            if inner.sessions.contains_key(id) || inner.importing.contains(id) {
+                return Err(SessionError::IdTaken { id: id.to_owned() });
+            }
+        }
         if inner.sessions.len() + inner.reserved >= self.limits.max_sessions {
             return Err(SessionError::TooManySessions { max: self.limits.max_sessions });
         }
@@ -280,15 +353,24 @@ impl Registry {
             }
             inner.names.insert(name.to_owned(), None);
         }
+        if let Some(id) = id {
+            inner.importing.insert(id.to_owned());
+        }
         inner.reserved += 1;
         inner.points += size;
-        Ok(Reservation { registry: self, name: name.to_owned(), points: size, done: false })
+        Ok(Reservation {
+            registry: self,
+            name: name.to_owned(),
+            points: size,
+            id: id.map(str::to_owned),
+            done: false,
+        })
     }
 
     /// Creates a session: the initial uniform tree, adapted to the preset samples if
     /// there are any, persisted before it is visible.
     pub async fn create(&self, new: NewSession) -> Result<Arc<Session>, SessionError> {
-        let mut reservation = self.reserve(&new.spec.name, new.spec.size as u64)?;
+        let mut reservation = self.reserve(&new.spec.name, new.spec.size as u64, None)?;
         let cfg = new.spec.tree_config();
         let limits = self.limits.space;
         let policy = new.policy;
@@ -302,7 +384,7 @@ impl Registry {
         })
         .await
         .map_err(SessionError::Worker)??;
-        let id = uuid::Uuid::new_v4().to_string();
+        let id = SessionId::generate(self.node.as_ref()).canonical;
         let rec = SessionRecord {
             id: id.clone(),
             created_at_ms: now_ms(),
@@ -344,10 +426,96 @@ impl Registry {
     /// caller gets the error, rather than an OK for a session a restart would bring back.
     pub async fn delete(&self, id: &str) -> Result<(), SessionError> {
         let key = Self::key(id)?;
-        match self.remove(&key, |_| true).await {
+        match self.remove(&key.canonical, |_| true).await {
             Some(r) => r,
-            None => Err(SessionError::NotFound { id: key }),
+            None => Err(self.missing(key)),
         }
+    }
+
+    /// Deletes a session that was imported on node `to` (`adaspace drain`): the redirect
+    /// is on disk first, then the session is deleted, so a crash between the two leaves
+    /// the session live here (a live session wins over a redirect) and nothing lost.
+    /// If the deletion fails the redirect is taken back.
+    pub async fn delete_moved(&self, id: &str, to: &NodeId) -> Result<(), SessionError> {
+        let key = Self::key(id)?;
+        if !self.read().sessions.contains_key(&key.canonical) {
+            return Err(self.missing(key));
+        }
+        self.set_redirect(&key.canonical, Some(to.as_str())).await?;
+        match self.remove(&key.canonical, |_| true).await {
+            Some(Ok(())) => {
+                tracing::info!(id = %key.canonical, to = %to, "session moved away");
+                Ok(())
+            }
+            failed => {
+                let _ = self.set_redirect(&key.canonical, None).await;
+                failed.unwrap_or_else(|| Err(SessionError::NotFound { id: key.canonical }))
+            }
+        }
+    }
+
+    async fn set_redirect(&self, id: &str, to: Option<&str>) -> Result<(), SessionError> {
+        // Blocking file work (write, fsync, rename) off the runtime.
+        let (redirects, key, to) = (self.redirects.clone(), id.to_owned(), to.map(str::to_owned));
+        let result = tokio::task::spawn_blocking(move || redirects.set(&key, to.as_deref()))
+            .await
+            .map_err(SessionError::Worker)?;
+        result.map_err(|source| SessionError::Persist {
+            id: id.to_owned(),
+            source: StoreError::Io {
+                op: "writing",
+                path: self.store.dir().join(super::redirects::FILE),
+                source,
+            },
+        })
+    }
+
+    /// Recreates an exported session under its id, version, counters and policy:
+    /// checked like a restored file (INVALID_ARGUMENT if it fails), refused if the id
+    /// is live here (ALREADY_EXISTS) or over the sessions limit or the memory budget
+    /// (RESOURCE_EXHAUSTED), persisted before it is visible. A redirect this replica
+    /// kept for the id (it moved away and now comes back) is dropped.
+    pub async fn import(&self, exported: Exported) -> Result<Arc<Session>, SessionError> {
+        let Exported { record: rec, samples, .. } = exported;
+        let tree = self
+            .check_record(&rec)
+            .map_err(|e| SessionError::BadExport { why: format!("its session: {e}") })?;
+        let n = rec.spec.dims();
+        if samples.len() % n != 0 || samples.iter().any(|v| !(0.0..=1.0).contains(v)) {
+            return Err(SessionError::BadExport {
+                why: format!("its samples are not rows of {n} unit-cube values"),
+            });
+        }
+        let mut reservation = self.reserve(&rec.spec.name, rec.spec.size as u64, Some(&rec.id))?;
+        let store = self.store.clone();
+        let rec = tokio::task::spawn_blocking(move || store.save(&rec).map(|()| rec))
+            .await
+            .map_err(SessionError::Worker)?
+            .map_err(|source| {
+                metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+                SessionError::Persist { id: reservation.id.clone().unwrap_or_default(), source }
+            })?;
+        let _ = self.set_redirect(&rec.id, None).await;
+        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
+        let mut inner = self.write();
+        let session =
+            self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
+        inner.reserved -= 1;
+        inner.importing.remove(&session.id);
+        reservation.done = true;
+        reservation.id = None;
+        if !session.spec.name.is_empty() {
+            inner.names.insert(session.spec.name.clone(), Some(session.id.clone()));
+        }
+        inner.sessions.insert(session.id.clone(), session.clone());
+        metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
+        drop(inner);
+        if !samples.is_empty() {
+            let kept = session.buffer.record(&samples, 0).unwrap_or(0);
+            metrics::gauge!(metric::BUFFER_FILL).increment(kept as f64);
+        }
+        tracing::info!(id = %session.id, version = session.current().version(), "session imported");
+        Ok(session)
     }
 
     /// Deletes every session idle past its TTL, with a log line and a count each.
@@ -449,9 +617,4 @@ impl Registry {
         }
         tracing::info!(sessions = all.len(), "sessions persisted");
     }
-}
-
-/// `id` as a UUID in hyphenated lower-case form, or `None` if it is not a UUID.
-fn canonical(id: &str) -> Option<String> {
-    uuid::Uuid::parse_str(id).ok().map(|u| u.hyphenated().to_string())
 }

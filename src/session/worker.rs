@@ -20,8 +20,18 @@ use crate::telemetry::metric;
 use adaspace_core::{adapt_with, AdaptRun, IterationReport, PointSet, StopReason, Tree};
 
 pub(crate) enum Command {
-    Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
-    Stop { persist: bool, reply: oneshot::Sender<()> },
+    Adapt {
+        max_iterations: Option<u32>,
+        reply: oneshot::Sender<Result<AdaptReport, SessionError>>,
+    },
+    Stop {
+        persist: bool,
+        reply: oneshot::Sender<()>,
+    },
+    /// The record the session's file would hold now (ExportSession).
+    Export {
+        reply: oneshot::Sender<SessionRecord>,
+    },
 }
 
 /// What one adaptation did.
@@ -124,6 +134,10 @@ impl Worker {
                             let r = self.adapt(max_iterations, "manual").await;
                             let _ = reply.send(r);
                         }
+                        Some(Command::Export { reply }) => {
+                            let version = self.session.current_arc().version();
+                            let _ = reply.send(self.record(version, self.session.stats.counters()));
+                        }
                         Some(Command::Stop { persist, reply }) => {
                             if persist {
                                 if let Err(e) = self.persist(self.session.current_arc().version()).await {
@@ -156,8 +170,11 @@ impl Worker {
             }
         }
         let p = self.session.policy();
+        // A sealed session (an export in progress) does not adapt: the copy must stay
+        // exact. Its samples wait; the next recorded row after the seal triggers again.
         if p.mode == PolicyMode::Auto
             && self.session.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
+            && self.session.sealed_secs() == 0
         {
             if let Err(e) = self.adapt(None, "auto").await {
                 tracing::error!(error = %e, "automatic adaptation failed");
@@ -251,6 +268,8 @@ impl Worker {
         max_iterations: Option<u32>,
         trigger: &'static str,
     ) -> Result<AdaptReport, SessionError> {
+        // An Adapt sent just before an export sealed the session arrives after it.
+        self.session.check_unsealed()?;
         // A manual Adapt may overtake the policy change's wake-up.
         self.sync_rules().await?;
         let started = Instant::now();

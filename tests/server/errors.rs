@@ -221,7 +221,7 @@ async fn bad_unary_calls_get_exact_statuses_and_change_nothing() {
             "get empty id",
             c.get_session(pb::GetSessionRequest { session_id: "".into() }).await.map(drop),
             Code::InvalidArgument,
-            "session_id \"\" is not a session id (a UUID)".into(),
+            "session_id \"\" is not a session id (a UUID or <node>.<UUID>)".into(),
         ),
         (
             "get bad id",
@@ -401,7 +401,7 @@ async fn bad_stream_messages_get_in_band_statuses_and_the_stream_stays_open() {
             "bad id",
             query("x", vec![0.1, 0.1], 1),
             Code::InvalidArgument,
-            "session_id \"x\" is not a session id (a UUID)".into(),
+            "session_id \"x\" is not a session id (a UUID or <node>.<UUID>)".into(),
         ),
     ];
     for (i, (what, mut req, code, msg)) in cases.into_iter().enumerate() {
@@ -437,8 +437,10 @@ async fn hostile_values_get_short_messages_and_ids_match_in_canonical_form() {
     let wide = Server::start(wide_dir.path(), &[]);
     let mut w = wide.client().await;
     let huge = "a".repeat(100_000);
-    let short =
-        format!("session_id \"{}\"… (100000 chars) is not a session id (a UUID)", "a".repeat(64));
+    let short = format!(
+        "session_id \"{}\"… (100000 chars) is not a session id (a UUID or <node>.<UUID>)",
+        "a".repeat(64)
+    );
     let err = w.get_session(pb::GetSessionRequest { session_id: huge.clone() }).await.unwrap_err();
     assert_eq!((err.code(), err.message()), (Code::InvalidArgument, short.as_str()));
     let mut wide_stream = Stream::open(&mut w).await;

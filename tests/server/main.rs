@@ -15,6 +15,7 @@ mod idle_ttl;
 mod lifecycle;
 mod loadtest;
 mod metrics;
+mod replicas;
 mod safe_adaptation;
 mod security;
 mod shutdown;

@@ -373,3 +373,59 @@ class PingResponse(_message.Message):
     request_id: int
     payload: bytes
     def __init__(self, request_id: _Optional[int] = ..., payload: _Optional[bytes] = ...) -> None: ...
+
+class GetServerInfoRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ServerInfo(_message.Message):
+    __slots__ = ("node_id", "sessions", "points_in_use", "max_total_points", "max_sessions", "version")
+    NODE_ID_FIELD_NUMBER: _ClassVar[int]
+    SESSIONS_FIELD_NUMBER: _ClassVar[int]
+    POINTS_IN_USE_FIELD_NUMBER: _ClassVar[int]
+    MAX_TOTAL_POINTS_FIELD_NUMBER: _ClassVar[int]
+    MAX_SESSIONS_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    node_id: str
+    sessions: int
+    points_in_use: int
+    max_total_points: int
+    max_sessions: int
+    version: str
+    def __init__(self, node_id: _Optional[str] = ..., sessions: _Optional[int] = ..., points_in_use: _Optional[int] = ..., max_total_points: _Optional[int] = ..., max_sessions: _Optional[int] = ..., version: _Optional[str] = ...) -> None: ...
+
+class ExportSessionRequest(_message.Message):
+    __slots__ = ("session_id", "include_samples", "seal_seconds")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    INCLUDE_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    SEAL_SECONDS_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    include_samples: bool
+    seal_seconds: int
+    def __init__(self, session_id: _Optional[str] = ..., include_samples: bool = ..., seal_seconds: _Optional[int] = ...) -> None: ...
+
+class SessionExport(_message.Message):
+    __slots__ = ("session_id", "version", "source_node", "data")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_NODE_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    version: int
+    source_node: str
+    data: bytes
+    def __init__(self, session_id: _Optional[str] = ..., version: _Optional[int] = ..., source_node: _Optional[str] = ..., data: _Optional[bytes] = ...) -> None: ...
+
+class ImportSessionRequest(_message.Message):
+    __slots__ = ("data",)
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    data: bytes
+    def __init__(self, data: _Optional[bytes] = ...) -> None: ...
+
+class CompleteMoveRequest(_message.Message):
+    __slots__ = ("session_id", "moved_to")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    MOVED_TO_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    moved_to: str
+    def __init__(self, session_id: _Optional[str] = ..., moved_to: _Optional[str] = ...) -> None: ...

@@ -89,6 +89,26 @@ class ActionSpaceStub(object):
                 request_serializer=adaspace_dot_v1_dot_action__space__pb2.PingRequest.SerializeToString,
                 response_deserializer=adaspace_dot_v1_dot_action__space__pb2.PingResponse.FromString,
                 _registered_method=True)
+        self.GetServerInfo = channel.unary_unary(
+                '/adaspace.v1.ActionSpace/GetServerInfo',
+                request_serializer=adaspace_dot_v1_dot_action__space__pb2.GetServerInfoRequest.SerializeToString,
+                response_deserializer=adaspace_dot_v1_dot_action__space__pb2.ServerInfo.FromString,
+                _registered_method=True)
+        self.ExportSession = channel.unary_unary(
+                '/adaspace.v1.ActionSpace/ExportSession',
+                request_serializer=adaspace_dot_v1_dot_action__space__pb2.ExportSessionRequest.SerializeToString,
+                response_deserializer=adaspace_dot_v1_dot_action__space__pb2.SessionExport.FromString,
+                _registered_method=True)
+        self.ImportSession = channel.unary_unary(
+                '/adaspace.v1.ActionSpace/ImportSession',
+                request_serializer=adaspace_dot_v1_dot_action__space__pb2.ImportSessionRequest.SerializeToString,
+                response_deserializer=adaspace_dot_v1_dot_action__space__pb2.Session.FromString,
+                _registered_method=True)
+        self.CompleteMove = channel.unary_unary(
+                '/adaspace.v1.ActionSpace/CompleteMove',
+                request_serializer=adaspace_dot_v1_dot_action__space__pb2.CompleteMoveRequest.SerializeToString,
+                response_deserializer=adaspace_dot_v1_dot_action__space__pb2.DeleteSessionResponse.FromString,
+                _registered_method=True)
 
 
 class ActionSpaceServicer(object):
@@ -172,6 +192,45 @@ class ActionSpaceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetServerInfo(self, request, context):
+        """Which node this replica is and how full it is: routing clients ask every target
+        once to learn which target is which node, and to place unnamed sessions on the
+        least-loaded one.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ExportSession(self, request, context):
+        """A session's full state (spec, policy, tree, version, counters; the buffered
+        samples if asked) as one versioned, checksummed blob, for ImportSession on another
+        replica. With `seal_seconds`, the session stops adapting here for that long (it
+        keeps answering from its current version), so the copy stays exact while it moves.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ImportSession(self, request, context):
+        """Recreates an exported session under the same id, version and counters on this
+        replica. A blob that is corrupt or not an adaspace export is INVALID_ARGUMENT; a
+        live session with that id ALREADY_EXISTS; the sessions limit and the memory budget
+        apply (RESOURCE_EXHAUSTED).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def CompleteMove(self, request, context):
+        """The last step of a move, once the session was imported on node `moved_to`: deletes
+        it here (file and all, as DeleteSession does) and remembers, in the data directory,
+        where it went, so every later call naming it here gets FAILED_PRECONDITION naming
+        the new owner. The redirect is written before the deletion.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_ActionSpaceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -229,6 +288,26 @@ def add_ActionSpaceServicer_to_server(servicer, server):
                     servicer.Ping,
                     request_deserializer=adaspace_dot_v1_dot_action__space__pb2.PingRequest.FromString,
                     response_serializer=adaspace_dot_v1_dot_action__space__pb2.PingResponse.SerializeToString,
+            ),
+            'GetServerInfo': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetServerInfo,
+                    request_deserializer=adaspace_dot_v1_dot_action__space__pb2.GetServerInfoRequest.FromString,
+                    response_serializer=adaspace_dot_v1_dot_action__space__pb2.ServerInfo.SerializeToString,
+            ),
+            'ExportSession': grpc.unary_unary_rpc_method_handler(
+                    servicer.ExportSession,
+                    request_deserializer=adaspace_dot_v1_dot_action__space__pb2.ExportSessionRequest.FromString,
+                    response_serializer=adaspace_dot_v1_dot_action__space__pb2.SessionExport.SerializeToString,
+            ),
+            'ImportSession': grpc.unary_unary_rpc_method_handler(
+                    servicer.ImportSession,
+                    request_deserializer=adaspace_dot_v1_dot_action__space__pb2.ImportSessionRequest.FromString,
+                    response_serializer=adaspace_dot_v1_dot_action__space__pb2.Session.SerializeToString,
+            ),
+            'CompleteMove': grpc.unary_unary_rpc_method_handler(
+                    servicer.CompleteMove,
+                    request_deserializer=adaspace_dot_v1_dot_action__space__pb2.CompleteMoveRequest.FromString,
+                    response_serializer=adaspace_dot_v1_dot_action__space__pb2.DeleteSessionResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -528,6 +607,114 @@ class ActionSpace(object):
             '/adaspace.v1.ActionSpace/Ping',
             adaspace_dot_v1_dot_action__space__pb2.PingRequest.SerializeToString,
             adaspace_dot_v1_dot_action__space__pb2.PingResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetServerInfo(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/adaspace.v1.ActionSpace/GetServerInfo',
+            adaspace_dot_v1_dot_action__space__pb2.GetServerInfoRequest.SerializeToString,
+            adaspace_dot_v1_dot_action__space__pb2.ServerInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ExportSession(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/adaspace.v1.ActionSpace/ExportSession',
+            adaspace_dot_v1_dot_action__space__pb2.ExportSessionRequest.SerializeToString,
+            adaspace_dot_v1_dot_action__space__pb2.SessionExport.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ImportSession(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/adaspace.v1.ActionSpace/ImportSession',
+            adaspace_dot_v1_dot_action__space__pb2.ImportSessionRequest.SerializeToString,
+            adaspace_dot_v1_dot_action__space__pb2.Session.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def CompleteMove(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/adaspace.v1.ActionSpace/CompleteMove',
+            adaspace_dot_v1_dot_action__space__pb2.CompleteMoveRequest.SerializeToString,
+            adaspace_dot_v1_dot_action__space__pb2.DeleteSessionResponse.FromString,
             options,
             channel_credentials,
             insecure,
