@@ -6,6 +6,7 @@
 //! - [`plot`]: figures for `adaspace adapt --plot` (the default `plot` feature).
 //! - [`config`]: `adaspace serve` flags and `ADASPACE_*` variables, validated once.
 //! - [`health`]: `adaspace health`, the gRPC health probe.
+//! - [`drain`]: `adaspace drain`, moving every session of a replica to another.
 //! - [`limits`]: `ServerLimits`, every size limit a request is checked against.
 //! - [`telemetry`]: tracing subscriber, metric names, the Prometheus endpoint.
 //! - [`session`]: sessions (spec, current point set behind arc-swap, sample buffer,
@@ -19,6 +20,7 @@
 
 pub mod adapt_cmd;
 pub mod config;
+pub mod drain;
 pub mod grpc;
 pub mod health;
 pub mod limits;

@@ -19,6 +19,8 @@ enum Command {
     Loadtest(adaspace::loadtest::LoadtestArgs),
     /// Ask a server whether it is serving (grpc.health.v1); exit 0 only on SERVING.
     Health(adaspace::health::HealthArgs),
+    /// Move every session of a replica to another (node maintenance).
+    Drain(adaspace::drain::DrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -27,6 +29,7 @@ fn main() -> std::process::ExitCode {
         Command::Serve(args) => serve(&args),
         Command::Loadtest(args) => loadtest(&args),
         Command::Health(args) => health(&args),
+        Command::Drain(args) => drain(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -43,6 +46,12 @@ fn health(args: &adaspace::health::HealthArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     runtime.block_on(adaspace::health::probe(args))?;
     println!("SERVING");
+    Ok(())
+}
+
+fn drain(args: &adaspace::drain::DrainArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(adaspace::drain::run(args))?;
     Ok(())
 }
 

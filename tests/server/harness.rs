@@ -57,8 +57,14 @@ impl Server {
     /// Starts `adaspace serve` on `127.0.0.1:0` (gRPC and metrics) over `data_dir`, with
     /// `extra` flags, and returns once it has printed its listening address.
     pub fn start(data_dir: &Path, extra: &[&str]) -> Self {
+        Self::start_at("127.0.0.1:0", data_dir, extra)
+    }
+
+    /// [`Server::start`] on `listen`: a restarted replica comes back on its address, as
+    /// a pod does behind its stable DNS name.
+    pub fn start_at(listen: &str, data_dir: &Path, extra: &[&str]) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_adaspace"))
-            .args(["serve", "--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
+            .args(["serve", "--listen", listen, "--metrics-listen", "127.0.0.1:0"])
             .arg("--data-dir")
             .arg(data_dir)
             .args(extra)

@@ -5,6 +5,7 @@
 mod harness;
 
 mod adaptation;
+mod cluster;
 mod concurrency;
 mod disconnects;
 mod discovery;

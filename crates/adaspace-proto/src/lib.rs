@@ -11,3 +11,6 @@ pub mod v1 {
 /// The encoded `FileDescriptorSet` of every file in `proto/`, for tonic-reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/adaspace_descriptor.bin"));
+
+/// Session-affine routing over several replicas (`<node>.<uuid>` ids).
+pub mod routing;

@@ -1,0 +1,240 @@
+//! Session-affine routing over several replicas, with no lookup service: a session id
+//! names its owner node (`<node>.<uuid>`), so every call goes straight to the replica
+//! that holds it.
+//!
+//! - [`RoutingClient::connect`] asks every target `GetServerInfo` once, to learn which
+//!   target is which node.
+//! - `CreateSession` goes, for a named session, to the node the name hashes to (FNV-1a
+//!   64 of the name's UTF-8 bytes, modulo the number of nodes, over the node ids sorted
+//!   as strings: the Python client computes the same), so a job that recreates its
+//!   session by name lands on the same replica; an unnamed one to the least-loaded node
+//!   (fewest points in use per `GetServerInfo`, ties by node id).
+//! - Every other call by the id's node. A replica that does not hold the session answers
+//!   FAILED_PRECONDITION naming the owner (`send the call to node N`, and the
+//!   `adaspace-owner-node` trailer): [`RoutingClient::call`] follows it (a session that
+//!   moved with `adaspace drain`) and remembers where the session now is.
+//! - Plain-UUID ids (single-node servers, sessions from before node ids) go to the first
+//!   target unless a redirect taught otherwise.
+
+use std::{
+    collections::{BTreeMap, HashMap},
+    future::Future,
+    sync::{Arc, Mutex},
+};
+
+use tonic::{transport::Channel, Code, Status};
+
+use crate::v1::{self as pb, action_space_client::ActionSpaceClient};
+
+/// How many redirects one call follows before giving up (a moved session is one hop).
+const MAX_HOPS: usize = 3;
+
+/// Why a routing client could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum RoutingError {
+    #[error("{target}: not a valid endpoint: {source}")]
+    Target { target: String, source: tonic::codegen::http::uri::InvalidUri },
+    #[error("{target}: GetServerInfo: {status}")]
+    Info { target: String, status: Status },
+    #[error("{target} has no node id (--node-id): with several targets every replica needs one")]
+    NoNodeId { target: String },
+    #[error("{a} and {b} are both node {node}")]
+    Duplicate { node: String, a: String, b: String },
+    #[error("no targets")]
+    Empty,
+}
+
+/// FNV-1a 64: the name → node hash (stable across languages and releases).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// The node a FAILED_PRECONDITION names as the session's owner, if it is one.
+pub fn owner_of(status: &Status) -> Option<String> {
+    if status.code() != Code::FailedPrecondition {
+        return None;
+    }
+    if let Some(v) = status.metadata().get("adaspace-owner-node").and_then(|v| v.to_str().ok()) {
+        return Some(v.to_owned());
+    }
+    owner_in_message(status.message())
+}
+
+/// The owner a wrong-replica message names (`… send the call to node N`); what an
+/// in-band NearestActions error carries.
+pub fn owner_in_message(message: &str) -> Option<String> {
+    let (_, node) = message.rsplit_once("send the call to node ")?;
+    let node = node.trim();
+    let ok = !node.is_empty()
+        && node.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+    ok.then(|| node.to_owned())
+}
+
+/// The node part of a session id (`None` for a plain UUID).
+pub fn node_of(session_id: &str) -> Option<&str> {
+    session_id.split_once('.').map(|(n, _)| n)
+}
+
+/// A client over several replicas that routes each call to the session's owner.
+#[derive(Debug, Clone)]
+pub struct RoutingClient {
+    /// node id → client; a single target without a node id is under "".
+    nodes: BTreeMap<String, (String, ActionSpaceClient<Channel>)>,
+    /// Sessions that were found elsewhere than their id says (moved): id → node.
+    moved: Arc<Mutex<HashMap<String, String>>>,
+}
+
+impl RoutingClient {
+    /// Connects to every target (`http://host:port`) and learns its node id.
+    pub async fn connect(targets: &[String]) -> Result<Self, RoutingError> {
+        if targets.is_empty() {
+            return Err(RoutingError::Empty);
+        }
+        let mut nodes: BTreeMap<String, (String, ActionSpaceClient<Channel>)> = BTreeMap::new();
+        for target in targets {
+            let channel = Channel::from_shared(target.clone())
+                .map_err(|source| RoutingError::Target { target: target.clone(), source })?
+                .connect_lazy();
+            let mut client = ActionSpaceClient::new(channel)
+                .max_decoding_message_size(usize::MAX)
+                .max_encoding_message_size(usize::MAX);
+            let info = client
+                .get_server_info(pb::GetServerInfoRequest {})
+                .await
+                .map_err(|status| RoutingError::Info { target: target.clone(), status })?
+                .into_inner();
+            if info.node_id.is_empty() && targets.len() > 1 {
+                return Err(RoutingError::NoNodeId { target: target.clone() });
+            }
+            if let Some((other, _)) = nodes.get(&info.node_id) {
+                return Err(RoutingError::Duplicate {
+                    node: info.node_id,
+                    a: other.clone(),
+                    b: target.clone(),
+                });
+            }
+            nodes.insert(info.node_id, (target.clone(), client));
+        }
+        Ok(Self { nodes, moved: Arc::default() })
+    }
+
+    /// The node ids, sorted.
+    pub fn node_ids(&self) -> Vec<&str> {
+        self.nodes.keys().map(String::as_str).collect()
+    }
+
+    /// The client of node `node`.
+    pub fn node(&self, node: &str) -> Option<ActionSpaceClient<Channel>> {
+        self.nodes.get(node).map(|(_, c)| c.clone())
+    }
+
+    /// The node a session named `name` is created on.
+    pub fn node_for_name(&self, name: &str) -> &str {
+        let i = (fnv1a64(name.as_bytes()) % self.nodes.len() as u64) as usize;
+        self.nodes.keys().nth(i).expect("i < len")
+    }
+
+    /// The node calls for `session_id` go to now.
+    pub fn node_for_session(&self, session_id: &str) -> String {
+        let moved = self.moved.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(n) = moved.get(session_id) {
+            return n.clone();
+        }
+        match node_of(session_id) {
+            Some(n) if self.nodes.contains_key(n) => n.to_owned(),
+            // A plain UUID, or a node we were not given: the first target (whose answer
+            // names the owner if it is not).
+            _ => self.nodes.keys().next().expect("not empty").clone(),
+        }
+    }
+
+    /// Remembers that `session_id` is now on `node` (a redirect was followed).
+    pub fn learn(&self, session_id: &str, node: &str) {
+        let mut moved = self.moved.lock().unwrap_or_else(|p| p.into_inner());
+        moved.insert(session_id.to_owned(), node.to_owned());
+    }
+
+    /// The client for `session_id`.
+    pub fn for_session(&self, session_id: &str) -> ActionSpaceClient<Channel> {
+        let node = self.node_for_session(session_id);
+        self.node(&node).unwrap_or_else(|| self.nodes.values().next().expect("not empty").1.clone())
+    }
+
+    /// Creates a session on the node its name hashes to, or the least-loaded if unnamed.
+    pub async fn create_session(
+        &self,
+        req: pb::CreateSessionRequest,
+    ) -> Result<pb::Session, Status> {
+        let node = if req.name.is_empty() {
+            self.least_loaded().await?
+        } else {
+            self.node_for_name(&req.name).to_owned()
+        };
+        let mut c = self.node(&node).expect("a known node");
+        Ok(c.create_session(req).await?.into_inner())
+    }
+
+    /// The node with the fewest points in use (ties: the smaller node id).
+    pub async fn least_loaded(&self) -> Result<String, Status> {
+        let mut best: Option<(u64, String)> = None;
+        for (node, (_, c)) in &self.nodes {
+            let info = c.clone().get_server_info(pb::GetServerInfoRequest {}).await?.into_inner();
+            if best.as_ref().is_none_or(|(p, _)| info.points_in_use < *p) {
+                best = Some((info.points_in_use, node.clone()));
+            }
+        }
+        Ok(best.expect("not empty").1)
+    }
+
+    /// Runs `f` against the replica that owns `session_id`, following (and
+    /// remembering) a FAILED_PRECONDITION that names another owner.
+    pub async fn call<T, F, Fut>(&self, session_id: &str, mut f: F) -> Result<T, Status>
+    where
+        F: FnMut(ActionSpaceClient<Channel>) -> Fut,
+        Fut: Future<Output = Result<T, Status>>,
+    {
+        let mut node = self.node_for_session(session_id);
+        for _ in 0..MAX_HOPS {
+            let client = self.node(&node).expect("a known node");
+            match f(client).await {
+                Err(s) => match owner_of(&s) {
+                    Some(owner) if owner != node && self.nodes.contains_key(&owner) => {
+                        self.learn(session_id, &owner);
+                        node = owner;
+                    }
+                    _ => return Err(s),
+                },
+                ok => return ok,
+            }
+        }
+        Err(Status::failed_precondition(format!(
+            "session {session_id}: more than {MAX_HOPS} redirects"
+        )))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn owners_are_read_from_the_message() {
+        let m = "session 1.x is owned by node 1, not this node (2): send the call to node 1";
+        assert_eq!(owner_in_message(m).as_deref(), Some("1"));
+        assert_eq!(
+            owner_in_message("session x moved to node eu-3: send the call to node eu-3").as_deref(),
+            Some("eu-3")
+        );
+        assert_eq!(owner_in_message("session x not found"), None);
+        assert_eq!(node_of("2.6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f"), Some("2"));
+        assert_eq!(node_of("6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f"), None);
+        // The published vectors of FNV-1a 64, so the Python client can check the same.
+        assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
+    }
+}
