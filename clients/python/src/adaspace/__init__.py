@@ -34,6 +34,7 @@ from .errors import (
     Unimplemented,
     Unknown,
 )
+from .routing import RoutedSession, RoutingClient
 from .server import LocalServer, find_binary
 from .types import ActionSet, AdaptReport, IterationReport, NearestResult, SessionInfo, SessionStats, SwapEvent
 
@@ -41,6 +42,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Client",
+    "RoutingClient",
+    "RoutedSession",
     "Session",
     "Watch",
     "Pinger",

@@ -1,0 +1,77 @@
+"""The routing client against three real `adaspace serve` replicas (node ids 0, 1, 2):
+named sessions land on the node their name hashes to, unnamed ones on the least
+loaded, every call goes to the id's node, a session moved by `adaspace drain` is
+followed to its new owner, and the hash matches the Rust client's (FNV-1a 64)."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+import adaspace
+from adaspace.routing import RoutingClient, fnv1a64, node_of, owner_in_message
+
+from conftest import server_binary
+
+
+@pytest.fixture
+def three(start_server, tmp_path):
+    return [
+        start_server(data_dir=tmp_path / f"node-{i}", args=["--node-id", str(i)]) for i in range(3)
+    ]
+
+
+def test_the_hash_and_the_owner_message_match_the_rust_client():
+    # The published FNV-1a 64 vectors, also checked by adaspace_proto::routing's tests.
+    assert fnv1a64(b"") == 0xCBF29CE484222325
+    assert fnv1a64(b"a") == 0xAF63DC4C8601EC8C
+    assert owner_in_message("session 1.x moved to node 2: send the call to node 2") == "2"
+    assert owner_in_message("session x not found") is None
+    assert node_of("2.6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f") == "2"
+    assert node_of("6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f") is None
+
+
+def test_routes_by_name_load_and_id_and_follows_a_drain(three):
+    targets = [s.target for s in three]
+    with RoutingClient(targets, timeout=60) as router:
+        assert router.node_ids == ["0", "1", "2"]
+        named = [router.create_session([0.0], [1.0], 15, adaptation="manual", name=f"job-{i}") for i in range(9)]
+        for i, s in enumerate(named):
+            assert node_of(s.id) == router.node_for_name(f"job-{i}")
+        unnamed = [router.create_session([0.0], [1.0], 15, adaptation="manual") for _ in range(6)]
+        sessions = named + unnamed
+        counts = {n: len(router.client(n).list_sessions()) for n in router.node_ids}
+        assert sum(counts.values()) == 15 and min(counts.values()) >= 1, counts
+        for s in sessions:
+            r = s.nearest([0.5], k=1)
+            assert r.version == 1
+            assert s.node == node_of(s.id)
+
+        # A wrong-replica call on a plain client is FailedPrecondition naming the owner.
+        first = sessions[0]
+        other = next(n for n in router.node_ids if n != node_of(first.id))
+        with pytest.raises(adaspace.FailedPrecondition) as info:
+            router.client(other).session(first.id)
+        assert owner_in_message(info.value.message) == node_of(first.id)
+
+        # Drain node 1 into node 0: its sessions are followed there, versions kept.
+        moving = [s for s in sessions if node_of(s.id) == "1"]
+        assert moving
+        out = subprocess.run(
+            [server_binary(), "drain", "--target", f"http://{three[1].target}", "--to", f"http://{three[0].target}"],
+            capture_output=True, text=True, timeout=120,
+        )
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert f"{len(moving)} moved, 0 not moved" in out.stdout
+        for s in moving:
+            r = s.nearest(np.array([[0.25]]), k=2)
+            assert r.version == 1
+            assert s.node == "0"
+        # A fresh router finds a moved session from its id alone.
+        with RoutingClient(targets, timeout=60) as fresh:
+            again = fresh.session(moving[0].id)
+            assert again.node == "0"
+            assert again.stats().version == 1
+        assert router.client("1").list_sessions() == []
