@@ -16,6 +16,7 @@
 
 use std::time::Duration;
 
+use adaspace_proto::routing::RoutingClient;
 use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient as GrpcClient};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -94,6 +95,20 @@ fn failure(call: &'static str, code: Code, message: impl Into<String>) -> Action
     ActionSpaceError::Service { call, code, message: message.into() }
 }
 
+/// The replica of `targets` a session named `name` belongs on (the least-loaded when
+/// unnamed), as the routing client places it.
+async fn place(targets: &[String], name: &str) -> Result<String, ActionSpaceError> {
+    let router = RoutingClient::connect(targets)
+        .await
+        .map_err(|e| failure("GetServerInfo", Code::Unavailable, e.to_string()))?;
+    let node = if name.is_empty() {
+        router.least_loaded().await.map_err(|s| ActionSpaceError::status("GetServerInfo", &s))?
+    } else {
+        router.node_for_name(name).to_owned()
+    };
+    Ok(router.target(&node).expect("a node of the router").to_owned())
+}
+
 /// The adaspace server as the agent's action space, over gRPC.
 #[derive(Debug)]
 pub struct GrpcActionSpace {
@@ -123,10 +138,21 @@ pub struct GrpcActionSpace {
 impl GrpcActionSpace {
     /// Connects to a running server at `url` (e.g. `http://127.0.0.1:50051`) and creates
     /// a session there; the session is deleted when this is dropped.
+    ///
+    /// Several replicas (`URL,URL,...`): the session is created on the replica the
+    /// routing client (`adaspace_proto::routing`) places it on (its name's hash, or the
+    /// least-loaded when unnamed), and served from there; the stream does not follow a
+    /// later move of the session (`adaspace drain` during a run ends it with an error).
     pub fn connect(url: &str, session: &SessionConfig) -> Result<Self, ActionSpaceError> {
         let runtime = runtime()?;
-        let client = runtime.block_on(connect(url.to_owned()))?;
-        Self::open(runtime, client, url.to_owned(), session)
+        let url = if url.contains(',') {
+            let targets: Vec<String> = url.split(',').map(|t| t.trim().to_owned()).collect();
+            runtime.block_on(place(&targets, &session.name))?
+        } else {
+            url.to_owned()
+        };
+        let client = runtime.block_on(connect(url.clone()))?;
+        Self::open(runtime, client, url, session)
     }
 
     /// Starts an in-process server on an ephemeral loopback port and creates a session on

@@ -213,9 +213,10 @@ struct SpaceArgs {
     /// K as a fraction of the set size, rounded down (thesis: 0.1 to 0.3; 255 points give K = 25).
     #[arg(long, default_value_t = 0.1)]
     k_ratio: f64,
-    /// A running adaspace server (e.g. http://127.0.0.1:50051); default: start one
-    /// in-process on a loopback port and talk gRPC to it (builds without the `embedded`
-    /// feature require this or --local-grid).
+    /// A running adaspace server (e.g. http://127.0.0.1:50051), or several replicas
+    /// separated by commas (the session goes where the routing client places it);
+    /// default: start one in-process on a loopback port and talk gRPC to it (builds
+    /// without the `embedded` feature require this or --local-grid).
     #[arg(long, conflicts_with = "local_grid")]
     #[cfg_attr(not(feature = "embedded"), arg(required_unless_present = "local_grid"))]
     server: Option<String>,

@@ -133,6 +133,11 @@ impl RoutingClient {
         self.nodes.get(node).map(|(_, c)| c.clone())
     }
 
+    /// The address of node `node`, as it was given.
+    pub fn target(&self, node: &str) -> Option<&str> {
+        self.nodes.get(node).map(|(t, _)| t.as_str())
+    }
+
     /// The node a session named `name` is created on.
     pub fn node_for_name(&self, name: &str) -> &str {
         let i = (fnv1a64(name.as_bytes()) % self.nodes.len() as u64) as usize;
