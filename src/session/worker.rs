@@ -22,8 +22,18 @@ use adaspace_core::{
 };
 
 pub(crate) enum Command {
-    Adapt { max_iterations: Option<u32>, reply: oneshot::Sender<Result<AdaptReport, SessionError>> },
-    Stop { persist: bool, reply: oneshot::Sender<()> },
+    Adapt {
+        max_iterations: Option<u32>,
+        reply: oneshot::Sender<Result<AdaptReport, SessionError>>,
+    },
+    Stop {
+        persist: bool,
+        reply: oneshot::Sender<()>,
+    },
+    /// The record the session's file would hold now (ExportSession).
+    Export {
+        reply: oneshot::Sender<SessionRecord>,
+    },
 }
 
 /// What one adaptation did.
@@ -94,6 +104,10 @@ impl Worker {
                             let r = self.adapt(max_iterations, "manual").await;
                             let _ = reply.send(r);
                         }
+                        Some(Command::Export { reply }) => {
+                            let version = self.session.current_arc().version();
+                            let _ = reply.send(self.record(version, self.session.stats.counters()));
+                        }
                         Some(Command::Stop { persist, reply }) => {
                             if persist {
                                 match self.persist(self.session.current_arc().version()).await {
@@ -129,8 +143,11 @@ impl Worker {
             }
         }
         let p = self.session.policy();
+        // A sealed session (an export in progress) does not adapt: the copy must stay
+        // exact. Its samples wait; the next recorded row after the seal triggers again.
         if p.mode == PolicyMode::Auto
             && self.session.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
+            && self.session.sealed_secs() == 0
         {
             match self.adapt(None, "auto").await {
                 Ok(_) => {}
@@ -261,6 +278,8 @@ impl Worker {
         max_iterations: Option<u32>,
         trigger: &'static str,
     ) -> Result<AdaptReport, SessionError> {
+        // An Adapt sent just before an export sealed the session arrives after it.
+        self.session.check_unsealed()?;
         // A manual Adapt may overtake the policy change's wake-up.
         self.sync_rules().await?;
         let started = Instant::now();

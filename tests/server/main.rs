@@ -6,6 +6,7 @@
 mod harness;
 
 mod adaptation;
+mod cluster;
 mod concurrency;
 mod disconnects;
 mod discovery;
@@ -16,6 +17,7 @@ mod idle_ttl;
 mod lifecycle;
 mod loadtest;
 mod metrics;
+mod replicas;
 mod safe_adaptation;
 mod security;
 mod shutdown;

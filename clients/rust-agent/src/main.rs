@@ -214,7 +214,8 @@ struct SpaceArgs {
     #[arg(long, default_value_t = 0.1)]
     k_ratio: f64,
     /// A running adaspace server (e.g. http://127.0.0.1:50051, or
-    /// unix:/run/adaspace/adaspace.sock on this host); default: start one
+    /// unix:/run/adaspace/adaspace.sock on this host), or several replicas separated by
+    /// commas (the session goes where the routing client places it); default: start one
     /// in-process on a loopback port and talk gRPC to it (builds without the `embedded`
     /// feature require this or --local-grid).
     #[arg(long, conflicts_with = "local_grid")]
