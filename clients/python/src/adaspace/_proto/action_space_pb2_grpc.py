@@ -155,7 +155,8 @@ class ActionSpaceServicer(object):
         raise NotImplementedError('Method not implemented!')
 
     def Adapt(self, request, context):
-        """Run an adaptation now on the buffered samples and wait for its report.
+        """Run an adaptation now on the buffered samples and wait for its report. A session
+        deleted while the adaptation runs ends the call with NOT_FOUND: nothing was swapped.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
