@@ -7,6 +7,7 @@
 //! - [`ddpg`], [`replay`], [`noise`]: the DDPG learner on candle;
 //! - [`agent`]: the Wolpertinger agent, its training loop and evaluation;
 //! - [`multi`]: issue 13's n-D cart-pole experiment with a composite of 1-D agents;
+//! - [`multi_train`]: that composite trained in the n-D task, adapting during training or not;
 //! - [`experiment`]: the thesis's uniform-vs-adaptive evaluation (5.2.1), tables and figures.
 
 pub mod action_space;
@@ -16,6 +17,7 @@ pub mod env;
 pub mod experiment;
 pub mod grpc_space;
 pub mod multi;
+pub mod multi_train;
 pub mod noise;
 pub mod replay;
 pub mod simulate;

@@ -24,7 +24,11 @@ use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 use adaspace_proto::v1 as pb;
 
 mod cli_multi;
+mod cli_multi_train;
 use cli_multi::{run_multi_cmd, run_multi_report_cmd, MultiArgs, MultiReportArgs, PolicyArgs};
+use cli_multi_train::{
+    run_multi_train_cmd, run_multi_train_eval_cmd, MultiTrainArgs, MultiTrainEvalArgs,
+};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -74,6 +78,13 @@ enum Command {
     /// Issue 13: the equal-budget grid's report from `multi` runs' episodes.csv files:
     /// ratios with CIs and Holm-adjusted p-values, the efficiency table and figure.
     MultiReport(MultiReportArgs),
+    /// Issue 13: train a composite of n 1-D agents inside the n-D cart-pole task, acting
+    /// through one n-D session that stays uniform (--adaptation off) or adapts after a
+    /// warm-up to the noise-free proto-actions (--adaptation auto).
+    MultiTrain(MultiTrainArgs),
+    /// Issue 13: evaluate multi-train composites of several training arms on paired
+    /// episodes (multi's protocol); writes episodes.csv, table.md and report.md.
+    MultiTrainEval(MultiTrainEvalArgs),
 }
 
 #[derive(Debug, Args)]
@@ -689,6 +700,8 @@ fn main() -> anyhow::Result<()> {
         Command::Experiment(args) => run_experiment_cmd(args),
         Command::Multi(args) => run_multi_cmd(args),
         Command::MultiReport(args) => run_multi_report_cmd(args),
+        Command::MultiTrain(args) => run_multi_train_cmd(args),
+        Command::MultiTrainEval(args) => run_multi_train_eval_cmd(args),
     }
 }
 

@@ -96,7 +96,19 @@ impl Composite {
         Self { nets, scale: ActionScale::new(&[-10.0], &[10.0]), column: Vec::new() }
     }
 
-    fn observation(env: &MultiCartPole, i: usize) -> Vec<f32> {
+    /// The per-pole networks, pole `i` first: n-D training ([`crate::multi_train`])
+    /// updates them in place and saves them as 1-D checkpoints.
+    pub fn nets(&self) -> &[Ddpg] {
+        &self.nets
+    }
+
+    /// Mutable access to the per-pole networks (see [`Self::nets`]).
+    pub fn nets_mut(&mut self) -> &mut [Ddpg] {
+        &mut self.nets
+    }
+
+    /// Pole `i`'s network input: its 1-D state over the 1-D observation scale.
+    pub(crate) fn observation(env: &MultiCartPole, i: usize) -> Vec<f32> {
         let scale = MultiCartPole::pole_observation_scale();
         env.pole_state(i).iter().zip(scale).map(|(x, s)| (x / s) as f32).collect()
     }
