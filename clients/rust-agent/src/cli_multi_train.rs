@@ -132,6 +132,9 @@ pub(crate) struct MultiTrainEvalArgs {
     /// Holm's correction over the list.
     #[arg(long, value_delimiter = ',')]
     compare: Vec<String>,
+    /// Keep the rows of an existing OUT/episodes.csv and evaluate only the seeds it lacks.
+    #[arg(long)]
+    resume: bool,
     /// Neighbours the critics score, the same in every arm.
     #[arg(long)]
     k: usize,
@@ -173,6 +176,7 @@ pub(crate) fn run_multi_train_eval_cmd(args: &MultiTrainEvalArgs) -> anyhow::Res
         arms: args.arms.iter().map(|a| Arm::parse(a)).collect::<Result<_, _>>()?,
         trained_set: args.trained_set,
         compare: args.compare.iter().map(|c| parse_comparison(c)).collect::<Result<_, _>>()?,
+        resume: args.resume,
         out: args.out.clone(),
     };
     print!("{}", evaluate_trained(&run)?);

@@ -46,7 +46,7 @@ use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::multicart::{MultiCartConfig, MultiCartError, MultiCartPole};
 use crate::env::{precision_reward, Env, EnvError, RewardKind};
 use crate::experiment::composites::{
-    ci_text, geometric_mean, holm, log_ratio, summarise, table, EpisodeRow,
+    ci_text, geometric_mean, holm, log_ratio, read_episodes, summarise, table, EpisodeRow,
 };
 use crate::experiment::PolicyOptions;
 use crate::grpc_space::{policy_auto, GrpcActionSpace, SessionConfig};
@@ -76,6 +76,8 @@ pub enum MultiTrainError {
     Io { path: String, source: std::io::Error },
     #[error("{path}, line {line}: {reason}")]
     SetFile { path: String, line: usize, reason: String },
+    #[error("{path}: {source}")]
+    Episodes { path: String, source: crate::experiment::composites::ReadError },
     #[error("bad training run {0:?}: expected LABEL=DIR")]
     Run(String),
     #[error("bad comparison {0:?}: expected ARM_A=ARM_B")]
@@ -787,6 +789,10 @@ pub struct TrainedEval {
     pub trained_set: bool,
     /// Comparisons (arm A, arm B) for `report.md`: A / B with Holm over the list.
     pub compare: Vec<(String, String)>,
+    /// Keep the rows of an existing `out/episodes.csv` and evaluate only the seeds it
+    /// does not have (runs are deterministic per seed, so seeds can be added as their
+    /// training finishes).
+    pub resume: bool,
     pub out: PathBuf,
 }
 
@@ -879,8 +885,20 @@ fn write_eval_outputs(run: &TrainedEval, rows: &[EpisodeRow]) -> Result<String, 
 /// training cell can be evaluated.
 pub fn evaluate_trained(run: &TrainedEval) -> Result<String, MultiTrainError> {
     let mut rows = Vec::new();
-    let mut report = String::new();
+    let previous = run.out.join("episodes.csv");
+    if run.resume && previous.exists() {
+        let text = std::fs::read_to_string(&previous).map_err(io_error(&previous))?;
+        rows = read_episodes(&text).map_err(|source| MultiTrainError::Episodes {
+            path: previous.display().to_string(),
+            source,
+        })?;
+    }
+    let mut report = if rows.is_empty() { String::new() } else { write_eval_outputs(run, &rows)? };
     for &seed in &run.seeds {
+        if rows.iter().any(|r| r.seed == seed) {
+            eprintln!("seed {seed}: kept from {}", previous.display());
+            continue;
+        }
         let missing: Vec<PathBuf> = run
             .runs
             .iter()
@@ -1076,9 +1094,15 @@ mod tests {
             arms: vec![Arm::parse("uniform:85").unwrap()],
             trained_set: true,
             compare: vec![("auto/uniform:85".into(), "off/uniform:85".into())],
+            resume: false,
             out: root.path().join("eval"),
         };
         let report = evaluate_trained(&run).unwrap();
+        // Resuming keeps every row and evaluates nothing new.
+        let first = std::fs::read_to_string(root.path().join("eval/episodes.csv")).unwrap();
+        evaluate_trained(&TrainedEval { resume: true, ..run.clone() }).unwrap();
+        let again = std::fs::read_to_string(root.path().join("eval/episodes.csv")).unwrap();
+        assert_eq!(first, again);
         let text = std::fs::read_to_string(root.path().join("eval/episodes.csv")).unwrap();
         let rows = crate::experiment::composites::read_episodes(&text).unwrap();
         // Seed 1 was never trained: skipped. Seed 0: 2 training arms × 2 set arms × 2 episodes.
