@@ -881,8 +881,8 @@ fn write_eval_outputs(run: &TrainedEval, rows: &[EpisodeRow]) -> Result<String, 
 
 /// Evaluate every (seed, training arm, set arm), log each to stderr, and rewrite the
 /// outputs after every seed (a run stopped early keeps its finished seeds). A seed whose
-/// checkpoints are missing in any training arm is skipped with a message, so a partial
-/// training cell can be evaluated.
+/// training has not finished in every training arm (no checkpoints or no `summary.txt`)
+/// is skipped with a message, so a partial training cell can be evaluated.
 pub fn evaluate_trained(run: &TrainedEval) -> Result<String, MultiTrainError> {
     let mut rows = Vec::new();
     let previous = run.out.join("episodes.csv");
@@ -902,7 +902,14 @@ pub fn evaluate_trained(run: &TrainedEval) -> Result<String, MultiTrainError> {
         let missing: Vec<PathBuf> = run
             .runs
             .iter()
-            .flat_map(|r| (0..run.eval.poles).map(move |i| pole_checkpoint(&r.seed_dir(seed), i)))
+            // A run still training already has a best-so-far checkpoint; only its
+            // summary.txt, written last, says it finished.
+            .flat_map(|r| {
+                let dir = r.seed_dir(seed);
+                (0..run.eval.poles)
+                    .map(move |i| pole_checkpoint(&r.seed_dir(seed), i))
+                    .chain([dir.join("summary.txt")])
+            })
             .filter(|p| !p.exists())
             .collect();
         if !missing.is_empty() {
