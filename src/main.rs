@@ -71,3 +71,51 @@ fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
     })?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    use super::Cli;
+
+    /// Every visible argument (options and positionals) of `cmd` and of its
+    /// subcommands at any depth that has no help text, as "path --name".
+    fn undocumented(cmd: &clap::Command, path: &str) -> Vec<String> {
+        let path = format!("{path} {}", cmd.get_name()).trim().to_owned();
+        let mut missing: Vec<String> = cmd
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_help().is_none() && a.get_long_help().is_none())
+            .map(|a| format!("{path} --{}", a.get_id()))
+            .collect();
+        for sub in cmd.get_subcommands().filter(|s| !s.is_hide_set()) {
+            missing.extend(undocumented(sub, &path));
+        }
+        missing
+    }
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn every_option_has_a_help_text() {
+        // Built as the binary builds it, so clap's own --help/--version are in the tree.
+        let mut cli = Cli::command();
+        cli.build();
+        let missing = undocumented(&cli, "");
+        assert!(missing.is_empty(), "options without help: {missing:#?}");
+        // The walk reaches nested subcommands' options and positionals and skips hidden
+        // ones: otherwise the check above could pass without having looked.
+        let probe = clap::Command::new("p").arg(clap::Arg::new("top").long("top")).subcommand(
+            clap::Command::new("a").subcommand(
+                clap::Command::new("b")
+                    .arg(clap::Arg::new("deep").long("deep"))
+                    .arg(clap::Arg::new("file"))
+                    .arg(clap::Arg::new("secret").long("secret").hide(true))
+                    .arg(clap::Arg::new("ok").long("ok").help("documented")),
+            ),
+        );
+        assert_eq!(undocumented(&probe, ""), ["p --top", "p a b --deep", "p a b --file"]);
+    }
+}

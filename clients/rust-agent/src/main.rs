@@ -67,6 +67,10 @@ enum Command {
     /// on the uniform set and on a set adapting during evaluation; tables and figures.
     /// Always with the precision reward, which is what it measures.
     Experiment(ExperimentArgs),
+    /// Redraw finished experiments' grid figures (figures/ratio_vs_size.png and .svg)
+    /// from their results.csv, without re-running them. The per-run figures need the
+    /// step-by-step traces the results do not keep; only a re-run draws those.
+    Figures(FiguresArgs),
     /// Issue 13: n cart-poles under one n-D action, a composite of trained 1-D agents
     /// evaluated on several discrete sets (uniform, adaptive, a local product grid) with
     /// paired seeds; writes episodes.csv and table.md. Precision reward, unbounded tracks.
@@ -74,6 +78,23 @@ enum Command {
     /// Issue 13: the equal-budget grid's report from `multi` runs' episodes.csv files:
     /// ratios with CIs and Holm-adjusted p-values, the efficiency table and figure.
     MultiReport(MultiReportArgs),
+}
+
+#[derive(Debug, Args)]
+struct FiguresArgs {
+    /// Experiment output directories (comma-separated), each holding the results.csv
+    /// that `experiment` wrote; the figures go to its figures/.
+    #[arg(long, value_delimiter = ',', required = true)]
+    results: Vec<PathBuf>,
+}
+
+fn run_figures_cmd(args: &FiguresArgs) -> anyhow::Result<()> {
+    for dir in &args.results {
+        for path in adaspace_agent::experiment::redraw_figures(dir)? {
+            println!("{}", path.display());
+        }
+    }
+    Ok(())
 }
 
 #[derive(Debug, Args)]
@@ -687,6 +708,7 @@ fn main() -> anyhow::Result<()> {
         Command::Train(args) => run_train(args),
         Command::Evaluate(args) => run_evaluate(args),
         Command::Experiment(args) => run_experiment_cmd(args),
+        Command::Figures(args) => run_figures_cmd(args),
         Command::Multi(args) => run_multi_cmd(args),
         Command::MultiReport(args) => run_multi_report_cmd(args),
     }
@@ -763,18 +785,40 @@ mod tests {
         Cli::command().debug_assert();
     }
 
+    /// Every visible argument (options and positionals) of `cmd` and of its
+    /// subcommands at any depth that has no help text, as "path --name".
+    fn undocumented(cmd: &clap::Command, path: &str) -> Vec<String> {
+        let path = format!("{path} {}", cmd.get_name()).trim().to_owned();
+        let mut missing: Vec<String> = cmd
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_help().is_none() && a.get_long_help().is_none())
+            .map(|a| format!("{path} --{}", a.get_id()))
+            .collect();
+        for sub in cmd.get_subcommands().filter(|s| !s.is_hide_set()) {
+            missing.extend(undocumented(sub, &path));
+        }
+        missing
+    }
+
     #[test]
     fn every_option_has_a_help_text() {
-        let cli = Cli::command();
-        for sub in cli.get_subcommands() {
-            for arg in sub.get_arguments().filter(|a| !a.is_positional()) {
-                let name = arg.get_id();
-                if ["help", "version"].contains(&name.as_str()) {
-                    continue;
-                }
-                assert!(arg.get_help().is_some(), "{} --{name} has no help", sub.get_name());
-            }
-        }
+        // Built as the binary builds it, so clap's own --help/--version are in the tree.
+        let mut cli = Cli::command();
+        cli.build();
+        let missing = undocumented(&cli, "");
+        assert!(missing.is_empty(), "options without help: {missing:#?}");
+        // The walk reaches nested subcommands' options and positionals, and skips hidden
+        // ones: otherwise the check above could pass without having looked.
+        let probe = clap::Command::new("p").arg(clap::Arg::new("top").long("top")).subcommand(
+            clap::Command::new("a").subcommand(
+                clap::Command::new("b")
+                    .arg(clap::Arg::new("deep").long("deep"))
+                    .arg(clap::Arg::new("file"))
+                    .arg(clap::Arg::new("secret").long("secret").hide(true))
+                    .arg(clap::Arg::new("ok").long("ok").help("documented")),
+            ),
+        );
+        assert_eq!(undocumented(&probe, ""), ["p --top", "p a b --deep", "p a b --file"]);
     }
 
     #[test]

@@ -18,6 +18,83 @@ type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::Er
 const UNIFORM_COLOR: RGBColor = RGBColor(31, 119, 180);
 const ADAPTIVE_COLOR: RGBColor = RGBColor(214, 39, 40);
 
+/// Font sizes (px) of every figure: captions, axis names, tick and legend labels. At
+/// 15 px a 1000-px figure printed a column wide still has legible ticks; plotters'
+/// default (~10 px) does not.
+pub(super) const CAPTION: u32 = 22;
+pub(super) const DESC: u32 = 18;
+pub(super) const TICKS: u32 = 15;
+
+/// Categorical colours, one per line of a figure: Okabe and Ito's colour-blind-safe set
+/// (black left out, it is the reference lines' colour). Palette99's third colour is a
+/// yellow that hardly shows on white.
+pub(super) const PALETTE: [RGBColor; 7] = [
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(230, 159, 0),
+    RGBColor(86, 180, 233),
+    RGBColor(120, 120, 120),
+];
+
+/// The mesh of every panel: the major grid only and light (plotters' dense minor grid
+/// hides thin data lines), readable tick labels and axis names.
+macro_rules! paper_mesh {
+    ($chart:expr) => {
+        $chart
+            .configure_mesh()
+            .light_line_style(TRANSPARENT)
+            .bold_line_style(BLACK.mix(0.12))
+            .label_style(("sans-serif", $crate::experiment::figures::TICKS))
+            .axis_desc_style(("sans-serif", $crate::experiment::figures::DESC))
+    };
+}
+pub(super) use paper_mesh;
+
+/// How many labels an axis spanning `span` may ask plotters for so that its ticks fall
+/// on integers: plotters' step is the finest 1, 2 or 5 × 10^k that keeps the labels
+/// within the count, so at most ⌊span⌋ + 1 labels force a step of at least 1.
+pub(super) fn integer_labels(span: f64) -> usize {
+    (span.max(0.0).floor() as usize + 1).clamp(2, 10)
+}
+
+/// Decimals a tick label needs on an axis spanning `span` with at most `labels` labels:
+/// those of the finest step plotters might choose (1, 2 or 5 × 10^k with at most about
+/// `labels` ticks), so "500" and "0.005" rather than "500.0" and "0.0050". Plotters'
+/// own formatter prints every whole number with ".0".
+pub(super) fn tick_decimals(span: f64, labels: usize) -> usize {
+    if !(span.is_finite() && span > 0.0) {
+        return 0;
+    }
+    let mut exp = span.log10().floor() as i32 + 1;
+    // Kept across decades: the step that ends the search may be a decade's first.
+    let mut finest: Option<f64> = None;
+    loop {
+        let decade = 10f64.powi(exp);
+        // Steps from coarse to fine (1, 0.5, 0.2 × 10^exp, then the next decade down);
+        // the first whose tick count exceeds the budget ends the search, and the one
+        // before it is the finest plotters can pick. The count is the smallest plotters
+        // could see: the ticks aligned inside the range, one fewer than span/step.
+        for m in [1.0, 0.5, 0.2] {
+            let step = decade * m;
+            if (span / step).floor() - 1.0 > labels as f64 {
+                return finest.map_or(0, |s| (-s.log10().floor()).max(0.0) as usize);
+            }
+            finest = Some(step);
+        }
+        exp -= 1;
+        if exp < -12 {
+            return 12;
+        }
+    }
+}
+
+/// A tick formatter with `tick_decimals` decimals.
+fn fixed(decimals: usize) -> impl Fn(&f64) -> String {
+    move |v| format!("{v:.decimals$}")
+}
+
 /// `figures/reward_s{size}_k{ratio}_seed{seed}.png`: episode returns (x = the step the
 /// episode ended at, so both runs share an axis) and running mean |θ| per step, with the
 /// adaptations as vertical lines.
@@ -49,18 +126,19 @@ fn episode_panel<DB: DrawingBackend>(
     let mut chart = chart_on(
         area,
         format!(
-            "reward per episode: size {} (K = {}), seed {}; dashed: adaptations",
+            "return per episode: size {} (K = {}), seed {}; dashed: adaptations",
             run.points, run.k, run.seed
         ),
-        20,
         0.0..steps,
         0.0..top,
     )?;
-    chart
-        .configure_mesh()
-        .x_desc("evaluation step (episode end)")
+    let y_fmt = fixed(tick_decimals(top, 10));
+    paper_mesh!(chart)
+        .x_desc("evaluation step at the episode's end")
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_desc("episode return")
+        .x_labels(integer_labels(steps))
+        .y_desc("episode return (precision reward)")
+        .y_label_formatter(&y_fmt)
         .draw()?;
     adaptation_markers(&mut chart, run, top)?;
     for (data, color, name) in [(&u, UNIFORM_COLOR, "uniform"), (&a, ADAPTIVE_COLOR, "adaptive")] {
@@ -72,6 +150,7 @@ fn episode_panel<DB: DrawingBackend>(
     }
     chart
         .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
         .position(SeriesLabelPosition::LowerRight)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
@@ -96,23 +175,29 @@ pub(super) fn register_bundled_font() {
     });
 }
 
-/// A chart on `area` with the experiment's figure style: a caption of `font` px and the
-/// same margins and label areas in every panel.
+/// A chart on `area` with the experiment's figure style: the same caption font, margins
+/// and label areas in every panel. The right margin leaves room for the half of the last
+/// x tick label that lies past the axis (it was cut off at 10 px).
 fn chart_on<'a, DB: DrawingBackend>(
     area: &'a DrawingArea<DB, Shift>,
     caption: impl AsRef<str>,
-    font: u32,
     x: std::ops::Range<f64>,
     y: std::ops::Range<f64>,
 ) -> Result<Chart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
     register_bundled_font();
     ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", font))
+        .caption(caption, ("sans-serif", CAPTION))
         .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
+        .margin_right(MARGIN_RIGHT)
+        .x_label_area_size(X_LABEL_AREA)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(x, y)
 }
+
+/// Label areas (px) of `chart_on`: room for a 15 px tick label plus an 18 px axis name.
+const X_LABEL_AREA: u32 = 50;
+const Y_LABEL_AREA: u32 = 80;
+const MARGIN_RIGHT: u32 = 30;
 
 /// A dashed vertical line at each adaptation of the run's adaptive evaluation.
 fn adaptation_markers<DB: DrawingBackend>(
@@ -159,12 +244,14 @@ fn tilt_panel<DB: DrawingBackend>(
     let full = |xs: &[f64]| xs.iter().skip(window).copied().fold(1e-6, f64::max);
     let top = full(&u).max(full(&a)) * 1.1;
     let mut chart =
-        chart_on(area, format!("running mean |θ| over {window} steps"), 20, 0.0..steps, 0.0..top)?;
-    chart
-        .configure_mesh()
+        chart_on(area, format!("running mean |θ| over {window} steps"), 0.0..steps, 0.0..top)?;
+    let y_fmt = fixed(tick_decimals(top, 10));
+    paper_mesh!(chart)
         .x_desc("evaluation step")
         .x_label_formatter(&|x| format!("{x:.0}"))
+        .x_labels(integer_labels(steps))
         .y_desc("|θ| (rad)")
+        .y_label_formatter(&y_fmt)
         .draw()?;
     adaptation_markers(&mut chart, run, top)?;
     for (data, color, name) in [(&u, UNIFORM_COLOR, "uniform"), (&a, ADAPTIVE_COLOR, "adaptive")] {
@@ -178,6 +265,7 @@ fn tilt_panel<DB: DrawingBackend>(
     }
     chart
         .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
         .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
@@ -197,11 +285,26 @@ fn histogram(xs: impl Iterator<Item = f64>, lo: f64, hi: f64, bins: usize) -> Ve
     counts
 }
 
+/// The name and unit of `env`'s action axis, for the figures' axis names.
+pub(super) fn action_axis(env: crate::env::EnvKind) -> &'static str {
+    use crate::env::EnvKind;
+    match env {
+        EnvKind::CartPole | EnvKind::CartPole2d => "force (N)",
+        // MuJoCo's control: the motor's force is 100 × u newtons (gear 100).
+        EnvKind::Pendulum => "control u (force 100·u N)",
+    }
+}
+
 /// `figures/distribution_s{size}_k{ratio}_seed{seed}.png`: where the adaptive set ended
 /// up against where the agent acted. 1-D: histograms of the final discrete actions and
-/// of the proto-actions over the same bins; 2-D: both as a scatter. Other dimensions
-/// have no figure.
-pub(super) fn distribution_figure(dir: &Path, run: &RunResult) -> Result<(), ExperimentError> {
+/// of the proto-actions over the same bins; 2-D: both as a scatter, drawn with equal
+/// aspect (both axes are the same kind of action, in the same unit). Other dimensions
+/// have no figure. `action` names an action axis with its unit.
+pub(super) fn distribution_figure(
+    dir: &Path,
+    run: &RunResult,
+    action: &str,
+) -> Result<(), ExperimentError> {
     let dims = run.low.len();
     if !(1..=2).contains(&dims) || run.final_set.is_empty() {
         return Ok(());
@@ -225,45 +328,51 @@ pub(super) fn distribution_figure(dir: &Path, run: &RunResult) -> Result<(), Exp
             "final adaptive set: {} discrete actions in {bins} bins (dashed: the uniform set)",
             run.final_set.len()
         );
-        histogram_panel(
-            &top,
-            &set,
-            lo,
-            hi,
-            &title,
-            "discrete actions",
-            ADAPTIVE_COLOR,
-            Some(uniform_per_bin),
-        )
-        .map_err(e)?;
+        let axes = Axes { lo, hi, x_desc: action, y_desc: "discrete actions per bin" };
+        histogram_panel(&top, &set, &axes, &title, ADAPTIVE_COLOR, Some(uniform_per_bin))
+            .map_err(e)?;
         let title = format!(
             "proto-actions of the adaptive evaluation ({} steps)",
             run.adaptive.protos.len()
         );
-        histogram_panel(&bottom, &protos, lo, hi, &title, "proto-actions", UNIFORM_COLOR, None)
-            .map_err(e)?;
+        let axes = Axes { lo, hi, x_desc: action, y_desc: "proto-actions per bin" };
+        histogram_panel(&bottom, &protos, &axes, &title, UNIFORM_COLOR, None).map_err(e)?;
     } else {
-        scatter_panel(&root, run).map_err(e)?;
+        scatter_panel(&root, run, action).map_err(e)?;
     }
     root.present().map_err(e)?;
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
+/// A histogram panel's x range and axis names.
+struct Axes<'a> {
+    lo: f64,
+    hi: f64,
+    x_desc: &'a str,
+    y_desc: &'a str,
+}
+
 fn histogram_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     counts: &[f64],
-    lo: f64,
-    hi: f64,
+    axes: &Axes<'_>,
     title: &str,
-    y_desc: &str,
     color: RGBColor,
     reference: Option<f64>,
 ) -> DrawResult<DB> {
+    let (lo, hi) = (axes.lo, axes.hi);
     let top = counts.iter().copied().chain(reference).fold(1.0, f64::max) * 1.1;
     let width = (hi - lo) / counts.len() as f64;
-    let mut chart = chart_on(area, title, 20, lo..hi, 0.0..top)?;
-    chart.configure_mesh().x_desc("action").y_desc(y_desc).draw()?;
+    let mut chart = chart_on(area, title, lo..hi, 0.0..top)?;
+    let x_fmt = fixed(tick_decimals(hi - lo, 10));
+    // Counts: integer ticks, printed without decimals.
+    paper_mesh!(chart)
+        .x_desc(axes.x_desc)
+        .x_label_formatter(&x_fmt)
+        .y_desc(axes.y_desc)
+        .y_labels(integer_labels(top))
+        .y_label_formatter(&|v| format!("{v:.0}"))
+        .draw()?;
     chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
         let x0 = lo + i as f64 * width;
         Rectangle::new([(x0, 0.0), (x0 + width * 0.9, c)], color.filled())
@@ -282,37 +391,70 @@ fn histogram_panel<DB: DrawingBackend>(
 fn scatter_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     run: &RunResult,
+    action: &str,
 ) -> DrawResult<DB> {
-    let mut chart = chart_on(
-        area,
-        format!(
-            "final adaptive set ({} points, red) and proto-actions (grey)",
-            run.final_set.len()
-        ),
-        20,
-        run.low[0]..run.high[0],
-        run.low[1]..run.high[1],
+    register_bundled_font();
+    let (x, y) = (run.low[0]..run.high[0], run.low[1]..run.high[1]);
+    let area = area.titled(
+        &format!("final adaptive set ({} points) over the proto-actions", run.final_set.len()),
+        ("sans-serif", CAPTION),
     )?;
-    chart.configure_mesh().x_desc("action 1").y_desc("action 2").draw()?;
-    // At most ~5 000 proto-actions drawn: more only turns the cloud solid.
-    let stride = (run.adaptive.protos.len() / 2 / 5_000).max(1);
-    chart.draw_series(
-        run.adaptive
-            .protos
-            .chunks_exact(2)
-            .step_by(stride)
-            .map(|p| Circle::new((f64::from(p[0]), f64::from(p[1])), 1, BLACK.mix(0.25).filled())),
-    )?;
-    chart.draw_series(
-        run.final_set.iter().map(|p| Circle::new((p[0], p[1]), 3, ADAPTIVE_COLOR.filled())),
-    )?;
+    // Equal aspect: the plotting area (the area less margins and label areas, no caption
+    // since the title is drawn above) gets the box's width-to-height ratio, centred.
+    let (w, h) = area.dim_in_pixel();
+    let (fixed_w, fixed_h) = (20 + MARGIN_RIGHT + Y_LABEL_AREA, 20 + X_LABEL_AREA);
+    let (pw, ph) = (w.saturating_sub(fixed_w) as f64, h.saturating_sub(fixed_h) as f64);
+    let aspect = (x.end - x.start) / (y.end - y.start);
+    let (pw2, ph2) = if pw / ph > aspect { (ph * aspect, ph) } else { (pw, pw / aspect) };
+    let (dx, dy) = (((pw - pw2) / 2.0) as u32, ((ph - ph2) / 2.0) as u32);
+    let area = area.margin(dy, dy, dx, dx);
+    let mut chart = ChartBuilder::on(&area)
+        .margin(10)
+        .margin_right(MARGIN_RIGHT)
+        .x_label_area_size(X_LABEL_AREA)
+        .y_label_area_size(Y_LABEL_AREA)
+        .build_cartesian_2d(x.clone(), y.clone())?;
+    let (x_fmt, y_fmt) =
+        (fixed(tick_decimals(x.end - x.start, 10)), fixed(tick_decimals(y.end - y.start, 10)));
+    paper_mesh!(chart)
+        .x_desc(format!("{action}, axis 1"))
+        .y_desc(format!("{action}, axis 2"))
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .draw()?;
+    // At most ~5 000 proto-actions drawn, light: more only turns the cloud solid.
+    let stride = (run.adaptive.protos.len() / 2).div_ceil(5_000).max(1);
+    let grey = BLACK.mix(0.25);
+    chart
+        .draw_series(
+            run.adaptive
+                .protos
+                .chunks_exact(2)
+                .step_by(stride)
+                .map(|p| Circle::new((f64::from(p[0]), f64::from(p[1])), 1, grey.filled())),
+        )?
+        .label(format!("proto-actions (1 in {stride} drawn)"))
+        .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
+    chart
+        .draw_series(
+            run.final_set.iter().map(|p| Circle::new((p[0], p[1]), 3, ADAPTIVE_COLOR.filled())),
+        )?
+        .label("discrete actions of the adaptive set")
+        .legend(|(x, y)| Circle::new((x + 10, y), 4, ADAPTIVE_COLOR.filled()));
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()?;
     Ok(())
 }
 
 /// `ratio_vs_size.{png,svg}`: mean |θ| and reward ratios (average after the first
 /// adaptation) against the set size, one line per K ratio, 95% CI bars, 1 dashed.
 pub(super) fn ratio_figure(path: &Path, cells: &[CellSummary]) -> Result<(), ExperimentError> {
-    let size = (1200, 500);
+    let size = (1300, 560);
     let svg = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg"));
     let res = if svg {
         draw_ratios(SVGBackend::new(path, size).into_drawing_area(), cells)
@@ -331,7 +473,7 @@ where
 {
     let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let (left, right) = root.split_horizontally(600);
+    let (left, right) = root.split_horizontally(650);
     ratio_panel(
         &left,
         cells,
@@ -380,12 +522,19 @@ fn ratio_panel<DB: DrawingBackend>(
     let lo_y = vals.iter().map(|v| v.2 - v.3).fold(1.0, f64::min);
     let hi_y = vals.iter().map(|v| v.2 + v.3).fold(1.0, f64::max);
     let pad = ((hi_y - lo_y) * 0.1).max(0.02);
-    let mut chart = chart_on(area, title, 18, lo_x..hi_x, (lo_y - pad)..(hi_y + pad))?;
-    chart
-        .configure_mesh()
+    // Headroom above the data for the legend (a line per K ratio), which otherwise
+    // covers the tops of the largest sizes' CI bars.
+    let legend_room = (hi_y - lo_y + 2.0 * pad) * (0.08 * nk + 0.04);
+    let (lo_y, hi_y) = (lo_y - pad, hi_y + pad + legend_room);
+    let mut chart = chart_on(area, title, lo_x..hi_x, lo_y..hi_y)?;
+    let y_fmt = fixed(tick_decimals(hi_y - lo_y, 10));
+    // Ticks at whole log2 values only, so every label is a power of two.
+    paper_mesh!(chart)
         .x_desc("set size (points, log scale)")
-        .y_desc("ratio")
+        .y_desc("ratio, mean over seeds ± 95% CI")
+        .x_labels(integer_labels(hi_x - lo_x))
         .x_label_formatter(&|x| format!("{:.0}", x.exp2()))
+        .y_label_formatter(&y_fmt)
         .draw()?;
     chart.draw_series(DashedLineSeries::new(
         [(lo_x, 1.0), (hi_x, 1.0)],
@@ -394,7 +543,7 @@ fn ratio_panel<DB: DrawingBackend>(
         ShapeStyle::from(&BLACK.mix(0.6)).stroke_width(1),
     ))?;
     for (i, &kr) in k_ratios.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
+        let color = PALETTE[i % PALETTE.len()];
         let mut pts: Vec<(f64, f64, f64)> =
             vals.iter().filter(|v| v.0 == kr).map(|v| (v.1, v.2, v.3)).collect();
         pts.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -416,6 +565,7 @@ fn ratio_panel<DB: DrawingBackend>(
     }
     chart
         .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
         .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
@@ -426,6 +576,22 @@ fn ratio_panel<DB: DrawingBackend>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tick_labels_carry_the_decimals_their_step_needs() {
+        // The defects seen: returns printed "500.0", counts "16.0".
+        assert_eq!(tick_decimals(550.0, 10), 0);
+        assert_eq!(tick_decimals(17.6, 10), 0);
+        assert_eq!(tick_decimals(10_000.0, 10), 0);
+        assert_eq!(tick_decimals(5.0, 10), 1);
+        assert_eq!(tick_decimals(0.0066, 10), 3);
+        assert_eq!(tick_decimals(0.1, 10), 2);
+        // The search ends on a decade's first step (0.01 here): 0.02 → 2 decimals.
+        assert_eq!(tick_decimals(0.15, 10), 2);
+        assert_eq!(tick_decimals(1.5, 10), 1);
+        assert_eq!(integer_labels(3.3), 4);
+        assert_eq!(integer_labels(550.0), 10);
+    }
 
     #[test]
     fn running_mean_is_trailing() {

@@ -70,6 +70,8 @@ pub enum ExperimentError {
     Json(#[from] serde_json::Error),
     #[error("drawing {path}: {reason}")]
     Draw { path: PathBuf, reason: String },
+    #[error("reading {path}: {reason}")]
+    Results { path: PathBuf, reason: String },
     #[error(transparent)]
     Agent(#[from] AgentError),
     #[error(transparent)]
@@ -239,7 +241,11 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
                     eprintln!("{line}");
                 }
                 figures::reward_figure(&cfg.out.join("figures"), &run)?;
-                figures::distribution_figure(&cfg.out.join("figures"), &run)?;
+                figures::distribution_figure(
+                    &cfg.out.join("figures"),
+                    &run,
+                    figures::action_axis(cfg.env),
+                )?;
                 runs.push(run);
                 bar.inc(1);
             }
@@ -251,6 +257,22 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
     figures::ratio_figure(&cfg.out.join("figures").join("ratio_vs_size.png"), &cells)?;
     figures::ratio_figure(&cfg.out.join("figures").join("ratio_vs_size.svg"), &cells)?;
     Ok(ExperimentOutput { runs, cells })
+}
+
+/// Redraws a finished experiment's grid figures (`figures/ratio_vs_size.{png,svg}`) from
+/// the `results.csv` in `dir`, without re-running anything; returns the files written.
+/// The per-run figures (`reward_*`, `distribution_*`) need the step-by-step traces,
+/// which the experiment does not keep: only a re-run draws those.
+pub fn redraw_figures(dir: &std::path::Path) -> Result<Vec<PathBuf>, ExperimentError> {
+    let cells = output::read_results_csv(&dir.join("results.csv"))?;
+    let figures = dir.join("figures");
+    std::fs::create_dir_all(&figures)
+        .map_err(|source| ExperimentError::Create { path: figures.clone(), source })?;
+    let paths = [figures.join("ratio_vs_size.png"), figures.join("ratio_vs_size.svg")];
+    for path in &paths {
+        figures::ratio_figure(path, &cells)?;
+    }
+    Ok(paths.to_vec())
 }
 
 /// Refuses a configuration that cannot produce a comparison, before any work: an empty

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 
 use super::composites::{ci_text, geometric_mean, holm, log_ratio, read_episodes, EpisodeRow};
+use super::figures::{integer_labels, paper_mesh, tick_decimals, CAPTION, PALETTE, TICKS};
 use super::statistics::mean_ci;
 
 /// Why a report could not be made.
@@ -280,17 +281,22 @@ fn draw_efficiency(
     let lo_y = all.clone().map(|c| c.2).fold(floor, f64::min) * 1e3 * 0.9;
     let hi_y = all.map(|c| c.3).fold(floor, f64::max) * 1e3 * 1.05;
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
+        .caption(title, ("sans-serif", CAPTION))
         .margin(10)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
+        .margin_right(30)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
         .build_cartesian_2d(lo_x..hi_x, lo_y..hi_y)
         .map_err(|x| e(x.to_string()))?;
-    chart
-        .configure_mesh()
+    let decimals = tick_decimals(hi_y - lo_y, 10);
+    let y_fmt = |v: &f64| format!("{v:.decimals$}");
+    // Ticks at whole log2 values only, so every label is a power of two.
+    paper_mesh!(chart)
         .x_desc("set size (points, log scale)")
-        .y_desc("steady |θ| (mrad), geometric mean over units, 95% CI")
+        .y_desc("steady |θ| (mrad): geometric mean over units, 95% CI")
+        .x_labels(integer_labels(hi_x - lo_x))
         .x_label_formatter(&|x| format!("{:.0}", x.exp2()))
+        .y_label_formatter(&y_fmt)
         .draw()
         .map_err(|x| e(x.to_string()))?;
     for (y, label) in [(floor, "floor"), (1.1 * floor, "floor + 10%")] {
@@ -303,10 +309,16 @@ fn draw_efficiency(
             ))
             .map_err(|x| e(x.to_string()))?
             .label(label)
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.mix(0.6)));
+            // Dashed in the legend too, as on the plot: two short strokes.
+            .legend(|(x, y)| {
+                let grey = BLACK.mix(0.6);
+                EmptyElement::at((x, y))
+                    + PathElement::new([(0, 0), (8, 0)], grey)
+                    + PathElement::new([(12, 0), (20, 0)], grey)
+            });
     }
     for (i, (fam, curve)) in curves.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
+        let color = PALETTE[i % PALETTE.len()];
         let pts: Vec<(f64, f64, f64, f64)> =
             curve.iter().map(|c| ((c.0 as f64).log2(), c.1 * 1e3, c.2 * 1e3, c.3 * 1e3)).collect();
         if pts.len() > 1 {
@@ -336,9 +348,10 @@ fn draw_efficiency(
     }
     chart
         .configure_series_labels()
+        .label_font(("sans-serif", TICKS))
         .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
         .draw()
         .map_err(|x| e(x.to_string()))?;
     root.present().map_err(|x| e(x.to_string()))?;

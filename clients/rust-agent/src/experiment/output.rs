@@ -28,6 +28,56 @@ pub fn results_csv_header() -> String {
     results_columns().join(",")
 }
 
+/// The cells of a `results.csv` this module wrote, back as summaries: what the grid's
+/// figures need, so they can be redrawn without re-running the experiment.
+pub(super) fn read_results_csv(path: &Path) -> Result<Vec<CellSummary>, ExperimentError> {
+    let bad = |reason: String| ExperimentError::Results { path: path.to_path_buf(), reason };
+    let mut reader = csv::Reader::from_path(path)
+        .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), source })?;
+    let header = reader
+        .headers()
+        .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), source })?
+        .clone();
+    if header.iter().collect::<Vec<_>>() != results_columns() {
+        return Err(bad(format!("header is not {}", results_csv_header())));
+    }
+    let mut cells = Vec::new();
+    for (i, record) in reader.records().enumerate() {
+        let record =
+            record.map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), source })?;
+        let line = i + 2;
+        let field = |col: usize| -> Result<&str, ExperimentError> {
+            record.get(col).ok_or_else(|| bad(format!("line {line}: column {} missing", col + 1)))
+        };
+        let number = |col: usize| -> Result<f64, ExperimentError> {
+            let text = field(col)?;
+            text.parse::<f64>().map_err(|_| {
+                bad(format!(
+                    "line {line}, column {}: not a number: {text:?}",
+                    header[col].to_owned()
+                ))
+            })
+        };
+        let count = |col: usize| number(col).map(|v| v as u64);
+        let mut values = Vec::with_capacity(CellSummary::METRICS.len());
+        for (m, name) in CellSummary::METRICS.iter().enumerate() {
+            let col = 6 + 2 * m;
+            // "n/a": a cell of one seed has no interval (CsvCi writes it so).
+            let ci = if field(col + 1)? == "n/a" { None } else { Some(number(col + 1)?) };
+            values.push((*name, number(col)?, ci));
+        }
+        cells.push(CellSummary {
+            size: count(1)?,
+            points: count(2)? as usize,
+            k_ratio: number(3)?,
+            k: count(4)? as usize,
+            seeds: count(5)? as usize,
+            values,
+        });
+    }
+    Ok(cells)
+}
+
 /// A CI half-width in a CSV cell.
 struct CsvCi(Option<f64>);
 
@@ -441,6 +491,47 @@ fn write_json(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn results_csv_reads_back_what_it_wrote() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("results.csv");
+        let values = |ci: Option<f64>| {
+            CellSummary::METRICS.iter().enumerate().map(|(i, &n)| (n, i as f64 + 0.5, ci)).collect()
+        };
+        let cells = vec![
+            CellSummary {
+                size: 15,
+                points: 15,
+                k_ratio: 0.1,
+                k: 1,
+                seeds: 5,
+                values: values(Some(0.25)),
+            },
+            CellSummary {
+                size: 31,
+                points: 31,
+                k_ratio: 0.3,
+                k: 9,
+                seeds: 1,
+                values: values(None),
+            },
+        ];
+        write_results_csv(&path, "cartpole", &cells).unwrap();
+        let back = read_results_csv(&path).unwrap();
+        assert_eq!(back.len(), 2);
+        for (a, b) in cells.iter().zip(&back) {
+            assert_eq!(
+                (a.size, a.points, a.k_ratio, a.k, a.seeds),
+                (b.size, b.points, b.k_ratio, b.k, b.seeds)
+            );
+            assert_eq!(a.values, b.values);
+        }
+        // Anything else is refused with the file's name, not drawn as an empty grid.
+        std::fs::write(&path, "size,points\n15,15\n").unwrap();
+        let err = read_results_csv(&path).unwrap_err().to_string();
+        assert!(err.contains("results.csv") && err.contains("header"), "{err}");
+    }
 
     #[test]
     fn comparison_columns_are_the_row_fields() {
