@@ -117,23 +117,31 @@ fn shape_1d<DB: DrawingBackend>(
         .fold(0.0, f64::max)
         * 1.1;
     let mut chart = ChartBuilder::on(&top)
-        .caption("sample histogram (grey) vs point density (blue)", ("sans-serif", CAPTION))
+        .caption("where the samples fall and where the points are", ("sans-serif", CAPTION))
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(0f64..1f64, 0f64..peak.max(1e-9))?;
     mesh!(chart).y_desc("fraction per bin").draw()?;
     let w = 1.0 / bins as f64;
-    chart.draw_series(hist.iter().enumerate().map(|(i, &h)| {
-        Rectangle::new(
-            [(i as f64 * w, 0.0), ((i + 1) as f64 * w, h as f64 / total_s)],
-            RGBColor(190, 190, 190).filled(),
-        )
-    }))?;
-    chart.draw_series(LineSeries::new(
-        density.iter().enumerate().map(|(i, &d)| ((i as f64 + 0.5) * w, d as f64 / total_p)),
-        BLUE.stroke_width(2),
-    ))?;
+    let grey = RGBColor(190, 190, 190);
+    chart
+        .draw_series(hist.iter().enumerate().map(|(i, &h)| {
+            Rectangle::new(
+                [(i as f64 * w, 0.0), ((i + 1) as f64 * w, h as f64 / total_s)],
+                grey.filled(),
+            )
+        }))?
+        .label(format!("samples ({})", fig.samples.len()))
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], grey.filled()));
+    chart
+        .draw_series(LineSeries::new(
+            density.iter().enumerate().map(|(i, &d)| ((i as f64 + 0.5) * w, d as f64 / total_p)),
+            BLUE.stroke_width(2),
+        ))?
+        .label(format!("points ({})", fig.set.len()))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
 
     let max_level = fig.set.levels().iter().copied().max().unwrap_or(0) as f64;
     let mut tree = ChartBuilder::on(&bottom)
@@ -188,25 +196,48 @@ fn shape_2d<DB: DrawingBackend>(
                 .step_by(stride)
                 .map(move |p| Circle::new((p[0], p[1]), 1, grey.filled())),
         )?
-        .label(format!("samples (1 in {stride} drawn)"))
+        .label(if stride == 1 {
+            format!("samples (all {})", fig.samples.len() / n)
+        } else {
+            format!("samples (1 in {stride} drawn)")
+        })
         .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
+    // Points that project onto the same spot draw the same opaque dot, so one of each is
+    // drawn: in 3-D and up many tree points share their first two coordinates (4 681
+    // points in 4-D made a 680 KB SVG). A 1/4096 grid is far below a pixel here.
+    let mut seen = std::collections::HashSet::new();
+    let distinct: Vec<(f64, f64)> = fig
+        .set
+        .unit_points()
+        .chunks_exact(n)
+        .map(|p| (p[0], p[1]))
+        .filter(|p| seen.insert(((p.0 * 4096.0) as i64, (p.1 * 4096.0) as i64)))
+        .collect();
+    let label = if distinct.len() == fig.set.len() {
+        "discrete actions (points)".to_owned()
+    } else {
+        format!("discrete actions ({} distinct in this projection)", distinct.len())
+    };
     chart
-        .draw_series(
-            fig.set
-                .unit_points()
-                .chunks_exact(n)
-                .map(|p| Circle::new((p[0], p[1]), 2, BLUE.filled())),
-        )?
-        .label("discrete actions (points)")
+        .draw_series(distinct.iter().map(|&p| Circle::new(p, 2, BLUE.filled())))?
+        .label(label)
         .legend(|(x, y)| Circle::new((x + 10, y), 3, BLUE.filled()));
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+    Ok(())
+}
+
+/// Every panel's legend: readable labels on a mostly opaque box.
+fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> DrawResult<DB> {
     chart
         .configure_series_labels()
         .label_font(("sans-serif", TICKS))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.4))
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()?;
-    Ok(())
+        .position(position)
+        .draw()
 }
 
 fn error_curve<DB: DrawingBackend>(
@@ -246,14 +277,14 @@ fn error_curve<DB: DrawingBackend>(
     chart
         .draw_series(LineSeries::new(curve.iter().copied(), BLUE.stroke_width(2)))?
         .label("adaptive tree")
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
     chart.draw_series(curve.iter().map(|&(i, e)| Circle::new((i, e), 3, BLUE.filled())))?;
     if !held.is_empty() {
         let green = RGBColor(0, 140, 60);
         chart
             .draw_series(LineSeries::new(held.iter().copied(), green.stroke_width(2)))?
             .label("held-out samples (the driver chooses by these)")
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], green));
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], green.stroke_width(2)));
         let kept = o.best_iteration;
         chart.draw_series(
             held.iter()
@@ -268,11 +299,8 @@ fn error_curve<DB: DrawingBackend>(
         ))?
         .label("uniform grid, same size")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", TICKS))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .draw()?;
+    // Middle right: the curves start at the top left and fall, and the uniform grid's
+    // line runs along the top, which an upper-right legend covered.
+    legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
     Ok(())
 }

@@ -122,7 +122,7 @@ fn episode_panel<DB: DrawingBackend>(
         t.episodes.iter().map(|e| ((e.start_step + e.length) as f64, e.total_return)).collect()
     };
     let (u, a) = (series(&run.uniform), series(&run.adaptive));
-    let top = u.iter().chain(&a).map(|p| p.1).fold(1.0, f64::max) * 1.1;
+    let top = u.iter().chain(&a).map(|p| p.1).fold(1.0, f64::max) * LEGEND_HEADROOM;
     let mut chart = chart_on(
         area,
         format!(
@@ -151,12 +151,17 @@ fn episode_panel<DB: DrawingBackend>(
     chart
         .configure_series_labels()
         .label_font(("sans-serif", TICKS))
-        .position(SeriesLabelPosition::LowerRight)
+        .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
     Ok(())
 }
+
+/// The y range of the per-run panels past their data's maximum: the top quarter is left
+/// for the two-line legend (about 50 of the panel's 250 px), which otherwise sat on the
+/// data wherever it was put.
+const LEGEND_HEADROOM: f64 = 1.35;
 
 /// Every panel's chart: f64 on both axes.
 type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
@@ -242,7 +247,7 @@ fn tilt_panel<DB: DrawingBackend>(
     // Scaled to the full windows: the first few steps' means are the reset's tilt, which
     // would flatten everything after them.
     let full = |xs: &[f64]| xs.iter().skip(window).copied().fold(1e-6, f64::max);
-    let top = full(&u).max(full(&a)) * 1.1;
+    let top = full(&u).max(full(&a)) * LEGEND_HEADROOM;
     let mut chart =
         chart_on(area, format!("running mean |θ| over {window} steps"), 0.0..steps, 0.0..top)?;
     let y_fmt = fixed(tick_decimals(top, 10));
