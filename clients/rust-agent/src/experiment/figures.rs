@@ -438,7 +438,11 @@ fn scatter_panel<DB: DrawingBackend>(
                 .step_by(stride)
                 .map(|p| Circle::new((f64::from(p[0]), f64::from(p[1])), 1, grey.filled())),
         )?
-        .label(format!("proto-actions (1 in {stride} drawn)"))
+        .label(if stride == 1 {
+            format!("proto-actions (all {})", run.adaptive.protos.len() / 2)
+        } else {
+            format!("proto-actions (1 in {stride} drawn)")
+        })
         .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
     chart
         .draw_series(
