@@ -76,6 +76,8 @@ pub struct ServeArgs {
     /// Where session snapshots are kept.
     #[arg(long, env = "ADASPACE_DATA_DIR", default_value = "./adaspace-data")]
     pub data_dir: PathBuf,
+    /// How log lines on stderr are formatted: text for people, json (one object per line)
+    /// for a log collector.
     #[arg(long, env = "ADASPACE_LOG_FORMAT", value_enum, default_value_t = LogFormatFlag::Text)]
     pub log_format: LogFormatFlag,
     /// PEM certificate chain; enables TLS together with --tls-key.

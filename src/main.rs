@@ -14,13 +14,6 @@ enum Command {
     /// Adapt a discrete set to a CSV file of samples and report each iteration.
     Adapt(adaspace::adapt_cmd::AdaptArgs),
     /// Serve adaptive action spaces over gRPC.
-    // `--log-format` has no doc comment in src/config.rs (another change's file this
-    // round); its help is given here until it has one there, and only while it has none.
-    #[command(mut_arg("log_format", |a| if a.get_help().is_some() {
-        a
-    } else {
-        a.help("How log lines on stderr are formatted: text for people, json (one object per line) for a log collector")
-    }))]
     Serve(adaspace::config::ServeArgs),
     /// Measure a running server: throughput and latency, Ping, and while adapting.
     Loadtest(adaspace::loadtest::LoadtestArgs),

@@ -207,3 +207,22 @@ def test_the_coverage_floor_keeps_large_torques_reachable(real_client):
         assert np.abs(torques[:, None] - points[None, :]).min(axis=1).max() <= 0.5 + 1e-6
     finally:
         env.close()
+
+
+def test_sessions_the_helper_creates_update_once_per_adaptation(real_client):
+    # The agent-facing default: one tree update per adaptation (10 made trained agents
+    # fall); an explicit value still wins, and 0 asks for the server's default.
+    env = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 31, adaptation="manual")
+    explicit = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 31, adaptation="manual", max_iterations=4)
+    try:
+        assert env.session.info.max_iterations == 1
+        assert explicit.session.info.max_iterations == 4
+        env.reset(seed=0)
+        for _ in range(300):
+            _, _, terminated, truncated, _ = env.step(np.array([1.5], dtype=np.float32))
+            if terminated or truncated:
+                env.reset()
+        assert len(env.session.adapt().iterations) <= 1
+    finally:
+        env.close()
+        explicit.close()

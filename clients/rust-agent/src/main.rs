@@ -537,8 +537,10 @@ struct AdaptationArgs {
     /// steps' actions are recorded too; thesis 4.2.1).
     #[arg(long, default_value_t = 0)]
     adapt_warmup: u64,
-    /// Tree updates per adaptation at most (0 = the server's default, 10).
-    #[arg(long, default_value_t = 0)]
+    /// Tree updates per adaptation at most: 1, the thesis's schedule, by default (10 per
+    /// adaptation made trained agents fall: README "Multi-dimensional cart-pole"); 0 = the
+    /// server's default, 10.
+    #[arg(long, default_value_t = 1)]
     adapt_iterations: u32,
 }
 
@@ -751,7 +753,7 @@ mod tests {
         let p = auto.adaptation.policy();
         assert_eq!(
             (p.mode, p.adapt_every, p.warmup, p.max_iterations),
-            (Mode::Auto as i32, 500, 0, 0)
+            (Mode::Auto as i32, 500, 0, 1)
         );
         let manual = train_args(&[
             "--adaptation",

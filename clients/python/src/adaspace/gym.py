@@ -72,10 +72,17 @@ def session_from_box(client: Client, space: Any, size: int, **kwargs: Any) -> Se
     `kwargs` go to `Client.create_session` (error_fn, adaptation, adapt_every, warmup,
     preset_samples, name, max_iterations, holdout_fraction, min_level, expansion). For an
     agent, `min_level` is the setting that keeps every control reachable: the adapted set
-    then never leaves a region of the box without actions. A multi-dimensional Box of shape S becomes
+    then never leaves a region of the box without actions. `max_iterations` defaults to 1
+    here (the thesis's one update per adaptation), not the server's 10: more updates per
+    adaptation made trained agents fall. A multi-dimensional Box of shape S becomes
     a session of prod(S) dims, flattened row-major.
     """
     low, high = box_bounds(space)
+    # One tree update per adaptation unless asked otherwise: for an agent acting through
+    # the set, the server's default of up to 10 made trained agents fall (reference
+    # agent, multi-cart-pole: 3-D 585 points, 13 of 60 episodes vs none with one update;
+    # root README "When does adapting pay"). Offline fitting (`adaspace adapt`) keeps 10.
+    kwargs.setdefault("max_iterations", 1)
     return client.create_session(low, high, size, **kwargs)
 
 
