@@ -37,50 +37,8 @@ pub fn now_ms() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
-#[derive(Debug, Default)]
-struct Stats {
-    queries: AtomicU64,
-    recorded: AtomicU64,
-    adaptations: AtomicU64,
-    swaps: AtomicU64,
-    refused: AtomicU64,
-    last_me: AtomicU64,
-    best_me: AtomicU64,
-    last_swap_ms: AtomicU64,
-    /// Failed writes of the session's file since this process created or opened it
-    /// (the server's `persist_failures`; not persisted, as there).
-    persist_failures: AtomicU64,
-}
-
-impl Stats {
-    fn from_counters(c: &Counters) -> Self {
-        Self {
-            queries: c.queries.into(),
-            recorded: c.recorded_samples.into(),
-            adaptations: c.adaptations.into(),
-            swaps: c.swaps.into(),
-            refused: c.refused_swaps.into(),
-            last_me: c.last_mean_error.to_bits().into(),
-            best_me: c.best_mean_error.to_bits().into(),
-            last_swap_ms: c.last_swap_at_ms.into(),
-            persist_failures: 0.into(),
-        }
-    }
-
-    fn counters(&self) -> Counters {
-        let r = Ordering::Relaxed;
-        Counters {
-            queries: self.queries.load(r),
-            recorded_samples: self.recorded.load(r),
-            adaptations: self.adaptations.load(r),
-            swaps: self.swaps.load(r),
-            refused_swaps: self.refused.load(r),
-            last_mean_error: f64::from_bits(self.last_me.load(r)),
-            best_mean_error: f64::from_bits(self.best_me.load(r)),
-            last_swap_at_ms: self.last_swap_ms.load(r),
-        }
-    }
-}
+/// The live counters (one implementation, with the file format).
+type Stats = adaspace_store::LiveCounters;
 
 /// What `stats()` reports.
 #[derive(Debug, Clone, Copy)]

@@ -24,4 +24,4 @@ pub mod spec;
 pub use file::{load, save, write_atomic, FileError};
 pub use frame::{decode, encode, frame, DecodeError, EncodeError, Record, HEADER_LEN, MAGIC};
 pub use record::{RecordError, SessionRecord};
-pub use spec::{Counters, Policy, PolicyMode, SessionSpec};
+pub use spec::{Counters, LiveCounters, Policy, PolicyMode, SessionSpec};

@@ -2,6 +2,8 @@
 //! policy and its counters. The server's sessions and the embedded mode's are made of
 //! these same types, so a record one of them writes is the other's session as it was.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use serde::{Deserialize, Serialize};
 
 use adaspace_core::{AdaptOptions, Bounds, ErrorFn, Holdout, TreeConfig, UpdateRules};
@@ -100,4 +102,76 @@ pub struct Counters {
     pub best_mean_error: f64,
     /// Unix milliseconds, 0 = never swapped.
     pub last_swap_at_ms: u64,
+}
+
+/// [`Counters`] as a live session updates them: one relaxed atomic each, so the hot path
+/// counts without a lock (the server's sessions and the embedded mode both hold one).
+#[derive(Debug, Default)]
+pub struct LiveCounters {
+    pub queries: AtomicU64,
+    pub recorded: AtomicU64,
+    pub adaptations: AtomicU64,
+    pub swaps: AtomicU64,
+    pub refused: AtomicU64,
+    /// `f64` bits.
+    pub last_me: AtomicU64,
+    /// `f64` bits.
+    pub best_me: AtomicU64,
+    pub last_swap_ms: AtomicU64,
+    /// Failed writes of the session's file since this process restored, opened or
+    /// created it; not persisted (a count of what the disk refused cannot rely on it).
+    pub persist_failures: AtomicU64,
+}
+
+impl LiveCounters {
+    pub fn from_counters(c: &Counters) -> Self {
+        Self {
+            queries: c.queries.into(),
+            recorded: c.recorded_samples.into(),
+            adaptations: c.adaptations.into(),
+            swaps: c.swaps.into(),
+            refused: c.refused_swaps.into(),
+            last_me: c.last_mean_error.to_bits().into(),
+            best_me: c.best_mean_error.to_bits().into(),
+            last_swap_ms: c.last_swap_at_ms.into(),
+            persist_failures: 0.into(),
+        }
+    }
+
+    /// What a snapshot persists (everything but `persist_failures`).
+    pub fn counters(&self) -> Counters {
+        let r = Ordering::Relaxed;
+        Counters {
+            queries: self.queries.load(r),
+            recorded_samples: self.recorded.load(r),
+            adaptations: self.adaptations.load(r),
+            swaps: self.swaps.load(r),
+            refused_swaps: self.refused.load(r),
+            last_mean_error: f64::from_bits(self.last_me.load(r)),
+            best_mean_error: f64::from_bits(self.best_me.load(r)),
+            last_swap_at_ms: self.last_swap_ms.load(r),
+        }
+    }
+}
+
+#[cfg(test)]
+mod live_counters_tests {
+    use super::*;
+
+    #[test]
+    fn live_counters_round_trip_what_is_persisted() {
+        let c = Counters {
+            queries: 1,
+            recorded_samples: 2,
+            adaptations: 3,
+            swaps: 4,
+            refused_swaps: 5,
+            last_mean_error: 0.25,
+            best_mean_error: 0.125,
+            last_swap_at_ms: 6,
+        };
+        let live = LiveCounters::from_counters(&c);
+        live.persist_failures.fetch_add(1, Ordering::Relaxed);
+        assert_eq!(live.counters(), c);
+    }
 }
