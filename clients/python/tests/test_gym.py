@@ -211,7 +211,7 @@ def test_the_coverage_floor_keeps_large_torques_reachable(real_client):
 
 def test_sessions_the_helper_creates_update_once_per_adaptation(real_client):
     # The agent-facing default: one tree update per adaptation (10 made trained agents
-    # fall); an explicit value still wins, and 0 asks for the server's default.
+    # fall); an explicit value still wins, and 0 asks for the server's default (also 1).
     env = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 31, adaptation="manual")
     explicit = SnapToActionSet(gym.make("Pendulum-v1"), real_client, 31, adaptation="manual", max_iterations=4)
     try:

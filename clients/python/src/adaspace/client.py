@@ -16,7 +16,7 @@ import os
 import queue
 import threading
 import weakref
-from typing import Any, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 
 import grpc
 import numpy as np
@@ -291,6 +291,11 @@ class Session:
         name = f" name={self.info.name!r}" if self.info.name else ""
         return f"<adaspace.Session {self.id}{name} dims={self.dims}>"
 
+    def __deepcopy__(self, memo: Dict[int, Any]) -> "Session":
+        # A handle on a server-side session: a copy is the same handle. gymnasium
+        # deep-copies an env's spec, whose wrapper arguments hold it.
+        return self
+
     # -- hot path -------------------------------------------------------------------
 
     def nearest(self, proto_actions: Any, k: int = 1, record: bool = True) -> NearestResult:
@@ -557,6 +562,11 @@ class Client:
 
     def __repr__(self) -> str:
         return f"<adaspace.Client {self.target}>"
+
+    def __deepcopy__(self, memo: Dict[int, Any]) -> "Client":
+        # A channel cannot be copied; a copy of a structure holding the client (a
+        # gymnasium env spec) shares it.
+        return self
 
     # -- plumbing -------------------------------------------------------------------
 

@@ -16,14 +16,22 @@ an agent's continuous proto-actions into the session's discrete actions.
 Everything here takes either kind of session, by duck typing: a gRPC `Session` or an
 embedded one (`adaspace.embedded.Session`, in-process; pass it as `session=`).
 
-Only the wrapper needs gymnasium installed (`pip install 'adaspace[gym]'`); the mapper
-works with anything that has `low`, `high`, `shape` and `dtype` like a `Box`.
+Sessions the wrappers create: deleted on `close()`, when the wrapper is garbage-collected
+and at interpreter exit (a `weakref.finalize`), and given an idle TTL of
+`WRAPPER_IDLE_TTL_SECONDS` on the server (`idle_ttl_seconds=` overrides it, 0 = never)
+for the runs that die without running Python's exit handlers. `reach_bounds=True` lets the
+set reach the box's bounds (see `session_from_box`).
+
+Only the wrappers need gymnasium installed (`pip install gymnasium`; from a checkout,
+`pip install './clients/python[gym]'`); the mapper works with anything that has `low`,
+`high`, `shape` and `dtype` like a `Box`.
 """
 
 from __future__ import annotations
 
 import warnings
-from typing import Any, Dict, Optional, Tuple
+import weakref
+from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 
@@ -35,7 +43,11 @@ __all__ = [
     "ADASPACE_ACTION_KEY",
     "ADASPACE_KEY_KEY",
     "ADASPACE_VERSION_KEY",
+    "MAX_DIMS",
+    "WRAPPER_IDLE_TTL_SECONDS",
     "box_bounds",
+    "check_action_space",
+    "reach_bounds_box",
     "session_from_box",
     "ActionMapper",
     "SnapToActionSet",
@@ -52,36 +64,126 @@ ADASPACE_ACTION_KEY = "adaspace_action"
 ADASPACE_KEY_KEY = "adaspace_key"
 #: `info` key of the action-set version that answered (int): it changes on every swap.
 ADASPACE_VERSION_KEY = "adaspace_version"
+#: The most action dimensions a session can have (the server's hard limit; its
+#: `--max-dims` can lower it, and then the server's refusal names the space too).
+MAX_DIMS = 16
+#: The idle TTL (seconds) of the sessions the wrappers create: a run killed without
+#: `close()` or exit handlers (SIGKILL, OOM, a lost node) leaves its session for at most
+#: this long after its last query. An hour outlasts evaluation pauses and checkpoints.
+WRAPPER_IDLE_TTL_SECONDS = 3600
+
+_DESCRIPTION_CHARS = 200
+
+
+def _describe(space: Any) -> str:
+    """The space as its repr, cut short: a message names it without echoing a huge one."""
+    text = repr(space)
+    return text if len(text) <= _DESCRIPTION_CHARS else text[: _DESCRIPTION_CHARS - 3] + "..."
+
+
+def check_action_space(space: Any, where: str = "adaspace") -> Tuple[np.ndarray, np.ndarray]:
+    """The flat (row-major) low/high of a bounded `Box`-like space of at most `MAX_DIMS`
+    dimensions; `InvalidArgument` naming the space otherwise. Nothing is created."""
+    if not all(hasattr(space, attr) for attr in ("low", "high", "shape")):
+        raise InvalidArgument(f"{where} needs a Box action space (low, high, shape), got {_describe(space)}")
+    shape = tuple(space.shape or ())
+    dims = int(np.prod(shape)) if shape else 1
+    if dims > MAX_DIMS:
+        raise InvalidArgument(
+            f"{where}: the action space {_describe(space)} has {dims} dimensions; "
+            f"a session has at most {MAX_DIMS}"
+        )
+    low = np.broadcast_to(np.asarray(space.low, dtype=np.float64), shape).ravel()
+    high = np.broadcast_to(np.asarray(space.high, dtype=np.float64), shape).ravel()
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise InvalidArgument(
+            f"{where}: the action space {_describe(space)} is unbounded; discretising it "
+            "needs finite low and high on every dimension"
+        )
+    if not np.all(low < high):
+        raise InvalidArgument(f"{where}: the action space {_describe(space)} has low >= high on some dimension")
+    return low, high
 
 
 def box_bounds(space: Any) -> Tuple[np.ndarray, np.ndarray]:
     """Flat (row-major) low/high of a `Box`-like space; the box must be bounded."""
-    low = np.broadcast_to(np.asarray(space.low, dtype=np.float64), space.shape).ravel()
-    high = np.broadcast_to(np.asarray(space.high, dtype=np.float64), space.shape).ravel()
-    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+    return check_action_space(space, "box_bounds")
+
+
+def _full_tree_points(dims: int, level: int) -> int:
+    """Points of the full tree down to `level`: the uniform set levels 0..level."""
+    return sum(2 ** (dims * lvl) for lvl in range(level + 1))
+
+
+def reach_bounds_box(low: Any, high: Any, level: int) -> Tuple[np.ndarray, np.ndarray]:
+    """The box whose level-`level` cell centres' outermost coordinates are `low` and
+    `high`: each axis widened by the factor 1 / (1 - 2**-level) around its middle.
+
+    A session's points are cell centres, so over the action box itself the outermost
+    point of level L sits half a level-L cell inside each bound (1 - 2**-L of the
+    half-width: 0.875 at L = 3). Over this box those centres land on the bounds; points
+    of deeper levels that fall outside the action box are clipped onto it by the mapper.
+    """
+    if isinstance(level, bool) or int(level) < 1:
+        raise InvalidArgument(f"reach_bounds: the level must be at least 1 (level 0 is the box's centre); got {level!r}")
+    lo = np.asarray(low, dtype=np.float64)
+    hi = np.asarray(high, dtype=np.float64)
+    half_widening = (hi - lo) / 2.0 * (1.0 / (1.0 - 2.0 ** -int(level)) - 1.0)
+    return lo - half_widening, hi + half_widening
+
+
+def _reach_level(reach_bounds: Union[bool, int], dims: int, size: int, min_level: int) -> int:
+    """Which level's outer centres land on the bounds: an explicit level, else the
+    coverage floor (never pruned, so the bounds stay reachable after every adaptation),
+    else the deepest level the initial uniform set holds completely."""
+    if not isinstance(reach_bounds, bool):
+        return int(reach_bounds)
+    if min_level > 0:
+        return min_level
+    level = 0
+    while _full_tree_points(dims, level + 1) <= size:
+        level += 1
+    if level == 0:
         raise InvalidArgument(
-            "the action space must be bounded (finite low/high) to discretise it; "
-            f"got low={space.low}, high={space.high}"
+            f"reach_bounds: {size} points in {dims} dimensions hold no complete level below "
+            f"the root (that needs {_full_tree_points(dims, 1)}); the bounds cannot be reached"
         )
-    return low, high
+    return level
 
 
-def session_from_box(client: Client, space: Any, size: int, **kwargs: Any) -> Session:
+def session_from_box(
+    client: Client, space: Any, size: int, *, reach_bounds: Union[bool, int] = False, **kwargs: Any
+) -> Session:
     """Create a session over `space`'s bounds with `size` discrete actions.
 
     `kwargs` go to `Client.create_session` (error_fn, adaptation, adapt_every, warmup,
-    preset_samples, name, max_iterations, holdout_fraction, min_level, expansion). For an
-    agent, `min_level` is the setting that keeps every control reachable: the adapted set
-    then never leaves a region of the box without actions. `max_iterations` defaults to 1
-    here (the thesis's one update per adaptation), not the server's 10: more updates per
-    adaptation made trained agents fall. A multi-dimensional Box of shape S becomes
-    a session of prod(S) dims, flattened row-major.
+    preset_samples, name, max_iterations, holdout_fraction, min_level, expansion,
+    idle_ttl_seconds). For an agent, `min_level` is the setting that keeps every control
+    reachable: the adapted set then never leaves a region of the box without actions.
+    `max_iterations` is 1 unless given (one tree update per adaptation, the thesis's
+    schedule and the server's default: more made trained agents fall). A
+    multi-dimensional Box of shape S becomes a session of prod(S) dims, flattened
+    row-major. The space is checked (`check_action_space`) before anything is created.
+
+    `reach_bounds`: the points are cell centres, so a set over the box itself cannot
+    reach its bounds (Pendulum-v1, 31 points: at most 1.875 of 2). True creates the
+    session over a box widened so that one level's outermost centres land exactly on the
+    bounds (`reach_bounds_box`): the coverage floor's level when `min_level` is set (the
+    bounds then stay reachable after every adaptation), else the deepest level the
+    initial set holds completely; an int chooses the level. The session's box is then
+    the widened one (`session.low/high`); actions outside the space are clipped onto it
+    by `ActionMapper`. What changes in the tree's geometry: every cell is wider by the
+    factor 1 / (1 - 2**-L) (L = 3: 8/7), so each level's resolution is coarser by that
+    factor, and the cells of deeper levels in the margin collapse onto the bounds.
     """
-    low, high = box_bounds(space)
-    # One tree update per adaptation unless asked otherwise: for an agent acting through
-    # the set, the server's default of up to 10 made trained agents fall (reference
-    # agent, multi-cart-pole: 3-D 585 points, 13 of 60 episodes vs none with one update;
-    # root README "When does adapting pay"). Offline fitting (`adaspace adapt`) keeps 10.
+    low, high = check_action_space(space, "session_from_box")
+    if reach_bounds is not False:
+        level = _reach_level(reach_bounds, low.size, int(size), int(kwargs.get("min_level") or 0))
+        low, high = reach_bounds_box(low, high, level)
+    # One tree update per adaptation, stated rather than left to the server (whose
+    # default is the same) so an older server behaves the same: for an agent acting
+    # through the set, up to 10 made trained agents fall (reference agent,
+    # multi-cart-pole; root README "When does adapting pay").
     kwargs.setdefault("max_iterations", 1)
     return client.create_session(low, high, size, **kwargs)
 
@@ -146,31 +248,62 @@ class ActionMapper:
 def _open_session(
     wrapper: str, space: Any, client: Optional[Client], size: Optional[int], session: Optional[Session], kwargs: Dict[str, Any]
 ) -> Tuple[Session, bool]:
-    """The wrapper's session and whether the wrapper created it (and so owns it)."""
+    """The wrapper's session and whether the wrapper created it (and so owns it). The
+    space and the arguments are checked before anything is created."""
+    check_action_space(space, wrapper)
     if session is not None:
         if kwargs or size is not None:
             raise InvalidArgument(f"{wrapper}: size= and session options only apply when it creates the session")
         return session, False
     if client is None or size is None:
         raise InvalidArgument(f"{wrapper}: pass session=, or client= and size= to create one")
-    return session_from_box(client, space, size, **kwargs), True
+    kwargs = dict(kwargs)
+    kwargs.setdefault("idle_ttl_seconds", WRAPPER_IDLE_TTL_SECONDS)
+    try:
+        return session_from_box(client, space, size, **kwargs), True
+    except InvalidArgument as exc:
+        # The server's refusal (a --max-dims below MAX_DIMS, a floor too deep for the
+        # size) says which field; this says which space it was about.
+        raise InvalidArgument(f"{wrapper} over {_describe(space)}: {exc}") from None
+
+
+def _delete_abandoned(session: Session) -> None:
+    """The finalizer of a wrapper dropped without `close()`: delete its session. Best
+    effort, since it may run at interpreter exit, after the client was closed or with
+    the server gone; the session's idle TTL covers those cases."""
+    try:
+        session.delete()
+    except Exception:  # noqa: BLE001 - nothing can be raised to anyone from a finalizer
+        pass
 
 
 class _SessionOwner:
     """close() semantics shared by the wrappers: a session the wrapper created is deleted
     on the server (otherwise every run leaves one behind, and they pile up on disk until
     the server's session limit refuses new ones); a session passed in belongs to the
-    caller and is left alone, handle included."""
+    caller and is left alone, handle included. A created session is also deleted when
+    the wrapper is garbage-collected or the interpreter exits without `close()`."""
 
     session: Session
     delete_on_close: bool
     _owns_session: bool
     _session_released: bool = False
+    _finalizer: Optional[weakref.finalize] = None
+
+    def _adopt_session(self, session: Session, owns: bool, delete_on_close: Optional[bool]) -> None:
+        self.session, self._owns_session = session, owns
+        self.delete_on_close = owns if delete_on_close is None else bool(delete_on_close)
+        if owns and self.delete_on_close:
+            # The callback holds the session, never the wrapper, or it would keep the
+            # wrapper alive for ever.
+            self._finalizer = weakref.finalize(self, _delete_abandoned, session)
 
     def _release_session(self) -> None:
         if self._session_released:
             return
         self._session_released = True
+        if self._finalizer is not None:
+            self._finalizer.detach()
         if not self._owns_session:
             return
         if self.delete_on_close:
@@ -187,15 +320,17 @@ try:
 except ImportError:  # the wrappers are the only part that needs gymnasium
     _gymnasium = None  # type: ignore[assignment]
 
+_INSTALL_GYMNASIUM = "pip install gymnasium (from a checkout: pip install './clients/python[gym]')"
+
 
 def _check_box(wrapper: str, space: Any) -> None:
     if not isinstance(space, _gymnasium.spaces.Box):
-        raise InvalidArgument(f"{wrapper} needs a Box action space, got {space}")
+        raise InvalidArgument(f"{wrapper} needs a Box action space, got {_describe(space)}")
 
 
 if _gymnasium is not None:
 
-    class SnapToActionSet(_gymnasium.ActionWrapper, _SessionOwner):
+    class SnapToActionSet(_gymnasium.ActionWrapper, _gymnasium.utils.RecordConstructorArgs, _SessionOwner):
         """Snap each continuous action passed to `step` onto the session's adaptive
         discrete set; the action space stays the env's `Box`.
 
@@ -206,12 +341,19 @@ if _gymnasium is not None:
         (e.g. a Wolpertinger critic over `mapper.candidates`) uses `self.mapper`.
 
         Creates a session over the env's `Box` (`client=`, `size=` and
-        `session_from_box` options), or uses `session=`. `step`'s `info` gains
-        `ADASPACE_ACTION_KEY` (the executed action, shaped and typed like the space:
-        what an off-policy learner should store), `ADASPACE_KEY_KEY` and
-        `ADASPACE_VERSION_KEY`. `close()` deletes a session the wrapper created
-        (`delete_on_close=False` keeps it) and never one it was given. `record=False`
-        queries without feeding adaptation (evaluation rollouts).
+        `session_from_box` options, `reach_bounds=` included), or uses `session=`.
+        `step`'s `info` gains `ADASPACE_ACTION_KEY` (the executed action, shaped and
+        typed like the space: what an off-policy learner should store),
+        `ADASPACE_KEY_KEY` and `ADASPACE_VERSION_KEY`. `close()` deletes a session the
+        wrapper created (`delete_on_close=False` keeps it) and never one it was given;
+        so does garbage collection or the interpreter's exit without `close()`. A
+        created session's idle TTL is `WRAPPER_IDLE_TTL_SECONDS` unless
+        `idle_ttl_seconds=` says otherwise. `record=False` queries without feeding
+        adaptation (evaluation rollouts).
+
+        The constructor's arguments are recorded (gymnasium's `RecordConstructorArgs`),
+        so `env.spec` recreates the wrapper (`check_env` does): with `client=` the new
+        wrapper creates its own session, with `session=` it shares that one.
         """
 
         def __init__(
@@ -225,12 +367,28 @@ if _gymnasium is not None:
             delete_on_close: Optional[bool] = None,
             **session_kwargs: Any,
         ):
-            super().__init__(env)
+            # Not deep-copied: the client and session are handles on a live connection.
+            _gymnasium.utils.RecordConstructorArgs.__init__(
+                self,
+                _disable_deepcopy=True,
+                client=client,
+                size=size,
+                session=session,
+                record=record,
+                delete_on_close=delete_on_close,
+                **session_kwargs,
+            )
+            _gymnasium.ActionWrapper.__init__(self, env)
             name = type(self).__name__
             _check_box(name, env.action_space)
-            self.session, self._owns_session = _open_session(name, env.action_space, client, size, session, session_kwargs)
-            self.delete_on_close = self._owns_session if delete_on_close is None else bool(delete_on_close)
-            self.mapper = ActionMapper(self.session, env.action_space, record=record)
+            self._adopt_session(
+                *_open_session(name, env.action_space, client, size, session, session_kwargs), delete_on_close
+            )
+            try:
+                self.mapper = ActionMapper(self.session, env.action_space, record=record)
+            except BaseException:
+                self._release_session()
+                raise
 
         def action(self, action: Any) -> np.ndarray:
             """The nearest discrete action of the current set, shaped like the space."""
@@ -272,10 +430,10 @@ if _gymnasium is not None:
 else:
 
     class SnapToActionSet:  # type: ignore[no-redef]
-        """Placeholder: install gymnasium (`pip install 'adaspace[gym]'`) to use it."""
+        """Placeholder: needs gymnasium (`pip install gymnasium`)."""
 
         def __init__(self, *args: Any, **kwargs: Any):
-            raise ImportError("adaspace.gym.SnapToActionSet needs gymnasium: pip install 'adaspace[gym]'")
+            raise ImportError(f"adaspace.gym.SnapToActionSet needs gymnasium: {_INSTALL_GYMNASIUM}")
 
     DiscreteActionWrapper = SnapToActionSet  # type: ignore[misc,assignment]
 
@@ -315,9 +473,12 @@ if _gymnasium is not None and hasattr(_gymnasium.vector, "VectorActionWrapper"):
             name = type(self).__name__
             space = env.single_action_space
             _check_box(name, space)
-            self.session, self._owns_session = _open_session(name, space, client, size, session, session_kwargs)
-            self.delete_on_close = self._owns_session if delete_on_close is None else bool(delete_on_close)
-            self.mapper = ActionMapper(self.session, space, record=record)
+            self._adopt_session(*_open_session(name, space, client, size, session, session_kwargs), delete_on_close)
+            try:
+                self.mapper = ActionMapper(self.session, space, record=record)
+            except BaseException:
+                self._release_session()
+                raise
             mode = env.metadata.get("autoreset_mode")
             # gymnasium 1.0 has no autoreset_mode and always resets on the next step.
             self._next_step_autoreset = mode is None or getattr(mode, "value", mode) == "NextStep"
@@ -378,7 +539,10 @@ if _gymnasium is not None and hasattr(_gymnasium.vector, "VectorActionWrapper"):
 else:
 
     class VectorSnapToActionSet:  # type: ignore[no-redef]
-        """Placeholder: needs gymnasium >= 1.0 (`pip install 'adaspace[gym]'`)."""
+        """Placeholder: needs gymnasium >= 1.0 (`pip install 'gymnasium>=1.0'`)."""
 
         def __init__(self, *args: Any, **kwargs: Any):
-            raise ImportError("adaspace.gym.VectorSnapToActionSet needs gymnasium >= 1.0: pip install 'adaspace[gym]'")
+            raise ImportError(
+                "adaspace.gym.VectorSnapToActionSet needs gymnasium >= 1.0: pip install 'gymnasium>=1.0' "
+                "(from a checkout: pip install './clients/python[gym]')"
+            )

@@ -87,6 +87,8 @@ class SessionInfo:
     points: int
     created_at: Optional[_dt.datetime]
     raw: Any = field(repr=False, compare=False, default=None)
+    #: Seconds without a query or call naming it before the server deletes it (0 = never).
+    idle_ttl_seconds: int = 0
 
     @classmethod
     def from_proto(cls, msg: "pb.Session") -> "SessionInfo":
@@ -116,6 +118,7 @@ class SessionInfo:
             points=msg.points,
             created_at=_timestamp(msg.created_at, msg.HasField("created_at")),
             raw=msg,
+            idle_ttl_seconds=spec.idle_ttl_seconds,
         )
 
 
