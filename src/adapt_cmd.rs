@@ -41,7 +41,9 @@ pub struct AdaptArgs {
     /// direct, square, sqrt or power:P.
     #[arg(long, default_value = "direct")]
     pub error_fn: ErrorFn,
-    /// Adaptation iterations over the same samples.
+    /// Adaptation iterations over the same samples. Offline fitting converges over
+    /// several; a server session's default is one per adaptation, the safe schedule
+    /// for an agent acting through the set.
     #[arg(long, default_value_t = 10)]
     pub iterations: u32,
     /// Fraction of the samples held out (every 1/F-th) to choose the shape on, in

@@ -139,3 +139,40 @@ async fn warmup_samples_are_counted_not_buffered_and_off_buffers_nothing() {
     let st = stats(&mut c, &off.id).await;
     assert_eq!((st.queries, st.recorded_samples, st.buffer_fill), (8, 0, 0));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_raw_session_updates_its_tree_once_per_adaptation_by_default() {
+    // A bare CreateSession (grpcurl, a client in another language) gets the schedule
+    // that is safe for an agent acting through the set: one tree update per adaptation.
+    let dir = temp_dir();
+    let server = Server::start(dir.path(), &[]);
+    let mut c = server.client().await;
+    let bare = pb::CreateSessionRequest {
+        low: vec![0.0, 0.0],
+        high: vec![1.0, 1.0],
+        size: 85,
+        ..Default::default()
+    };
+    let bare = c.create_session(bare).await.unwrap().into_inner();
+    let manual = c
+        .create_session(spec(vec![0.0, 0.0], vec![1.0, 1.0], 85, MANUAL, 0))
+        .await
+        .unwrap()
+        .into_inner();
+    for s in [&bare, &manual] {
+        let policy = s.spec.as_ref().unwrap().policy.unwrap();
+        assert_eq!(policy.max_iterations, 1, "{policy:?}");
+    }
+    let mut rng = StdRng::seed_from_u64(3);
+    let mut stream = Stream::open(&mut c).await;
+    for _ in 0..20 {
+        stream.ask(query(&manual.id, cluster(&mut rng, &[0.8, 0.2], 0.05, 100), 1)).await;
+    }
+    let report = c
+        .adapt(pb::AdaptRequest { session_id: manual.id.clone(), max_iterations: 0 })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(report.samples, 2000);
+    assert_eq!(report.iterations.len(), 1, "{report:?}");
+}

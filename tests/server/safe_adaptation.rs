@@ -75,10 +75,17 @@ async fn create(
 }
 
 async fn adapt(c: &mut ActionSpaceClient<Channel>, id: &str) -> pb::AdaptReport {
-    c.adapt(pb::AdaptRequest { session_id: id.into(), max_iterations: 0 })
-        .await
-        .unwrap()
-        .into_inner()
+    adapt_iterations(c, id, 0).await
+}
+
+/// Up to 10 tree updates (the default is one): enough for a narrow peak to prune into
+/// the tree's upper levels, which the floor tests need.
+async fn adapt_iterations(
+    c: &mut ActionSpaceClient<Channel>,
+    id: &str,
+    max_iterations: u32,
+) -> pb::AdaptReport {
+    c.adapt(pb::AdaptRequest { session_id: id.into(), max_iterations }).await.unwrap().into_inner()
 }
 
 /// The bar through the server: 20 000 uniform training samples, automatic
@@ -197,7 +204,7 @@ async fn the_coverage_floor_keeps_levels_0_to_3_under_a_narrow_peak() {
         let s = create(&mut c, 1, 63, pb::AdaptationPolicy { min_level, ..policy(MANUAL) }).await;
         let mut stream = Stream::open(&mut c).await;
         record_all(&mut stream, &s.id, 1, &peak).await;
-        let report = adapt(&mut c, &s.id).await;
+        let report = adapt_iterations(&mut c, &s.id, 10).await;
         assert!(report.swapped, "{report:?}");
         let set = action_set(&mut c, &s.id).await;
         assert_eq!(set.keys.len(), 63);
@@ -223,7 +230,7 @@ async fn raising_the_floor_on_a_live_session_is_a_new_version_with_the_floor() {
     let mut rng = StdRng::seed_from_u64(5);
     let peak: Vec<f32> = (0..5_000).map(|_| 0.2 + rng.random_range(-0.005f32..0.005)).collect();
     record_all(&mut stream, &s.id, 1, &peak).await;
-    assert!(adapt(&mut c, &s.id).await.swapped);
+    assert!(adapt_iterations(&mut c, &s.id, 10).await.swapped);
     let adapted = action_set(&mut c, &s.id).await;
     assert!(floor_points(&adapted, 3) < 15, "the peak pruned part of levels 0-3");
     let floor = pb::AdaptationPolicy { min_level: 3, ..policy(MANUAL) };

@@ -182,8 +182,8 @@ def test_the_issue_10_policy_fields_match_the_server(client, holdout_fraction, m
     )
     remote = client._handle(SessionInfo.from_proto(msg))
     local = Embedded(
-        low, high, size, adaptation="manual", holdout_fraction=holdout_fraction, min_level=min_level,
-        expansion=expansion,
+        low, high, size, adaptation="manual", max_iterations=10, holdout_fraction=holdout_fraction,
+        min_level=min_level, expansion=expansion,
     )
     rng = np.random.default_rng(min_level)
     for batch in drifting(rng, 1, rounds=3, rows=4000):

@@ -299,8 +299,8 @@ impl GrpcActionSpace {
         self.adapt_iterations(0)
     }
 
-    /// [`Self::adapt_now`] with at most `max_iterations` tree updates (0: the server's
-    /// default; 1: the thesis's one update per adaptation).
+    /// [`Self::adapt_now`] with at most `max_iterations` tree updates (0: the session's
+    /// policy, whose default is the thesis's one update per adaptation).
     pub fn adapt_iterations(
         &mut self,
         max_iterations: u32,

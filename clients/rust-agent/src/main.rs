@@ -539,7 +539,7 @@ struct AdaptationArgs {
     adapt_warmup: u64,
     /// Tree updates per adaptation at most: 1, the thesis's schedule, by default (10 per
     /// adaptation made trained agents fall: README "Multi-dimensional cart-pole"); 0 = the
-    /// server's default, 10.
+    /// server's default, also 1.
     #[arg(long, default_value_t = 1)]
     adapt_iterations: u32,
 }
