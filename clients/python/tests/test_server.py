@@ -227,7 +227,8 @@ def test_resolution_and_reach_shrink_as_the_set_adapts(real_client):
 
     before = query(record=True)
     assert 0 < before.resolution_p50 < before.reach_p50
-    assert s.adapt().swapped
+    # Up to 10 tree updates (the default is one) to move most of the set to the cluster.
+    assert s.adapt(max_iterations=10).swapped
     after = query(record=False)
     assert after.resolution_p50 < 0.5 * before.resolution_p50, (before, after)
     assert after.reach_p50 < 0.5 * before.reach_p50, (before, after)
