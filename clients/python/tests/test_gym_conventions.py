@@ -278,6 +278,40 @@ def test_reach_bounds_box_and_its_refusals(client):
     assert client.list_sessions() == []
 
 
+def test_a_hand_written_agent_loop_through_gymnasiums_wrappers(client):
+    # What an off-the-shelf continuous agent sees (Stable-Baselines3 needs PyTorch, not
+    # affordable in CI): actions in [-1, 1] through RescaleAction, episode statistics on
+    # top, a deterministic tanh actor, and a replay buffer of the executed actions.
+    snap = SnapToActionSet(gym.make("Pendulum-v1", max_episode_steps=40), client, 31, reach_bounds=True)
+    env = gym.wrappers.RecordEpisodeStatistics(gym.wrappers.RescaleAction(snap, -1.0, 1.0))
+    weights = np.array([[-3.0, 0.5, -1.0]])
+    points = set(snap.session.action_set().points[:, 0].clip(-2.0, 2.0).astype(np.float32).tolist())
+    buffer = []
+    try:
+        obs, _ = env.reset(seed=0)
+        episodes = 0
+        while episodes < 2:
+            action = np.tanh(weights @ obs).astype(np.float32)
+            obs, reward, terminated, truncated, info = env.step(action)
+            executed = info[ADASPACE_ACTION_KEY]
+            assert float(executed[0]) in points  # a point of the set, in the env's units
+            buffer.append((executed, reward))
+            if terminated or truncated:
+                assert info["episode"]["l"] == 40
+                episodes += 1
+                obs, _ = env.reset()
+        assert len(buffer) == 80
+        # A saturated actor reaches the bounds: +1 -> 2.0 N m, -1 -> -2.0.
+        assert executed_through(env, 1.0) == 2.0 and executed_through(env, -1.0) == -2.0
+    finally:
+        env.close()
+    assert client.list_sessions() == []
+
+
+def executed_through(env: Any, action: float) -> float:
+    return float(env.step(np.array([action], dtype=np.float32))[4][ADASPACE_ACTION_KEY][0])
+
+
 def test_without_gymnasium_the_message_names_a_command_that_works():
     script = textwrap.dedent(
         """

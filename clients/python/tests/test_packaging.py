@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[3]
 LICENSES = ["LICENSE-MIT", "LICENSE-APACHE"]
 
 
-@pytest.mark.parametrize("package", ["clients/python", "clients/python-embedded"])
+@pytest.mark.parametrize("package", ["clients/python", "clients/python-embedded", "clients/python-server"])
 def test_license_files_are_the_roots_and_declared(package):
     pkg = ROOT / package
     for name in LICENSES:

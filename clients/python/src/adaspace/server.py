@@ -18,6 +18,7 @@ import queue
 import shutil
 import signal
 import subprocess
+import sysconfig
 import tempfile
 import threading
 from pathlib import Path
@@ -62,10 +63,31 @@ def _target_dirs(root: Path) -> List[Path]:
     return dirs
 
 
+def _installed_binary() -> Optional[str]:
+    """`adaspace` in this Python environment's scripts directory, where the
+    `adaspace-server` wheel puts it: found there even when the environment is not
+    activated (its `bin` not on PATH), as with `venv/bin/python script.py`."""
+    scripts = sysconfig.get_path("scripts")
+    if scripts:
+        exe = Path(scripts) / "adaspace"
+        if exe.is_file() and os.access(exe, os.X_OK):
+            return str(exe)
+    return None
+
+
+#: What to do when no binary is found; every command works from a checkout.
+INSTALL_HINT = (
+    "set ADASPACE_BIN, or install the server: pip install ./clients/python-server "
+    "(the wheel puts `adaspace` on this environment's PATH), cargo install --locked --path . "
+    "(from the repository root), or cargo build --release (LocalServer finds target/release/adaspace)"
+)
+
+
 def find_binary() -> Optional[str]:
     """The `adaspace` binary: $ADASPACE_BIN, else `release/adaspace` or `debug/adaspace`
     in the enclosing Cargo workspace's target directory (`CARGO_TARGET_DIR` and cargo's
-    config honoured), else `adaspace` on PATH."""
+    config honoured), else the one the `adaspace-server` wheel installed in this Python
+    environment, else `adaspace` on PATH (`cargo install` puts it in ~/.cargo/bin)."""
     env = os.environ.get("ADASPACE_BIN")
     if env:
         return env
@@ -75,7 +97,7 @@ def find_binary() -> Optional[str]:
                 exe = target / profile / "adaspace"
                 if exe.is_file() and os.access(exe, os.X_OK):
                     return str(exe)
-    return shutil.which("adaspace")
+    return _installed_binary() or shutil.which("adaspace")
 
 
 class LocalServer:
@@ -105,9 +127,7 @@ class LocalServer:
     ):
         found = binary or find_binary()
         if not found:
-            raise ServerStartError(
-                "no adaspace binary: set ADASPACE_BIN or build target/release/adaspace (cargo build --release)"
-            )
+            raise ServerStartError(f"no adaspace binary: {INSTALL_HINT}")
         self.binary: str = found
         self._own_dir: Optional[tempfile.TemporaryDirectory] = None
         if data_dir is None:
