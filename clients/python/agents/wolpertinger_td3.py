@@ -225,6 +225,11 @@ class Nets:
         x = jnp.concatenate([obs, act], axis=-1)
         return jax.vmap(mlp, in_axes=(0, None))(critics, x)[..., 0]
 
+    def q1(self, critics: Any, obs: jax.Array, act: jax.Array) -> jax.Array:
+        """The first critic alone (the actor's objective and the acting choice)."""
+        first = jax.tree_util.tree_map(lambda p: p[0], critics)
+        return mlp(first, jnp.concatenate([obs, act], axis=-1))[..., 0]
+
 
 def make_functions(nets: Nets, args: argparse.Namespace, opt: optax.GradientTransformation) -> Dict[str, Any]:
     """The jitted steps. `state` is a dict of pytrees (see `initial_state`)."""
@@ -262,7 +267,7 @@ def make_functions(nets: Nets, args: argparse.Namespace, opt: optax.GradientTran
     @jax.jit
     def actor_step(state: Dict[str, Any], batch: Dict[str, jax.Array]) -> Any:
         def loss_fn(actor: Any) -> jax.Array:
-            return -nets.q(state["critics"], batch["obs"], nets.actor(actor, batch["obs"]))[0].mean()
+            return -nets.q1(state["critics"], batch["obs"], nets.actor(actor, batch["obs"])).mean()
 
         loss, grads = jax.value_and_grad(loss_fn)(state["actor"])
         updates, actor_opt = opt.update(grads, state["actor_opt"], state["actor"])
@@ -289,7 +294,7 @@ def make_functions(nets: Nets, args: argparse.Namespace, opt: optax.GradientTran
     def pick(critics: Any, obs: jax.Array, candidates: jax.Array) -> jax.Array:
         """Index of the best of each row's K candidates by Q1 (the acting critic)."""
         o = jnp.broadcast_to(obs[:, None, :], candidates.shape[:2] + obs.shape[1:])
-        return nets.q(critics, o, candidates)[0].argmax(axis=1)
+        return nets.q1(critics, o, candidates).argmax(axis=1)
 
     return dict(
         critic_step_continuous=critic_step_continuous,
@@ -503,6 +508,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         obs, _ = env.reset()  # checkpoints are taken at episode ends: this is the next episode
         print(f"{tag} resumed at step {step} (episode {episode})", file=sys.stderr, flush=True)
     meta.update(config=config, status="running", env_id=args.env_id, arm=args.arm, seed=args.seed)
+    meta.setdefault("code_sha256", {})[str(step)] = __import__("hashlib").sha256(Path(__file__).read_bytes()).hexdigest()
     meta.setdefault("versions", {"jax": jax.__version__, "gymnasium": gym.__version__, "numpy": np.__version__, "python": sys.version.split()[0]})
     meta_path.write_text(json.dumps(meta, indent=1))
 
