@@ -448,6 +448,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.fresh:
         shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True, exist_ok=True)
+    env = gym.make(args.env_id)
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box) or not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        print(f"{args.env_id}: the action space must be a bounded Box; got {space}", file=sys.stderr)
+        return 2
+    low, high = space.low.astype(np.float64).ravel(), space.high.astype(np.float64).ravel()
+    obs_dim, act_dim = int(np.prod(env.observation_space.shape)), low.size
+    if args.min_level is None:  # resolved before the comparison with a saved run's options
+        args.min_level = max(0, initial_depth(act_dim, args.size) - 1)
+
     meta_path = run_dir / "meta.json"
     config = {k: v for k, v in vars(args).items()}
     meta: Dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.exists() else {}
@@ -461,17 +471,6 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"refusing to resume {run_dir}: options differ from the saved run: {sorted(changed)} (use --fresh to start over)", file=sys.stderr)
             return 2
     tag = f"[{args.env_id} {args.arm}{'' if args.arm == 'continuous' else f' {args.size}/K{args.k}'} s{args.seed}]"
-
-    env = gym.make(args.env_id)
-    space = env.action_space
-    if not isinstance(space, gym.spaces.Box) or not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
-        print(f"{args.env_id}: the action space must be a bounded Box; got {space}", file=sys.stderr)
-        return 2
-    low, high = space.low.astype(np.float64).ravel(), space.high.astype(np.float64).ravel()
-    obs_dim, act_dim = int(np.prod(env.observation_space.shape)), low.size
-    if args.min_level is None:
-        args.min_level = max(0, initial_depth(act_dim, args.size) - 1)
-        config["min_level"] = args.min_level
 
     wolpertinger = args.arm in ("uniform", "adaptive")
     adaptive = args.arm in ("adaptive", "snap")
@@ -568,7 +567,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     last_eval: Optional[float] = None
     recent: List[float] = []
     t_start = time.time()
-    t_window, step_window = time.time(), step
+    t_window, step_window, cpu_window = time.time(), step, time.process_time()
     next_ckpt = (step // args.checkpoint_every + 1) * args.checkpoint_every
     stopped = False
     while step < args.total_steps:
@@ -644,12 +643,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         if step % args.progress_every == 0:
             now = time.time()
             sps = (step - step_window) / max(now - t_window, 1e-9)
-            t_window, step_window = now, step
+            # CPU time per step: what a step costs whatever else the machine runs.
+            cpu_ms = 1e3 * (time.process_time() - cpu_window) / max(step - step_window, 1)
+            t_window, step_window, cpu_window = now, step, time.process_time()
             elapsed = wall_before + now - t_start
             eta = (args.total_steps - step) / max(sps, 1e-9)
             print(
                 f"{tag} step {step}/{args.total_steps} ep {episode} ret10 {np.mean(recent) if recent else float('nan'):.1f} "
-                f"eval {last_eval if last_eval is not None else float('nan'):.1f} set v{set_version()} {sps:.0f} steps/s "
+                f"eval {last_eval if last_eval is not None else float('nan'):.1f} set v{set_version()} {sps:.0f} steps/s {cpu_ms:.2f} ms CPU/step "
                 f"elapsed {elapsed / 60:.1f} min eta {eta / 60:.1f} min",
                 file=sys.stderr, flush=True,
             )
