@@ -636,6 +636,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 if args.plot:
                     write_plot(run_dir, f"{args.env_id} {args.arm} {args.size if session else ''} seed {args.seed}")
                 if args.stop_after is not None and step >= args.stop_after:
+                    print(f"{tag} stopped at step {step} after its checkpoint (--stop-after {args.stop_after})", file=sys.stderr, flush=True)
                     stopped = True
                     break
             # An episode cut by the step budget is not logged (it has no end).

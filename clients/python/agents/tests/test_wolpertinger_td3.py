@@ -85,7 +85,7 @@ def test_resume_continues_and_matches_an_uninterrupted_run(tmp_path: Path, arm: 
     whole, split = tmp_path / "whole", tmp_path / "split"
     run(whole, arm, 600)
     first = run(split, arm, 600, "--stop-after", "200")
-    assert "step 200/600" in first.stderr and "finished" not in first.stderr
+    assert "stopped at step 200 after its checkpoint" in first.stderr and "finished" not in first.stderr
     meta = json.loads((split / "meta.json").read_text())
     assert meta["status"] == "stopped"
     assert json.loads((split / "checkpoint" / "progress.json").read_text())["step"] == 200

@@ -30,6 +30,9 @@ AGENT = Path(__file__).resolve().parents[2] / "agents" / "wolpertinger_td3.py"
 STEPS = {"Hopper-v5": 200_000, "HalfCheetah-v5": 200_000}
 # (env, size) cells in priority order; the first is the primary cell.
 CELLS = [("Hopper-v5", 73), ("Hopper-v5", 585), ("HalfCheetah-v5", 65), ("HalfCheetah-v5", 4161)]
+# K where it is not the agent's default ceil(0.1 k) (CRITERION.md, amendment: 417
+# candidates per target would cost about a day of one core per run).
+K_OVERRIDE = {("HalfCheetah-v5", 4161): 64}
 
 
 def grid(seed_blocks: List[range], cells: List[tuple]) -> List[Dict]:
@@ -68,6 +71,8 @@ def command(root: Path, run: Dict, server: Optional[str]) -> List[str]:
         sys.executable, str(AGENT), "--env-id", run["env"], "--arm", run["arm"], "--size", str(run["size"]),
         "--seed", str(run["seed"]), "--total-steps", str(STEPS[run["env"]]), "--run-dir", str(run_dir(root, run)),
     ]
+    if run["arm"] != "continuous" and (run["env"], run["size"]) in K_OVERRIDE:
+        cmd += ["--k", str(K_OVERRIDE[(run["env"], run["size"])])]
     if server:
         cmd += ["--server", server]
     return cmd

@@ -1,0 +1,64 @@
+#!/usr/bin/env python3
+"""Steps per second of each arm of the agent, measured in one invocation on the same
+machine: every arm trains `--learning-steps` steps of the task after `--random-steps`
+random ones (the agent's own code, embedded mode), one after the other, and the learning
+steps' wall rate and CPU time per step are read from the agent's progress lines.
+
+    python bench_arms.py --env-id Hopper-v5 --size 73 --learning-steps 2000
+
+CPU ms per step is what a step costs; steps/s also depends on what else the machine runs
+(printed: the load average before each arm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+AGENT = Path(__file__).resolve().parent / "wolpertinger_td3.py"
+LINE = re.compile(r"step (\d+)/\d+ .* (\d+) steps/s ([\d.]+) ms CPU/step")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env-id", default="Hopper-v5")
+    p.add_argument("--size", type=int, default=73)
+    p.add_argument("--random-steps", type=int, default=1000)
+    p.add_argument("--learning-steps", type=int, default=2000)
+    p.add_argument("--arms", nargs="+", default=["continuous", "uniform", "adaptive", "snap"])
+    a = p.parse_args()
+    if a.learning_steps % a.random_steps:
+        p.error("--learning-steps must be a multiple of --random-steps (the progress window)")
+    # One window past the measured ones, so the final evaluation falls outside them.
+    total = a.random_steps + a.learning_steps + a.random_steps
+    print(f"{a.env_id}, set of {a.size}, {a.learning_steps} learning steps per arm after {a.random_steps} random ones")
+    with tempfile.TemporaryDirectory() as tmp:
+        for arm in a.arms:
+            load = os.getloadavg()[0]
+            cmd = [
+                sys.executable, str(AGENT), "--env-id", a.env_id, "--arm", arm, "--size", str(a.size),
+                "--learning-starts", str(a.random_steps), "--total-steps", str(total), "--progress-every", str(a.random_steps),
+                "--eval-every", str(10 * total), "--eval-episodes", "1", "--adapt-every", str(max(1, a.learning_steps // 4)),
+                "--checkpoint-every", str(10 * total), "--no-plot", "--run-dir", str(Path(tmp) / arm),
+            ]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                print(proc.stderr[-2000:], file=sys.stderr)
+                return 1
+            # Progress windows of the learning steps only (not the random phase, not the
+            # final evaluation).
+            rows = [(int(s), int(r), float(c)) for s, r, c in (m.groups() for m in map(LINE.search, proc.stderr.splitlines()) if m)]
+            rows = [r for r in rows if a.random_steps < r[0] <= a.random_steps + a.learning_steps]
+            wall = sum(a.random_steps / max(r[1], 1) for r in rows)
+            cpu = sum(r[2] for r in rows) / len(rows)
+            print(f"  {arm:10s} {a.learning_steps / wall:6.1f} steps/s  {cpu:6.2f} ms CPU/step   (load average {load:.1f} before)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
