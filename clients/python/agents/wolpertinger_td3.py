@@ -504,7 +504,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         key = jnp.asarray(np.array(extra["key"], dtype=np.uint32))
         env.unwrapped.np_random.bit_generator.state = extra["env_rng"]
         pending = list(extra["pending"].reshape(-1, act_dim)) if extra["pending"].size else []
-        obs, _ = env.reset()  # checkpoints are taken at episode ends: this is the next episode
+        obs, _ = env.reset()  # checkpoints are taken at episode ends: the next episode starts here
         print(f"{tag} resumed at step {step} (episode {episode})", file=sys.stderr, flush=True)
     meta.update(config=config, status="running", env_id=args.env_id, arm=args.arm, seed=args.seed)
     meta.setdefault("code_sha256", {})[str(step)] = __import__("hashlib").sha256(Path(__file__).read_bytes()).hexdigest()
@@ -624,12 +624,15 @@ def main(argv: Optional[List[str]] = None) -> int:
             ep_log.write(global_step=step, episode=episode, **{"return": f"{ep_return:.3f}"}, length=ep_len, set_version=set_version(), wall_time=f"{wall_before + time.time() - t_start:.1f}")
             recent = (recent + [ep_return])[-10:]
             ep_return, ep_len = 0.0, 0
+            # The env's RNG as the next episode's reset finds it: a resumed run resets
+            # from this state and starts the same episode as an uninterrupted one.
+            env_rng_before_reset = env.unwrapped.np_random.bit_generator.state
             obs, _ = env.reset()
             if step >= next_ckpt or step >= args.total_steps:
                 extra = dict(
                     step=step, episode=episode, wall_time=wall_before + time.time() - t_start,
                     rng=rng.bit_generator.state, key=np.asarray(key).tolist(),
-                    env_rng=env.unwrapped.np_random.bit_generator.state, pending=np.asarray(pending, np.float32).reshape(-1, act_dim),
+                    env_rng=env_rng_before_reset, pending=np.asarray(pending, np.float32).reshape(-1, act_dim),
                 )
                 save_checkpoint(run_dir, state, rb, extra, session_file if session is not None and args.server is None else None)
                 next_ckpt = (step // args.checkpoint_every + 1) * args.checkpoint_every

@@ -164,6 +164,13 @@ def main() -> int:
             lines.append(f"| {cell['env']} | {cell['size']} | partial: finished seeds (adaptive, uniform, continuous) = {d['seeds_finished']} | - | - | - |")
         else:
             lines.append(f"| {cell['env']} | {cell['size']} | {fmt(d['h1_ratio'], d['h1_ci'], 3)} | {d['h1']} | {fmt(d['h2_diff'], d['h2_ci'])} | {d['h2']} |")
+    going = [r for r in runs if not r["finished"]]
+    if going:
+        lines += ["", "Runs not finished (left out of the tables above; their curves are in the figures):", ""]
+        lines += ["| task | arm | seed | last evaluation at step | its mean return |", "| --- | --- | ---: | ---: | ---: |"]
+        for r in going:
+            last = (r["steps"][-1], f"{r['curve'][-1]:.0f}") if r["steps"] else ("-", "-")
+            lines.append(f"| {r['env']} | {r['label']} | {r['seed']} | {last[0]} | {last[1]} |")
     text = "\n".join(lines) + "\n"
     (results / "summary.md").write_text(text)
     (results / "summary.json").write_text(json.dumps(cells, indent=1, default=float))
