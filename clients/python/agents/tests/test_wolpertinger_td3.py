@@ -137,3 +137,11 @@ def test_full_tree_sizes() -> None:
     assert agent.full_tree_sizes(6, 5000) == [1, 65, 4161]
     assert agent.initial_depth(3, 73) == 2 and agent.initial_depth(3, 585) == 3 and agent.initial_depth(6, 65) == 1
     assert agent.initial_depth(1, 15) == 3
+
+
+def test_a_discrete_action_space_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    cmd = [sys.executable, str(AGENT), "--env-id", "CartPole-v1", "--arm", "adaptive", "--run-dir", str(tmp_path / "run")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2
+    assert "CartPole-v1: the action space must be a bounded Box; got Discrete(2)" in proc.stderr
+    assert not (tmp_path / "run" / "meta.json").exists()
