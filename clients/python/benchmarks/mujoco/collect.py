@@ -43,6 +43,10 @@ def main() -> int:
         for name in FILES:
             if (run / name).exists():
                 shutil.copy2(run / name, dest / name)
+        # The run root is this machine's; the committed copy names the run by its place
+        # under results/ instead.
+        meta["config"]["run_dir"] = str(run.relative_to(root))
+        (dest / "meta.json").write_text(json.dumps(meta, indent=1))
         copied += 1
         print(f"{'finished' if finished else meta.get('status', '?'):9s} {dest}")
     print(f"{copied} runs copied into {out}")
