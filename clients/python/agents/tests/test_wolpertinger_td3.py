@@ -99,6 +99,10 @@ def test_resume_continues_and_matches_an_uninterrupted_run(tmp_path: Path, arm: 
         a, b = rows(whole / name), rows(split / name)
         for r in a + b:
             r.pop("wall_time", None)
+            # Medians over the session's recent queries, which a reopened session starts
+            # afresh: telemetry, not state the run depends on.
+            r.pop("reach_p50", None)
+            r.pop("resolution_p50", None)
         assert a == b, name
     with np.load(whole / "checkpoint" / "state.npz") as za, np.load(split / "checkpoint" / "state.npz") as zb:
         assert za.files == zb.files
