@@ -126,9 +126,10 @@ pub struct ServeArgs {
     /// machine's memory at the measured peak bytes per point; README, "Memory").
     #[arg(long, env = "ADASPACE_MAX_TOTAL_POINTS")]
     pub max_total_points: Option<u64>,
-    /// Seconds a session may stay idle (no NearestActions request, no call naming it)
-    /// before it is deleted, file and all, when its CreateSession set no
-    /// `idle_ttl_seconds`; 0 = never.
+    /// Seconds a session may stay idle before it is deleted, file and all, when its
+    /// CreateSession set no `idle_ttl_seconds`; 0 = never. Idle: no NearestActions
+    /// request and no call naming it, no work in progress (an Adapt, an export) and no
+    /// seal in force; an open stream without requests is not use.
     #[arg(long, env = "ADASPACE_SESSION_IDLE_TTL", default_value_t = 0)]
     pub session_idle_ttl: u64,
     /// This replica's node id: 1..=32 characters of [a-z0-9-]; the session ids it

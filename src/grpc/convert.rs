@@ -8,7 +8,8 @@ use prost_types::Timestamp;
 use crate::{
     limits::ServerLimits,
     session::{
-        echo, AdaptReport, NewSession, Policy, PolicyMode, Session, SessionError, SessionSpec,
+        check_name, check_policy, check_spec, AdaptReport, NewSession, Policy, PolicyMode, Session,
+        SessionError, SessionSpec,
     },
 };
 use adaspace_core::{Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, UpdateRules};
@@ -19,8 +20,9 @@ use pb::{
     error_function::Kind,
 };
 
-/// Longest client-chosen session name.
-pub const MAX_NAME_LEN: usize = 128;
+/// Longest client-chosen session name (the session layer's, which every RPC's check
+/// shares).
+pub use crate::session::MAX_NAME_LEN;
 
 pub fn timestamp(ms: u64) -> Timestamp {
     Timestamp { seconds: (ms / 1000) as i64, nanos: ((ms % 1000) * 1_000_000) as i32 }
@@ -119,16 +121,6 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
     }
 }
 
-fn check_name(name: &str) -> Result<(), SessionError> {
-    let ok = name.len() <= MAX_NAME_LEN
-        && name.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
-    if ok {
-        Ok(())
-    } else {
-        Err(SessionError::BadName { got: echo(name), max: MAX_NAME_LEN })
-    }
-}
-
 impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
     type Error = SessionError;
 
@@ -150,13 +142,16 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
             name: req.name.clone(),
             idle_ttl_secs,
         };
-        spec.tree_config().validate(&limits.space).map_err(|e| match e {
+        // The checks every RPC carrying a spec or policy runs (ImportSession too).
+        check_spec(&spec, limits).map_err(|e| match e {
             // `validate` names usize sizes; keep the request's own value in the message.
-            SpaceError::Size { max, .. } => SpaceError::Size { got: req.size, max },
+            SessionError::Space(SpaceError::Size { max, .. }) => {
+                SpaceError::Size { got: req.size, max }.into()
+            }
             other => other,
         })?;
         let policy = policy_from_proto(req.policy.as_ref())?;
-        policy.rules.validate(&spec.tree_config())?;
+        check_policy(&policy, &spec)?;
         let rows = req.preset_samples.len() / spec.dims();
         if rows > limits.max_preset_samples {
             return Err(SessionError::OutOfRange {

@@ -25,8 +25,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
     session::{
-        decode_export, encode_export, NewSession, NodeId, RecentDistances, Registry, Session,
-        SessionError, SessionEvent,
+        check_policy, decode_export, encode_export, NewSession, NodeId, RecentDistances, Registry,
+        Session, SessionError, SessionEvent,
     },
     telemetry::metric,
 };
@@ -273,7 +273,7 @@ impl ActionSpace for Service {
         };
         let policy = convert::policy_from_proto(Some(policy))?;
         session.check_unsealed()?;
-        policy.rules.validate(&session.spec().tree_config()).map_err(SessionError::from)?;
+        check_policy(&policy, session.spec())?;
         session.set_policy(policy);
         tracing::info!(id = %session.id(), ?policy, "policy updated");
         Ok(Response::new(pb::Session::from(&*session)))

@@ -52,6 +52,7 @@ pub fn code_of(e: &SessionError) -> Code {
         // The wrong replica is never NOT_FOUND: the session exists, elsewhere, and the
         // client can be told where.
         SessionError::AdaptationOff { .. }
+        | SessionError::LastVersion { .. }
         | SessionError::WrongNode { .. }
         | SessionError::Moved { .. }
         | SessionError::Sealed { .. } => Code::FailedPrecondition,

@@ -64,6 +64,11 @@ pub enum SessionError {
     EmptyBatch { dims: usize },
     #[error("{field}: unknown enum value {value}")]
     UnknownEnum { field: &'static str, value: i32 },
+    /// Versions never wrap: at the last one a session serves on but cannot swap.
+    #[error(
+        "session {id} is at version {max}, the last one: it serves on but cannot adapt any more"
+    )]
+    LastVersion { id: String, max: u64 },
     #[error("policy mode is off: session {id} never adapts (UpdateSession to change it)")]
     AdaptationOff { id: String },
     #[error("adaptation of session {id} did not finish within the call deadline; it goes on in the background")]

@@ -10,11 +10,12 @@ mod export;
 mod ids;
 mod redirects;
 mod registry;
+mod validate;
 mod worker;
 
 use std::{
     sync::{
-        atomic::{AtomicBool, AtomicU64, Ordering},
+        atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering},
         Arc, Mutex,
     },
     time::{SystemTime, UNIX_EPOCH},
@@ -33,6 +34,7 @@ pub use export::{decode_export, encode_export, Exported};
 pub use ids::{BadNodeId, NodeId, SessionId, MAX_NODE_ID_CHARS};
 pub use redirects::FILE as REDIRECTS_FILE;
 pub use registry::{NewSession, Registry};
+pub use validate::{check_imported, check_name, check_policy, check_spec, MAX_NAME_LEN};
 pub use worker::{AdaptReport, AdaptStop};
 
 use crate::store::Store;
@@ -81,6 +83,19 @@ pub(crate) fn now_ms() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
+/// Work in progress on a session ([`Session::busy`]); its end is a use.
+#[derive(Debug)]
+pub struct Busy<'a>(&'a Session);
+
+impl Drop for Busy<'_> {
+    fn drop(&mut self) {
+        // Touched before the count drops, so the reaper never sees the work over with
+        // the clock still at its start.
+        self.0.touch();
+        self.0.in_progress.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
 /// One live session. Shared by the registry, the streams using it and its worker.
 #[derive(Debug)]
 pub struct Session {
@@ -111,6 +126,8 @@ pub struct Session {
     /// [`mono_ms`] until which an export sealed the session: it answers, but neither
     /// adapts nor changes policy, so the copy taken stays exact while it moves.
     sealed_until_ms: AtomicU64,
+    /// Pieces of work in progress ([`Session::busy`]).
+    in_progress: AtomicU32,
 }
 
 impl Session {
@@ -148,12 +165,30 @@ impl Session {
         self.last_used_ms.store(mono_ms(), Ordering::Relaxed);
     }
 
-    /// Milliseconds since the session was last used.
-    pub fn idle_ms(&self) -> u64 {
-        mono_ms().saturating_sub(self.last_used_ms.load(Ordering::Relaxed))
+    /// Marks work on the session in progress until the guard drops (an Adapt call, an
+    /// adaptation, an export): the idle TTL never reaps a session with work in progress,
+    /// and its idle clock restarts when the work ends.
+    pub fn busy(&self) -> Busy<'_> {
+        self.in_progress.fetch_add(1, Ordering::AcqRel);
+        Busy(self)
     }
 
-    /// Whether the session has been idle past its TTL (never, for a TTL of 0).
+    /// Milliseconds since the session was last used: since its last request, the end of
+    /// its last piece of work, or the end of its seal, whichever is latest (0 while work
+    /// is in progress or a seal is in force).
+    pub fn idle_ms(&self) -> u64 {
+        if self.in_progress.load(Ordering::Acquire) > 0 {
+            return 0;
+        }
+        let used = self.last_used_ms.load(Ordering::Relaxed);
+        let sealed = self.sealed_until_ms.load(Ordering::Acquire);
+        mono_ms().saturating_sub(used.max(sealed))
+    }
+
+    /// Whether the session has been idle past its TTL (never, for a TTL of 0). The rule
+    /// (README, "Idle TTL"): each request or call naming the session is a use, at its
+    /// instant; work in progress (an Adapt, an adaptation, an export) and a seal in
+    /// force are use for as long as they last. An open stream between requests is not.
     pub fn is_expired(&self) -> bool {
         let ttl = self.spec.idle_ttl_secs;
         ttl > 0 && self.idle_ms() >= ttl.saturating_mul(1000)
@@ -182,6 +217,7 @@ impl Session {
         include_samples: bool,
         seal_secs: u32,
     ) -> Result<(SessionRecord, Vec<f64>), SessionError> {
+        let _busy = self.busy();
         if seal_secs > 0 {
             let until = mono_ms().saturating_add(u64::from(seal_secs) * 1000);
             self.sealed_until_ms.fetch_max(until, Ordering::AcqRel);
@@ -192,15 +228,19 @@ impl Session {
             .await
             .map_err(|_| SessionError::ShuttingDown)?;
         let record = rx.await.map_err(|_| SessionError::ShuttingDown)?;
-        let samples = if include_samples {
-            let samples = self.buffer.take();
-            // Put back at once: the export copies the buffer, it does not move it.
-            let _ = self.buffer.record(&samples, 0);
-            samples
-        } else {
-            Vec::new()
-        };
+        // A copy: the samples stay buffered here, for the adaptation the source runs if
+        // the move does not complete.
+        let samples = if include_samples { self.buffer.snapshot() } else { Vec::new() };
         Ok((record, samples))
+    }
+
+    /// The version a swap after `version` gets; refused at the last one, which the
+    /// session then keeps serving (a version never wraps).
+    fn next_version(&self, version: u64) -> Result<u64, SessionError> {
+        SessionRecord::next_version(version).ok_or_else(|| SessionError::LastVersion {
+            id: self.id.clone(),
+            max: SessionRecord::MAX_VERSION,
+        })
     }
 
     pub fn is_deleted(&self) -> bool {
@@ -240,8 +280,11 @@ impl Session {
         if kept.is_empty() {
             return 0;
         }
-        let Some(grown) = self.buffer.record(kept, hint) else { return 0 };
-        metrics::gauge!(crate::telemetry::metric::BUFFER_FILL).increment(grown as f64);
+        // `adaspace_buffer_fill` is summed from the buffers at each scrape, so the hot
+        // path keeps no gauge in step.
+        if self.buffer.record(kept, hint).is_none() {
+            return 0;
+        }
         let kept = rows - skip;
         let since = self.since_adapt.fetch_add(kept, Ordering::Relaxed) + kept;
         if policy.mode == PolicyMode::Auto && since >= policy.adapt_every {
@@ -281,6 +324,9 @@ impl Session {
             return Err(SessionError::AdaptationOff { id: self.id.clone() });
         }
         self.check_unsealed()?;
+        // From the call's start (it may wait behind the worker's other jobs) to its end;
+        // the worker holds its own while it adapts, past a caller's deadline.
+        let _busy = self.busy();
         let (reply, rx) = oneshot::channel();
         // The worker is gone when the server shuts down, or when the session was deleted
         // after the caller found it: the second is NOT_FOUND, not UNAVAILABLE.
@@ -304,14 +350,22 @@ impl Session {
         }
     }
 
-    /// Removes the session's file and marks it deleted, so later writes are skipped.
-    /// When the removal fails the session is not marked: its writes go on.
-    pub(crate) fn delete_file(&self) -> Result<(), crate::store::StoreError> {
+    /// Removes the session's file and marks it deleted, so later writes are skipped, if
+    /// `cond` still holds once the file is locked (the reaper's check, made again as
+    /// late as it can be); `Ok(false)`: it did not, nothing removed. When the removal
+    /// fails the session is not marked: its writes go on.
+    pub(crate) fn delete_file_if(
+        &self,
+        cond: fn(&Session) -> bool,
+    ) -> Result<bool, crate::store::StoreError> {
         let mut deleted = self.file_lock.lock().unwrap_or_else(|p| p.into_inner());
+        if !cond(self) {
+            return Ok(false);
+        }
         self.store.remove(&self.id)?;
         *deleted = true;
         self.deleted.store(true, Ordering::Release);
-        Ok(())
+        Ok(true)
     }
 
     /// Writes `rec` unless the session was deleted; `Ok(false)`: deleted, nothing

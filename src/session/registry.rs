@@ -231,6 +231,7 @@ impl Registry {
             store: self.store.clone(),
             last_used_ms: AtomicU64::new(super::mono_ms()),
             sealed_until_ms: AtomicU64::new(0),
+            in_progress: Default::default(),
         });
         tokio::spawn(Worker::new(session.clone(), tree, rx).run());
         session
@@ -461,6 +462,11 @@ impl Registry {
     /// kept for the id (it moved away and now comes back) is dropped.
     pub async fn import(&self, exported: Exported) -> Result<Arc<Session>, SessionError> {
         let Exported { record: rec, samples, .. } = exported;
+        // What CreateSession would refuse, an import refuses too (the record decoded
+        // without any constructor's checks), and its version must be able to advance;
+        // then the checks a restored file passes (its tree).
+        super::check_imported(&rec, &self.limits)
+            .map_err(|e| SessionError::BadExport { why: format!("its session: {e}") })?;
         let tree = self
             .check_record(&rec)
             .map_err(|e| SessionError::BadExport { why: format!("its session: {e}") })?;
@@ -481,9 +487,11 @@ impl Registry {
             })?;
         let _ = self.set_redirect(&rec.id, None).await;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
-        let mut inner = self.write();
         let session =
             self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
+        // Buffered before it is visible, over every shard: up to this node's capacity.
+        session.buffer.record_spread(&samples);
+        let mut inner = self.write();
         inner.reserved -= 1;
         inner.importing.remove(&session.id);
         reservation.done = true;
@@ -494,11 +502,8 @@ impl Registry {
         inner.sessions.insert(session.id.clone(), session.clone());
         metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
         drop(inner);
-        if !samples.is_empty() {
-            let kept = session.buffer.record(&samples, 0).unwrap_or(0);
-            metrics::gauge!(metric::BUFFER_FILL).increment(kept as f64);
-        }
-        tracing::info!(id = %session.id, version = session.current().version(), "session imported");
+        tracing::info!(id = %session.id, version = session.current().version(),
+            samples = session.buffer.fill(), "session imported");
         Ok(session)
     }
 
@@ -550,7 +555,7 @@ impl Registry {
     async fn remove(
         &self,
         key: &str,
-        cond: impl FnOnce(&Session) -> bool,
+        cond: fn(&Session) -> bool,
     ) -> Option<Result<(), SessionError>> {
         let id = key;
         let session = {
@@ -562,7 +567,8 @@ impl Registry {
             session.clone()
         };
         let s = session.clone();
-        let removed = match tokio::task::spawn_blocking(move || s.delete_file()).await {
+        let removed = match tokio::task::spawn_blocking(move || s.delete_file_if(cond)).await {
+            Ok(Ok(false)) => return None,
             Ok(r) => r,
             Err(e) => return Some(Err(SessionError::Worker(e))),
         };
@@ -585,7 +591,6 @@ impl Registry {
             metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
         }
         let _ = session.events.send(super::SessionEvent::Deleted);
-        metrics::gauge!(metric::BUFFER_FILL).decrement(session.buffer.fill() as f64);
         session.stop(false).await;
         tracing::info!(id, "session deleted");
         Some(Ok(()))

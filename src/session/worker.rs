@@ -218,7 +218,7 @@ impl Worker {
             self.persist(current.version()).await?;
             return Ok(true);
         }
-        let next = PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1);
+        let next = PointSet::from_tree(&tree, &s.spec.bounds, s.next_version(current.version())?);
         let mut counters = s.stats.counters();
         counters.last_swap_at_ms = now_ms();
         // The same points at more depth: the error the session last measured stands.
@@ -280,23 +280,28 @@ impl Worker {
     ) -> Result<AdaptReport, SessionError> {
         // An Adapt sent just before an export sealed the session arrives after it.
         self.session.check_unsealed()?;
+        // In progress until it ends, whoever waits for it (auto, or a manual call that
+        // may have given up at its deadline): the idle TTL does not reap it meanwhile.
+        let session = self.session.clone();
+        let _busy = session.busy();
         // A manual Adapt may overtake the policy change's wake-up.
         self.sync_rules().await?;
         let started = Instant::now();
         let s = self.session.clone();
         let policy = s.policy();
         let options = policy.adapt_options(max_iterations.unwrap_or(policy.max_iterations));
-        s.since_adapt.store(0, Ordering::Relaxed);
-        let samples = s.buffer.take();
-        metrics::gauge!(metric::BUFFER_FILL).decrement((samples.len() / s.spec.dims()) as f64);
         let current = s.current_arc();
         let version_before = current.version();
+        // Refused before the samples are taken: a session at the last version keeps them.
+        let next_version = s.next_version(version_before)?;
+        s.since_adapt.store(0, Ordering::Relaxed);
+        let samples = s.buffer.take();
         let bounds = s.spec.bounds.clone();
         let mut tree = self.tree.clone();
         let (tree, run, next) = tokio::task::spawn_blocking(move || {
             let run = adapt_with(&mut tree, &samples, &options);
             let next = (decide_swap(&run) == SwapDecision::Swap)
-                .then(|| PointSet::from_tree(&tree, &bounds, version_before + 1));
+                .then(|| PointSet::from_tree(&tree, &bounds, next_version));
             (tree, run, next)
         })
         .await

@@ -76,12 +76,16 @@ pub enum StoreOp {
 }
 
 /// Injected failures: while an operation is armed, every attempt at it fails with its OS
-/// error number, as the kernel would report it. Shared (an `Arc`) between the test that
+/// error number, as the kernel would report it; while it is held, every attempt waits
+/// (a disk that stalls) until it is released. Shared (an `Arc`) between the test that
 /// arms and clears it and the store under test.
 #[derive(Debug, Default)]
 pub struct StoreFaults {
     armed: Mutex<Vec<(StoreOp, i32)>>,
     injected: std::sync::atomic::AtomicU64,
+    held: Mutex<Vec<StoreOp>>,
+    released: std::sync::Condvar,
+    waiting: std::sync::atomic::AtomicU64,
 }
 
 impl StoreFaults {
@@ -109,7 +113,33 @@ impl StoreFaults {
         self.injected.load(std::sync::atomic::Ordering::Relaxed)
     }
 
+    /// Makes every later `op` wait (a stalled disk) until [`StoreFaults::release`].
+    pub fn hold(&self, op: StoreOp) {
+        self.held.lock().unwrap_or_else(|p| p.into_inner()).push(op);
+    }
+
+    /// The disk moves again: every held operation goes on.
+    pub fn release(&self) {
+        self.held.lock().unwrap_or_else(|p| p.into_inner()).clear();
+        self.released.notify_all();
+    }
+
+    /// How many operations are waiting on a hold now.
+    pub fn waiting(&self) -> u64 {
+        self.waiting.load(std::sync::atomic::Ordering::Acquire)
+    }
+
     fn check(&self, op: StoreOp) -> std::io::Result<()> {
+        {
+            let mut held = self.held.lock().unwrap_or_else(|p| p.into_inner());
+            if held.contains(&op) {
+                self.waiting.fetch_add(1, std::sync::atomic::Ordering::AcqRel);
+                while held.contains(&op) {
+                    held = self.released.wait(held).unwrap_or_else(|p| p.into_inner());
+                }
+                self.waiting.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
+            }
+        }
         let armed = self.armed.lock().unwrap_or_else(|p| p.into_inner());
         match armed.iter().find(|(o, _)| *o == op) {
             Some(&(_, errno)) => {

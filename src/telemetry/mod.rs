@@ -235,8 +235,7 @@ fn register(registry: &Registry, methods: &rpc::Methods) {
     methods.register_zeroes();
     let sessions = registry.list();
     gauge!(metric::SESSIONS).set(sessions.len() as f64);
-    let buffered: u64 = sessions.iter().map(|s| s.stats().buffer_fill).sum();
-    gauge!(metric::BUFFER_FILL).set(buffered as f64);
+    sessions::set_totals(registry);
     let last_swap = sessions.iter().map(|s| s.stats().counters.last_swap_at_ms).max().unwrap_or(0);
     gauge!(metric::LAST_SWAP).set(last_swap as f64 / 1000.0);
     gauge!(metric::DRAINING).set(0.0);
@@ -329,9 +328,13 @@ async fn accept_loop(listener: TcpListener, scrape: Arc<Scrape>, timeouts: Timeo
 fn exposition(scrape: &Scrape) -> Response<String> {
     scrape.process.collect();
     scrape.handle.run_upkeep();
+    let registry = scrape.registry.upgrade();
+    if let Some(registry) = &registry {
+        sessions::set_totals(registry);
+    }
     let mut text = scrape.handle.render();
-    if let Some(registry) = scrape.registry.upgrade() {
-        sessions::render(&registry, &mut text);
+    if let Some(registry) = &registry {
+        sessions::render(registry, &mut text);
     }
     let mut response = Response::new(text);
     response

@@ -90,6 +90,16 @@ const FAMILIES: &[Family] = &[
     },
 ];
 
+/// Sets the gauges that sum over sessions from the sessions themselves, just before a
+/// scrape renders them: `adaspace_buffer_fill` is the sum of the buffers' fills. Kept
+/// in step by increments instead, it drifted from the buffers (an export's copy, an
+/// import's samples, a deletion each had to remember it), and a scrape is the only
+/// reader.
+pub fn set_totals(registry: &Registry) {
+    let buffered: u64 = registry.list().iter().map(|s| s.stats().buffer_fill).sum();
+    metrics::gauge!(super::metric::BUFFER_FILL).set(buffered as f64);
+}
+
 /// Appends the per-session families, and the omitted count, to `out` (an exposition).
 pub fn render(registry: &Registry, out: &mut String) {
     let all = registry.list();

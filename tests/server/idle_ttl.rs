@@ -2,17 +2,30 @@
 //! line and a count; a session in use is not; TTL 0 never expires; a request's TTL
 //! overrides `--session-idle-ttl`; the TTL survives a restart in the session's record.
 //!
+//! What counts as use (README, "Idle TTL"): each request or call naming the session, at
+//! its instant (so a stream whose requests come more often than the TTL keeps it, and a
+//! stream left open without requests does not); work in progress for as long as it runs
+//! (an Adapt, an export); a seal in force, until it ends.
+//!
 //! No timed assertion: each expiry is awaited as its log line, and "in use is not
 //! deleted" and "0 never" are shown by order: they outlive an unused session whose TTL
 //! is no longer than theirs.
 
-use std::sync::{
-    atomic::{AtomicBool, Ordering},
-    Arc,
+use std::{
+    sync::{
+        atomic::{AtomicBool, Ordering},
+        Arc,
+    },
+    time::Duration,
 };
 
-use adaspace_proto::v1 as pb;
-use tonic::Code;
+use adaspace::{
+    server::{Server as InProcess, ServerConfig},
+    store::{Store, StoreFaults, StoreOp},
+};
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use rand::{rngs::StdRng, SeedableRng};
+use tonic::{transport::Channel, Code};
 
 use crate::harness::*;
 
@@ -24,10 +37,7 @@ fn with_ttl(name: &str, ttl: Option<u64>) -> pb::CreateSessionRequest {
     }
 }
 
-async fn ttl_of(
-    c: &mut adaspace_proto::v1::action_space_client::ActionSpaceClient<tonic::transport::Channel>,
-    id: &str,
-) -> u64 {
+async fn ttl_of(c: &mut ActionSpaceClient<Channel>, id: &str) -> u64 {
     let s = c.get_session(pb::GetSessionRequest { session_id: id.into() }).await.unwrap();
     s.into_inner().spec.unwrap().idle_ttl_seconds
 }
@@ -99,4 +109,99 @@ async fn the_ttl_is_kept_in_the_session_record_across_a_restart() {
     let mut c = server.client().await;
     assert_eq!(ttl_of(&mut c, &s.id).await, 3600);
     assert_eq!(ttl_of(&mut c, &default.id).await, 0);
+}
+
+/// Polls (never times the wait) until `id` is no longer listed. ListSessions names no
+/// session, so polling it is no use of any.
+async fn gone(c: &mut ActionSpaceClient<Channel>, id: &str) {
+    guard("the session's expiry", async {
+        while list(c).await.iter().any(|s| s.id == id) {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+}
+
+async fn listed(c: &mut ActionSpaceClient<Channel>, id: &str) -> bool {
+    list(c).await.iter().any(|s| s.id == id)
+}
+
+/// An Adapt is use for as long as it runs: here it is held mid-swap by a stalled disk
+/// (the store's fault seam, so the server runs in this process) for longer than the
+/// session's TTL, while an unused session that was created before the call with a
+/// longer TTL expires. The call then answers, the session and its file are still there,
+/// and its idle clock restarts from the call's end.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_adapt_in_progress_is_use_for_as_long_as_it_runs() {
+    let dir = temp_dir();
+    let faults = Arc::new(StoreFaults::default());
+    let store = Store::open(dir.path()).unwrap().with_faults(faults.clone());
+    let running = InProcess::bind_with_store(ServerConfig::local(dir.path()), store).await.unwrap();
+    let mut c = ActionSpaceClient::connect(format!("http://{}", running.addr())).await.unwrap();
+    let mut rng = StdRng::seed_from_u64(7);
+    let busy = pb::CreateSessionRequest {
+        idle_ttl_seconds: Some(2),
+        ..spec(vec![0.0], vec![1.0], 31, MANUAL, 0)
+    };
+    let busy = c.create_session(busy).await.unwrap().into_inner().id;
+    let mut stream = Stream::open(&mut c).await;
+    let rows = cluster(&mut rng, &[0.2], 0.05, 500);
+    stream.ask(pb::NearestActionsRequest { record: Some(true), ..query(&busy, rows, 1) }).await;
+    stream.finish().await;
+    // Last used before the Adapt starts, with twice the TTL.
+    let earlier = c.create_session(with_ttl("earlier", Some(4))).await.unwrap().into_inner().id;
+
+    faults.hold(StoreOp::Create);
+    let (mut caller, id) = (c.clone(), busy.clone());
+    let call = tokio::spawn(async move {
+        caller.adapt(pb::AdaptRequest { session_id: id, max_iterations: 0 }).await
+    });
+    guard("the swap reaching the disk", async {
+        while faults.waiting() == 0 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await;
+    gone(&mut c, &earlier).await;
+    assert!(listed(&mut c, &busy).await, "reaped during its own Adapt");
+    faults.release();
+    let report = call.await.unwrap().expect("the Adapt answers").into_inner();
+    assert!(report.swapped);
+    assert!(dir.path().join(format!("{busy}.session")).exists(), "the file stays");
+
+    // Its clock restarted at the call's end: it outlives a session made after that with
+    // a shorter TTL, and then expires like any idle session.
+    let after = c.create_session(with_ttl("after", Some(1))).await.unwrap().into_inner().id;
+    gone(&mut c, &after).await;
+    assert!(listed(&mut c, &busy).await, "reaped from the Adapt's start, not its end");
+    gone(&mut c, &busy).await;
+    assert!(!dir.path().join(format!("{busy}.session")).exists());
+}
+
+/// A seal is use while it is in force: a session sealed by an export for longer than its
+/// TTL outlives unused sessions with the same TTL made after the export, and its idle
+/// clock starts when the seal ends.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sealed_session_is_in_use_until_its_seal_ends() {
+    let dir = temp_dir();
+    let server = Arc::new(Server::start(dir.path(), &[]));
+    let mut c = server.client().await;
+    let sealed = c.create_session(with_ttl("sealed", Some(1))).await.unwrap().into_inner().id;
+    let req = pb::ExportSessionRequest {
+        session_id: sealed.clone(),
+        include_samples: false,
+        seal_seconds: 6,
+    };
+    c.export_session(req).await.unwrap();
+    // Two reaper passes that each see an unused session with the same TTL expire; the
+    // sealed one was last used before either was made.
+    for name in ["first", "second"] {
+        let other = c.create_session(with_ttl(name, Some(1))).await.unwrap().into_inner().id;
+        expired(&server, &other).await;
+        assert!(listed(&mut c, &sealed).await, "reaped while sealed (after {name})");
+    }
+    assert_eq!(session_files(dir.path()), 1);
+    // Once the seal is over, it is idle like any other session.
+    let line = expired(&server, &sealed).await;
+    assert!(line.contains("name=sealed"), "{line}");
 }

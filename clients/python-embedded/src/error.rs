@@ -59,6 +59,11 @@ pub enum EmbedError {
     EmptyBatch { dims: usize },
     #[error("policy mode is off: session {id} never adapts (update_policy to change it)")]
     AdaptationOff { id: String },
+    /// The server's `LastVersion`: versions never wrap.
+    #[error(
+        "session {id} is at version {max}, the last one: it serves on but cannot adapt any more"
+    )]
+    LastVersion { id: String, max: u64 },
     #[error("adaptation of session {id} did not finish within the call deadline; it goes on in the background")]
     Deadline { id: String },
     #[error("session {id} handle is closed")]
@@ -97,7 +102,9 @@ impl EmbedError {
             | Self::Client(_)
             | Self::KAboveSize { .. }
             | Self::EmptyBatch { .. } => Code::InvalidArgument,
-            Self::AdaptationOff { .. } | Self::Forked { .. } => Code::FailedPrecondition,
+            Self::AdaptationOff { .. } | Self::Forked { .. } | Self::LastVersion { .. } => {
+                Code::FailedPrecondition
+            }
             Self::Deadline { .. } => Code::DeadlineExceeded,
             Self::Closed { .. } => Code::StreamClosed,
             Self::SpecMismatch { .. } => Code::FailedPrecondition,

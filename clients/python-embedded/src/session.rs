@@ -37,6 +37,14 @@ pub fn now_ms() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
+/// The version a swap after `version` gets; refused at the last one (never wraps).
+fn next_version(s: &Shared, version: u64) -> Result<u64, EmbedError> {
+    SessionRecord::next_version(version).ok_or_else(|| EmbedError::LastVersion {
+        id: s.id.clone(),
+        max: SessionRecord::MAX_VERSION,
+    })
+}
+
 /// The live counters (one implementation, with the file format).
 type Stats = adaspace_store::LiveCounters;
 
@@ -484,7 +492,7 @@ impl Worker {
             self.persist()?;
             return Ok(true);
         }
-        let next = PointSet::from_tree(&tree, &s.spec.bounds, current.version() + 1);
+        let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version(&s, current.version())?);
         let swapped_at_ms = now_ms();
         let mut counters = s.stats.counters();
         counters.last_swap_at_ms = swapped_at_ms;
@@ -504,10 +512,12 @@ impl Worker {
         let started = Instant::now();
         let s = self.shared.clone();
         let policy = s.policy();
-        s.since_adapt.store(0, Ordering::Relaxed);
-        let samples = s.buffer.take();
         let current = s.current();
         let version_before = current.version();
+        // Refused before the samples are taken: a session at the last version keeps them.
+        let next_version = next_version(&s, version_before)?;
+        s.since_adapt.store(0, Ordering::Relaxed);
+        let samples = s.buffer.take();
         let mut tree = self.tree.clone();
         let run = adapt_with(&mut tree, &samples, &spec::options(&policy, max_iterations));
         let outcome = &run.outcome;
@@ -536,7 +546,7 @@ impl Worker {
         };
         match decision {
             SwapDecision::Swap => {
-                let next = PointSet::from_tree(&tree, &s.spec.bounds, version_before + 1);
+                let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version);
                 let swapped_at_ms = now_ms();
                 let me = outcome.final_mean_error;
                 let mut counters = stats.counters();

@@ -115,6 +115,42 @@ impl SampleBuffer {
         None
     }
 
+    /// A copy of every buffered row; the buffer keeps them (an export carries the
+    /// samples without moving them). Waits for each shard in turn: off the hot path,
+    /// and a writer that finds a shard held meanwhile moves on to the next one.
+    pub fn snapshot(&self) -> Vec<f64> {
+        let mut out = Vec::new();
+        for shard in &self.shards {
+            let r = shard.lock().unwrap_or_else(|p| p.into_inner());
+            out.extend_from_slice(&r.rows);
+        }
+        out
+    }
+
+    /// Records packed rows split evenly over every shard (an import's samples, which
+    /// would otherwise all land in the one shard a single `record` fills, and keep only
+    /// that shard's capacity). Waits for each shard instead of dropping: off the hot
+    /// path. Returns by how many rows the buffer grew: all of them up to the capacity.
+    pub fn record_spread(&self, rows: &[f64]) -> u64 {
+        let count = rows.len() / self.dims;
+        let mut grown = 0;
+        let mut start = 0;
+        for (i, shard) in self.shards.iter().enumerate() {
+            // Shard i takes rows [count*i/SHARDS, count*(i+1)/SHARDS): sizes differ by 1.
+            let end = count * (i + 1) / SHARDS;
+            let mut r = shard.lock().unwrap_or_else(|p| p.into_inner());
+            let before = r.rows.len();
+            for row in rows[start * self.dims..end * self.dims].chunks_exact(self.dims) {
+                r.push(row);
+            }
+            grown += (r.rows.len() - before) / self.dims;
+            drop(r);
+            start = end;
+        }
+        self.fill.fetch_add(grown as u64, Ordering::Relaxed);
+        grown as u64
+    }
+
     /// Takes every buffered row, leaving the buffer empty.
     pub fn take(&self) -> Vec<f64> {
         let mut out = Vec::new();
@@ -169,6 +205,30 @@ mod tests {
         let low = rows.iter().filter(|&&v| v == 0.1).count();
         // Binomial(800, 1/2) has sd ~14; 300..500 is a > 7-sigma band.
         assert!((300..=500).contains(&low), "{low} of 800 from the first half");
+    }
+
+    #[test]
+    fn a_snapshot_copies_and_a_spread_record_fills_every_shard() {
+        let b = SampleBuffer::new(1, 800);
+        // One `record` fills one shard only (its capacity, 100); a spread one all eight.
+        let rows: Vec<f64> = (0..600).map(|i| i as f64 / 600.0).collect();
+        assert_eq!(b.record_spread(&rows), 600);
+        assert_eq!(b.fill(), 600);
+        assert!(b.shards.iter().all(|s| s.lock().unwrap().rows.len() == 75));
+        let mut copy = b.snapshot();
+        assert_eq!(b.fill(), 600, "a snapshot leaves the rows buffered");
+        copy.sort_by(f64::total_cmp);
+        assert_eq!(copy, rows);
+        // Past the capacity: full, and every shard a reservoir of its share.
+        let more: Vec<f64> = (0..2000).map(|i| i as f64 / 2000.0).collect();
+        assert_eq!(b.record_spread(&more), 200);
+        assert_eq!((b.fill(), b.snapshot().len()), (800, 800));
+        // Fewer rows than shards, and rows of several values.
+        let b = SampleBuffer::new(2, 64);
+        assert_eq!(b.record_spread(&[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]), 3);
+        let mut got = b.take();
+        got.sort_by(f64::total_cmp);
+        assert_eq!(got, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]);
     }
 
     #[test]

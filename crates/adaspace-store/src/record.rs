@@ -46,14 +46,28 @@ pub enum RecordError {
     Space(#[from] SpaceError),
     #[error("the tree does not match the session spec")]
     TreeMismatch,
-    #[error("its action-set version is 0")]
-    VersionZero,
+    #[error("version must be in 1..={max}, got {got}")]
+    Version { got: u64, max: u64 },
 }
 
 impl SessionRecord {
+    /// The last action-set version: 2^53 - 1, the largest integer every client reads
+    /// exactly (a JSON number, a JavaScript number, the float of a Prometheus gauge)
+    /// and far from wrapping in any integer type. A swap a millisecond would reach it
+    /// in 285 000 years; a version at it serves on but never advances, and a version
+    /// past it is never written, so a record holding one is refused.
+    pub const MAX_VERSION: u64 = (1 << 53) - 1;
+
+    /// The version after `version`, if there is one (at most [`Self::MAX_VERSION`]):
+    /// the only way a version advances, so it never wraps.
+    pub fn next_version(version: u64) -> Option<u64> {
+        version.checked_add(1).filter(|&v| v <= Self::MAX_VERSION)
+    }
+
     /// The record's tree, after the checks serde skipped: the spec's box and the tree
     /// pass the constructors' validation under `limits`, the tree is the spec's, and
-    /// the version is a real one (1 is the first). The server's restore and the
+    /// the version is a real one (1 is the first, [`Self::MAX_VERSION`] the last). The
+    /// server's restore and the
     /// embedded mode's open both run it, so a file one serves the other serves.
     pub fn restore_tree(&self, limits: &Limits) -> Result<Tree, RecordError> {
         let bounds = adaspace_core::Bounds::new(
@@ -65,8 +79,8 @@ impl SessionRecord {
         if *tree.config() != self.spec.tree_config() || bounds != self.spec.bounds {
             return Err(RecordError::TreeMismatch);
         }
-        if self.version == 0 {
-            return Err(RecordError::VersionZero);
+        if !(1..=Self::MAX_VERSION).contains(&self.version) {
+            return Err(RecordError::Version { got: self.version, max: Self::MAX_VERSION });
         }
         Ok(tree)
     }
@@ -255,7 +269,18 @@ pub(crate) mod tests {
         assert!(matches!(bigger.restore_tree(&l), Err(RecordError::TreeMismatch)));
         let mut zero = record("a");
         zero.version = 0;
-        assert!(matches!(zero.restore_tree(&l), Err(RecordError::VersionZero)));
+        assert!(matches!(zero.restore_tree(&l), Err(RecordError::Version { got: 0, .. })));
+        let mut last = record("a");
+        last.version = SessionRecord::MAX_VERSION;
+        last.restore_tree(&l).unwrap();
+        for past in [SessionRecord::MAX_VERSION + 1, u64::MAX] {
+            last.version = past;
+            let e = last.restore_tree(&l).unwrap_err().to_string();
+            assert_eq!(e, format!("version must be in 1..=9007199254740991, got {past}"));
+        }
+        assert_eq!(SessionRecord::next_version(1), Some(2));
+        assert_eq!(SessionRecord::next_version(SessionRecord::MAX_VERSION), None);
+        assert_eq!(SessionRecord::next_version(u64::MAX), None);
         let tight = Limits { max_size: 10, ..l };
         assert!(matches!(record("a").restore_tree(&tight), Err(RecordError::Space(_))));
         let mut torn = record("a");

@@ -214,7 +214,9 @@ class ActionSpaceServicer(object):
 
     def ImportSession(self, request, context):
         """Recreates an exported session under the same id, version and counters on this
-        replica. A blob that is corrupt or not an adaspace export is INVALID_ARGUMENT; a
+        replica. A blob that is corrupt or not an adaspace export, or whose session
+        CreateSession would refuse (name, box, size, depth, policy) or whose version cannot
+        advance (not in 1..=2^53 - 2), is INVALID_ARGUMENT naming the field and the limit; a
         live session with that id ALREADY_EXISTS; the sessions limit and the memory budget
         apply (RESOURCE_EXHAUSTED).
         """
