@@ -152,6 +152,15 @@ async fn an_adapt_in_progress_is_use_for_as_long_as_it_runs() {
     let earlier = c.create_session(with_ttl("earlier", Some(4))).await.unwrap().into_inner().id;
 
     faults.hold(StoreOp::Create);
+    // Released however the test ends: a failing assertion must not leave the swap's
+    // write waiting for ever (the runtime waits for it when it shuts down).
+    struct ReleaseOnDrop(Arc<StoreFaults>);
+    impl Drop for ReleaseOnDrop {
+        fn drop(&mut self) {
+            self.0.release();
+        }
+    }
+    let _release = ReleaseOnDrop(faults.clone());
     let (mut caller, id) = (c.clone(), busy.clone());
     let call = tokio::spawn(async move {
         caller.adapt(pb::AdaptRequest { session_id: id, max_iterations: 0 }).await
