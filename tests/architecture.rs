@@ -53,9 +53,26 @@ fn the_server_without_plot_links_no_plotting_or_font_library() {
 fn no_build_of_the_workspace_needs_a_system_font_library() {
     // The default features of every member: fontconfig and freetype need system
     // libraries and pkg-config, which a bare machine does not have.
-    for package in ["adaspace", "adaspace-agent"] {
+    for package in ["adaspace", "adaspace-agent", "adaspace-lab"] {
         assert_none_of(package, &[], &["yeslogic-fontconfig", "freetype", "font-kit"]);
     }
+}
+
+#[test]
+fn the_agent_links_neither_its_lab_nor_a_plotting_or_statistics_crate() {
+    // The lab depends on the agent, never the reverse: whoever uses the agent as a
+    // library gets the simulators and the learner, not the experiments' figures.
+    for extra in [&[][..], &["--no-default-features"]] {
+        assert_none_of("adaspace-agent", extra, &["adaspace-lab", "plotters", "statrs"]);
+    }
+    // serde_json reaches the default build only through the embedded server; the agent
+    // itself writes no JSON.
+    assert_none_of("adaspace-agent", &["--no-default-features"], &["serde_json"]);
+    let direct = normal_dependencies("adaspace-agent", &["--depth", "1"]);
+    assert!(!direct.iter().any(|d| d == "serde_json"), "{direct:?}");
+    // The lab does reach the agent (the check above would pass on a renamed package).
+    let lab = normal_dependencies("adaspace-lab", &[]);
+    assert!(lab.iter().any(|d| d == "adaspace-agent"), "{lab:?}");
 }
 
 #[test]

@@ -9,7 +9,6 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -17,6 +16,7 @@ use crate::action_space::{ActionSpaceError, DiscreteActionSpace};
 use crate::ddpg::{Ddpg, DdpgConfig, DdpgError};
 use crate::env::{Env, EnvError};
 use crate::noise::OrnsteinUhlenbeck;
+use crate::progress::Progress;
 use crate::replay::{Batch, ReplayBuffer};
 
 /// Errors from acting or training.
@@ -331,19 +331,7 @@ pub fn train<C: DiscreteActionSpace>(
     if let Some(m) = metrics.as_deref_mut() {
         writeln!(m, "{}", EpisodeRecord::CSV_HEADER)?;
     }
-    let bar = if cfg.progress {
-        let bar = ProgressBar::new(cfg.max_steps as u64);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        bar
-    } else {
-        ProgressBar::hidden()
-    };
+    let mut bar = Progress::new(cfg.max_steps as u64, "steps", cfg.progress);
 
     let start = Instant::now();
     let mut summary = TrainSummary {
@@ -463,12 +451,7 @@ pub fn train<C: DiscreteActionSpace>(
                     "evaluation at {} steps ({:.1} s): mean return {:.1}, mean length {:.0}",
                     record.total_steps, record.seconds, record.mean_return, record.mean_length
                 );
-                // A hidden bar drops println; without a bar the log still shows progress.
-                if cfg.progress {
-                    bar.println(line);
-                } else {
-                    eprintln!("{line}");
-                }
+                bar.println(&line);
                 let solved = cfg.eval_solved_return.is_some_and(|t| record.mean_return >= t);
                 summary.evaluations.push(record);
                 if solved && summary.solved_at.is_none() {
@@ -485,7 +468,7 @@ pub fn train<C: DiscreteActionSpace>(
             bar.set_position(summary.total_steps as u64);
         }
     }
-    bar.finish_and_clear();
+    bar.finish();
     summary.seconds = start.elapsed().as_secs_f64();
     Ok(summary)
 }

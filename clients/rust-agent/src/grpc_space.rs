@@ -284,6 +284,17 @@ impl GrpcActionSpace {
         Ok((set.points.chunks(n).map(<[f64]>::to_vec).collect(), set.version))
     }
 
+    /// The session's counters (`GetStats`): recorded samples, adaptations, swaps,
+    /// refused swaps, the current version.
+    pub fn stats(&mut self) -> Result<pb::SessionStats, ActionSpaceError> {
+        let req = pb::GetStatsRequest { session_id: self.session_id.clone() };
+        Ok(self
+            .runtime
+            .block_on(self.grpc()?.get_stats(req))
+            .map_err(|s| ActionSpaceError::status("GetStats", &s))?
+            .into_inner())
+    }
+
     /// Replaces the session's adaptation policy (e.g. turn adaptation on for evaluation).
     pub fn set_policy(&mut self, policy: pb::AdaptationPolicy) -> Result<(), ActionSpaceError> {
         let req =

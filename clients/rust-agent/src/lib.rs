@@ -6,18 +6,20 @@
 //! - [`grpc_space`]: that seam over the adaspace server's gRPC API (remote or embedded);
 //! - [`ddpg`], [`replay`], [`noise`]: the DDPG learner on candle;
 //! - [`agent`]: the Wolpertinger agent, its training loop and evaluation;
-//! - [`multi`]: issue 13's n-D cart-pole experiment with a composite of 1-D agents;
-//! - [`multi_train`]: that composite trained in the n-D task, adapting during training or not;
-//! - [`experiment`]: the thesis's uniform-vs-adaptive evaluation (5.2.1), tables and figures.
+//! - [`progress`]: how a long run reports its progress (a bar on a terminal, lines otherwise);
+//! - [`cli`]: the command-line options the agent's binary shares with the lab's.
+//!
+//! The experiments built on this (the thesis's uniform-vs-adaptive evaluation, the n-D
+//! cart-pole composites, their tables and figures) are the `adaspace-lab` crate, which
+//! depends on this one and never the reverse.
 
 pub mod action_space;
 pub mod agent;
+pub mod cli;
 pub mod ddpg;
 pub mod env;
-pub mod experiment;
 pub mod grpc_space;
-pub mod multi;
-pub mod multi_train;
 pub mod noise;
+pub mod progress;
 pub mod replay;
 pub mod simulate;

@@ -14,21 +14,12 @@ use adaspace_agent::agent::{
     evaluate, train, ActionScale, EvalRecord, TrainConfig, Wolpertinger, DEFAULT_NOISE_SCALE,
     DEFAULT_TRAIN_EVERY,
 };
+use adaspace_agent::cli::{EnvArgs, EnvChoice, ThreadArgs};
 use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
-use adaspace_agent::env::{make_env, Env, EnvKind, EnvOptions, RewardKind};
-use adaspace_agent::experiment::{
-    results_csv_header, run_experiment, ExperimentConfig, NeighbourRule,
-};
+use adaspace_agent::env::{make_env, Env, EnvOptions, RewardKind};
 use adaspace_agent::grpc_space::{policy_off, GrpcActionSpace, SessionConfig};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 use adaspace_proto::v1 as pb;
-
-mod cli_multi;
-mod cli_multi_train;
-use cli_multi::{run_multi_cmd, run_multi_report_cmd, MultiArgs, MultiReportArgs, PolicyArgs};
-use cli_multi_train::{
-    run_multi_train_cmd, run_multi_train_eval_cmd, MultiTrainArgs, MultiTrainEvalArgs,
-};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -41,23 +32,6 @@ struct Cli {
     command: Command,
 }
 
-/// For the subcommands that run the networks.
-#[derive(Debug, Args)]
-struct ThreadArgs {
-    /// CPU threads for the network math. One is fastest for these small matrices on a
-    /// shared machine; more only help with large batches or hidden layers.
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
-}
-
-impl ThreadArgs {
-    fn apply(&self) {
-        // candle reads its thread count from the environment at every matrix product;
-        // set before any thread exists.
-        std::env::set_var("RAYON_NUM_THREADS", self.threads.max(1).to_string());
-    }
-}
-
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Replay actions through a simulator and print the state trajectory as CSV.
@@ -67,169 +41,6 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained agent (no exploration noise).
     Evaluate(EvaluateArgs),
-    /// The thesis's experiment (5.2.1): train on a uniform set, evaluate the same agent
-    /// on the uniform set and on a set adapting during evaluation; tables and figures.
-    /// Always with the precision reward, which is what it measures.
-    Experiment(ExperimentArgs),
-    /// Redraw finished experiments' grid figures (figures/ratio_vs_size.png and .svg)
-    /// from their results.csv, without re-running them. The per-run figures need the
-    /// step-by-step traces the results do not keep; only a re-run draws those.
-    Figures(FiguresArgs),
-    /// Issue 13: n cart-poles under one n-D action, a composite of trained 1-D agents
-    /// evaluated on several discrete sets (uniform, adaptive, a local product grid) with
-    /// paired seeds; writes episodes.csv and table.md. Precision reward, unbounded tracks.
-    Multi(MultiArgs),
-    /// Issue 13: the equal-budget grid's report from `multi` runs' episodes.csv files:
-    /// ratios with CIs and Holm-adjusted p-values, the efficiency table and figure.
-    MultiReport(MultiReportArgs),
-    /// Issue 13: train a composite of n 1-D agents inside the n-D cart-pole task, acting
-    /// through one n-D session that stays uniform (--adaptation off) or adapts after a
-    /// warm-up to the noise-free proto-actions (--adaptation auto).
-    MultiTrain(MultiTrainArgs),
-    /// Issue 13: evaluate multi-train composites of several training arms on paired
-    /// episodes (multi's protocol); writes episodes.csv, table.md and report.md.
-    MultiTrainEval(MultiTrainEvalArgs),
-}
-
-#[derive(Debug, Args)]
-struct FiguresArgs {
-    /// Experiment output directories (comma-separated), each holding the results.csv
-    /// that `experiment` wrote; the figures go to its figures/.
-    #[arg(long, value_delimiter = ',', required = true)]
-    results: Vec<PathBuf>,
-}
-
-fn run_figures_cmd(args: &FiguresArgs) -> anyhow::Result<()> {
-    for dir in &args.results {
-        for path in adaspace_agent::experiment::redraw_figures(dir)? {
-            println!("{}", path.display());
-        }
-    }
-    Ok(())
-}
-
-#[derive(Debug, Args)]
-struct ExperimentArgs {
-    #[command(flatten)]
-    env: EnvArgs,
-    /// Set sizes (session sizes; the server's initial set is the largest full tree that fits).
-    #[arg(long, value_delimiter = ',', default_value = "31,63")]
-    sizes: Vec<u64>,
-    /// K as fractions of the set size.
-    #[arg(long, value_delimiter = ',', default_value = "0.1,0.2")]
-    k_ratios: Vec<f64>,
-    /// Training seeds per (size, K ratio): 0, 1, ...
-    #[arg(long, default_value_t = 2)]
-    seeds: u64,
-    /// Training steps per agent (small by default: an under-trained agent; raise for a
-    /// well-trained one).
-    #[arg(long, default_value_t = 3_000)]
-    train_steps: usize,
-    /// Steps of random actions before each agent starts learning.
-    #[arg(long, default_value_t = 1_000)]
-    warmup: usize,
-    /// One network update every this many training steps.
-    #[arg(long, default_value_t = DEFAULT_TRAIN_EVERY)]
-    train_every: usize,
-    /// Greedy evaluation (3 episodes) every this many training steps, the best networks
-    /// kept for the experiment; 0 = use the networks as training left them.
-    #[arg(long, default_value_t = 0)]
-    train_eval_every: usize,
-    /// Train one agent per seed on a uniform set of this size (K = 10%) and evaluate it
-    /// over the whole grid, instead of one agent per (size, K ratio, seed).
-    #[arg(long)]
-    train_size: Option<u64>,
-    /// Evaluate these trained agents (`train` checkpoints, comma-separated; one per seed)
-    /// instead of training; --seeds defaults to their number.
-    #[arg(long, value_delimiter = ',')]
-    checkpoints: Vec<PathBuf>,
-    /// The adaptive evaluation's candidates: the K nearest (the thesis), or also every
-    /// point within the reach the K nearest have on the uniform set (at most 4K).
-    #[arg(long, value_enum, default_value = "nearest")]
-    adaptive_neighbours: NeighbourArg,
-    /// Fraction (0-0.9) of the adaptive set's samples drawn uniformly over the box, so
-    /// it keeps points everywhere; 0 = only the agent's proto-actions (the thesis).
-    #[arg(long, default_value_t = 0.0)]
-    coverage: f64,
-    /// Environment steps of each evaluation (uniform and adaptive alike).
-    #[arg(long, default_value_t = 2_000)]
-    eval_steps: usize,
-    /// Proto-actions between adaptations during the adaptive evaluation.
-    #[arg(long, default_value_t = 250)]
-    adapt_every: usize,
-    /// Soft target-update rate τ of the trained agents (as for `train`).
-    #[arg(long, default_value_t = 0.005)]
-    tau: f64,
-    /// Actor learning rate of the trained agents (as for `train`).
-    #[arg(long, default_value_t = 1e-3)]
-    actor_lr: f64,
-    /// A running adaspace server; default: an embedded one per run (builds without the
-    /// `embedded` feature require this).
-    #[arg(long)]
-    #[cfg_attr(not(feature = "embedded"), arg(required = true))]
-    server: Option<String>,
-    /// Output directory for the tables (CSV, JSON), figures/ and agents/.
-    #[arg(long, default_value = "runs/experiment")]
-    out: PathBuf,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
-    #[command(flatten)]
-    threads: ThreadArgs,
-    /// Refused with a reason: the experiment measures precision, so its reward is fixed.
-    #[arg(long, hide = true, value_parser = refuse_reward)]
-    reward: Option<String>,
-    #[command(flatten)]
-    policy: PolicyArgs,
-}
-
-fn refuse_reward(_: &str) -> Result<String, String> {
-    Err("the experiment always uses the precision reward (it measures precision); drop --reward"
-        .to_owned())
-}
-
-fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
-    args.threads.apply();
-    let cfg = ExperimentConfig {
-        env: args.env.kind(),
-        env_options: args.env.options(RewardKind::Precision),
-        sizes: args.sizes.clone(),
-        k_ratios: args.k_ratios.clone(),
-        seeds: if args.checkpoints.is_empty() { args.seeds } else { args.checkpoints.len() as u64 },
-        ddpg: DdpgConfig { tau: args.tau, actor_lr: args.actor_lr, ..DdpgConfig::default() },
-        train_steps: args.train_steps,
-        warmup_steps: args.warmup,
-        train_every: args.train_every,
-        batch_size: 64,
-        train_eval_every: args.train_eval_every,
-        train_size: args.train_size,
-        coverage: args.coverage,
-        policy: args.policy.options(),
-        adaptive_neighbours: match args.adaptive_neighbours {
-            NeighbourArg::Nearest => NeighbourRule::Nearest,
-            NeighbourArg::UniformReach => NeighbourRule::UniformReach,
-        },
-        checkpoints: args.checkpoints.clone(),
-        eval_steps: args.eval_steps,
-        adapt_every: args.adapt_every,
-        server: args.server.clone(),
-        out: args.out.clone(),
-        progress: !args.quiet,
-    };
-    let out = run_experiment(&cfg)?;
-    println!("{}", results_csv_header());
-    for c in &out.cells {
-        let cols: Vec<String> = c
-            .values
-            .iter()
-            .map(|(_, m, ci)| {
-                format!("{m:.4}±{}", ci.map_or("n/a".to_owned(), |v| format!("{v:.4}")))
-            })
-            .collect();
-        println!("size {} (K = {}): {}", c.points, c.k, cols.join(" "));
-    }
-    println!("results in {}", args.out.display());
-    Ok(())
 }
 
 /// The discrete action set and how the agent uses it.
@@ -365,7 +176,8 @@ struct TrainArgs {
     /// Greedy evaluation episodes after training.
     #[arg(long, default_value_t = 10)]
     eval_episodes: usize,
-    /// No progress bar.
+    /// No progress bar (on a terminal) or progress lines (otherwise); the periodic
+    /// evaluations are printed either way.
     #[arg(long)]
     quiet: bool,
     #[command(flatten)]
@@ -395,71 +207,9 @@ struct EvaluateArgs {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-enum NeighbourArg {
-    Nearest,
-    UniformReach,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum EnvName {
-    Cartpole,
-    Cartpole2d,
-    Pendulum,
-}
-
-impl From<EnvName> for EnvKind {
-    fn from(e: EnvName) -> Self {
-        match e {
-            EnvName::Cartpole => EnvKind::CartPole,
-            EnvName::Cartpole2d => EnvKind::CartPole2d,
-            EnvName::Pendulum => EnvKind::Pendulum,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
 enum RewardName {
     Survival,
     Precision,
-}
-
-/// The simulator and its episode rules, for the subcommands that run episodes.
-#[derive(Debug, Args)]
-struct EnvArgs {
-    #[command(flatten)]
-    env: EnvChoice,
-    /// No termination at the track's ends (cartpole, cartpole2d).
-    #[arg(long)]
-    unbounded_track: bool,
-    /// Termination angle in radians (default 0.2).
-    #[arg(long)]
-    angle_limit: Option<f64>,
-    /// Episode step limit; 0 for none (default: 500 for the cart-poles, 1000 for pendulum).
-    #[arg(long)]
-    max_steps: Option<u32>,
-}
-
-impl EnvArgs {
-    fn kind(&self) -> EnvKind {
-        self.env.env.into()
-    }
-
-    fn options(&self, reward: RewardKind) -> EnvOptions {
-        EnvOptions {
-            reward,
-            unbounded_track: self.unbounded_track,
-            angle_limit: self.angle_limit,
-            max_steps: self.max_steps,
-        }
-    }
-}
-
-/// Which simulator (every subcommand).
-#[derive(Debug, Args)]
-struct EnvChoice {
-    /// Which simulator.
-    #[arg(long, value_enum)]
-    env: EnvName,
 }
 
 /// The reward, for the subcommands that let it be chosen.
@@ -685,6 +435,11 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     }
     report_eval(&mut agent, env.as_mut(), args.eval_episodes, 1_000_000)?;
     println!("metrics {}  checkpoint {}", metrics_path.display(), checkpoint.display());
+    // The agent links no plotting crate; the lab draws the curve from these files.
+    println!(
+        "learning curve: cargo run --release -p adaspace-lab -- learning-curve --runs {}",
+        args.out.display()
+    );
     Ok(())
 }
 
@@ -722,12 +477,6 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(args) => run_simulate(args),
         Command::Train(args) => run_train(args),
         Command::Evaluate(args) => run_evaluate(args),
-        Command::Experiment(args) => run_experiment_cmd(args),
-        Command::Figures(args) => run_figures_cmd(args),
-        Command::Multi(args) => run_multi_cmd(args),
-        Command::MultiReport(args) => run_multi_report_cmd(args),
-        Command::MultiTrain(args) => run_multi_train_cmd(args),
-        Command::MultiTrainEval(args) => run_multi_train_eval_cmd(args),
     }
 }
 

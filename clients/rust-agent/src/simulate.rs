@@ -183,7 +183,7 @@ mod tests {
         let err = run(EnvKind::CartPole2d, Start::Reset(Some(0)), "1,2\n1,x\n").unwrap_err();
         assert!(matches!(err, SimulateError::BadLine { line: 2, .. }), "{err}");
 
-        let err = run(EnvKind::Pendulum, Start::Reset(Some(0)), "nan\n").unwrap_err();
+        let err = run(EnvKind::InvertedPendulum, Start::Reset(Some(0)), "nan\n").unwrap_err();
         assert!(matches!(err, SimulateError::BadLine { line: 1, .. }), "{err}");
     }
 
@@ -198,9 +198,9 @@ mod tests {
 
     #[test]
     fn seeded_reset_is_reproducible() {
-        let a = run(EnvKind::Pendulum, Start::Reset(Some(42)), "1\n-1\n").unwrap();
-        let b = run(EnvKind::Pendulum, Start::Reset(Some(42)), "1\n-1\n").unwrap();
-        let c = run(EnvKind::Pendulum, Start::Reset(Some(43)), "1\n-1\n").unwrap();
+        let a = run(EnvKind::InvertedPendulum, Start::Reset(Some(42)), "1\n-1\n").unwrap();
+        let b = run(EnvKind::InvertedPendulum, Start::Reset(Some(42)), "1\n-1\n").unwrap();
+        let c = run(EnvKind::InvertedPendulum, Start::Reset(Some(43)), "1\n-1\n").unwrap();
         assert_eq!(a, b);
         assert_ne!(a, c);
         assert!(a.starts_with("x,theta,x_dot,theta_dot\n"));

@@ -11,7 +11,6 @@
 
 pub mod cartpole;
 pub mod cartpole2d;
-pub mod multicart;
 pub mod pendulum;
 
 use std::fmt;
@@ -110,7 +109,7 @@ pub trait Env: Send + fmt::Debug {
 pub enum EnvKind {
     CartPole,
     CartPole2d,
-    Pendulum,
+    InvertedPendulum,
 }
 
 /// Options shared by all environments, as the command line exposes them.
@@ -167,7 +166,7 @@ pub fn make_env(kind: EnvKind, opts: &EnvOptions) -> Box<dyn Env> {
             c.max_steps = max_steps(c.max_steps);
             Box::new(CartPole2d::new(c))
         }
-        EnvKind::Pendulum => {
+        EnvKind::InvertedPendulum => {
             let mut c = PendulumConfig { reward: opts.reward, ..PendulumConfig::default() };
             if let Some(a) = opts.angle_limit {
                 c.theta_threshold = a;
@@ -353,7 +352,7 @@ mod tests {
             angle_limit: Some(0.1),
             max_steps: Some(3),
         };
-        for kind in [EnvKind::CartPole, EnvKind::CartPole2d, EnvKind::Pendulum] {
+        for kind in [EnvKind::CartPole, EnvKind::CartPole2d, EnvKind::InvertedPendulum] {
             let mut env = make_env(kind, &opts);
             env.reset(Some(1));
             let zero = vec![0.0; env.action_dim()];
