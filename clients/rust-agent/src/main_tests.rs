@@ -35,7 +35,7 @@ fn train_builds_the_session_policy_from_its_adaptation_options() {
 #[test]
 fn train_with_auto_adaptation_queries_a_set_the_server_adapts() {
     let args = train_args(&["--adaptation", "auto", "--adapt-every", "200"]);
-    let env = make_env(EnvKind::InvertedPendulum, &EnvOptions::default());
+    let env = make_env(adaspace_agent::env::EnvKind::InvertedPendulum, &EnvOptions::default());
     let mut agent =
         build_agent(env.as_ref(), &args.space, args.adaptation.policy(), DdpgConfig::default(), 0)
             .unwrap();
