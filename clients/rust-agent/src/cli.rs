@@ -146,7 +146,8 @@ mod tests {
         assert!(old.env.env.env.deprecation().unwrap().contains("inverted-pendulum"));
         let help = <Probe as clap::CommandFactory>::command().render_long_help().to_string();
         assert!(help.contains("inverted-pendulum"), "{help}");
-        assert!(!help.contains("pendulum:") && !help.contains("- pendulum"), "{help}");
+        // The former name is hidden: no possible-value line of its own.
+        assert!(!help.lines().any(|l| l.trim_start().starts_with("- pendulum")), "{help}");
     }
 
     #[test]

@@ -18,8 +18,10 @@ fn a_redirected_train_run_logs_its_progress_and_evaluations() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stderr}");
+    // The loop reports its position every 100 steps, so 600 steps give a line at each
+    // hundred (a twentieth of a longer run otherwise).
     let progress = stderr.lines().filter(|l| l.starts_with("progress ")).count();
-    assert!(progress >= 10, "{progress} progress lines in:\n{stderr}");
+    assert!(progress >= 5, "{progress} progress lines in:\n{stderr}");
     assert!(stderr.lines().any(|l| l.contains("/600 steps (100%)")), "{stderr}");
     let evaluations = stderr.lines().filter(|l| l.starts_with("evaluation at ")).count();
     assert!(evaluations >= 2, "{evaluations} evaluation lines in:\n{stderr}");

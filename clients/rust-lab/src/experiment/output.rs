@@ -530,8 +530,13 @@ mod tests {
                 .unwrap_or_else(|| panic!("no cell with {points} points and K = {k}"));
             assert_eq!(cell.seeds.to_string(), cells[3], "{line}");
             assert_eq!(format!("{:.3}", cell.abs_theta.0), geo, "{line}");
+            // The tables' script uses t quantiles to 3 decimals, this the exact ones: the
+            // bounds agree to the third decimal's rounding.
             if let Some((lo, hi)) = cell.abs_theta.1 {
-                assert_eq!(format!("[{lo:.3}, {hi:.3}]"), ci, "{line}");
+                let bounds: Vec<f64> =
+                    ci.trim_matches(['[', ']']).split(", ").map(|v| v.parse().unwrap()).collect();
+                let close = |a: f64, b: f64| (a - b).abs() <= 0.0015 * b.abs().max(1.0);
+                assert!(close(lo, bounds[0]) && close(hi, bounds[1]), "{line}: {lo} {hi}");
             }
             checked += 1;
         }
