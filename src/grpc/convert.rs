@@ -258,6 +258,7 @@ impl From<&Session> for pb::Session {
             version: set.version(),
             points: set.len() as u64,
             created_at: Some(timestamp(s.created_at_ms())),
+            import_receipt: Vec::new(),
         }
     }
 }

@@ -25,8 +25,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
     session::{
-        decode_export, encode_export, NewSession, NodeId, RecentDistances, Registry, Session,
-        SessionError, SessionEvent,
+        decode_export, encode_export, moves, NewSession, NodeId, RecentDistances, Registry,
+        Session, SessionError, SessionEvent,
     },
     telemetry::metric,
 };
@@ -413,11 +413,20 @@ impl ActionSpace for Service {
         req: Request<pb::ExportSessionRequest>,
     ) -> Result<Response<pb::SessionExport>, Status> {
         let req = req.into_inner();
+        if req.seal_seconds > moves::MAX_SEAL_SECS {
+            return Err(SessionError::OutOfRange {
+                field: "seal_seconds",
+                got: req.seal_seconds.into(),
+                min: 0,
+                max: moves::MAX_SEAL_SECS.into(),
+            }
+            .into());
+        }
         let session = self.registry.get(&req.session_id)?;
         let (record, samples) = session.export(req.include_samples, req.seal_seconds).await?;
         let source = self.registry.node().map(|n| n.to_string()).unwrap_or_default();
         let version = record.version;
-        let data = encode_export(&record, &source, samples)
+        let data = encode_export(&record, &source, samples, session.move_key())
             .map_err(|source| SessionError::Persist { id: session.id().to_owned(), source })?;
         tracing::info!(id = %session.id(), version, seal_secs = req.seal_seconds, "session exported");
         Ok(Response::new(pb::SessionExport {
@@ -433,8 +442,10 @@ impl ActionSpace for Service {
         req: Request<pb::ImportSessionRequest>,
     ) -> Result<Response<pb::Session>, Status> {
         let exported = decode_export(&req.get_ref().data)?;
-        let session = self.registry.import(exported).await?;
-        Ok(Response::new(pb::Session::from(&*session)))
+        let (session, receipt) = self.registry.import_moved(exported).await?;
+        let mut answer = pb::Session::from(&*session);
+        answer.import_receipt = receipt;
+        Ok(Response::new(answer))
     }
 
     async fn complete_move(
@@ -443,8 +454,16 @@ impl ActionSpace for Service {
     ) -> Result<Response<pb::DeleteSessionResponse>, Status> {
         let req = req.into_inner();
         let to = NodeId::new(&req.moved_to).map_err(SessionError::from)?;
-        self.registry.delete_moved(&req.session_id, &to).await?;
+        self.registry.complete_move(&req.session_id, &to, req.version, &req.import_receipt).await?;
         Ok(Response::new(pb::DeleteSessionResponse {}))
+    }
+
+    async fn unseal_session(
+        &self,
+        req: Request<pb::UnsealSessionRequest>,
+    ) -> Result<Response<pb::Session>, Status> {
+        let session = self.registry.unseal(&req.get_ref().session_id)?;
+        Ok(Response::new(pb::Session::from(&*session)))
     }
 
     type PingStream = BoxStream<pb::PingResponse>;

@@ -8,7 +8,7 @@
 
 use tonic::{Code, Status};
 
-use crate::session::SessionError;
+use crate::session::{moves::MoveRefused, SessionError};
 use adaspace_core::SpaceError;
 use adaspace_proto::v1::RpcStatus;
 
@@ -58,6 +58,16 @@ pub fn code_of(e: &SessionError) -> Code {
         SessionError::Deadline { .. } | SessionError::DeadlineTooShort { .. } => {
             Code::DeadlineExceeded
         }
+        SessionError::Move(m) => match m {
+            MoveRefused::ToSelf { .. } => Code::InvalidArgument,
+            // The source moved on past the copy: retry the move from a fresh export.
+            MoveRefused::MovedPast { .. } => Code::Aborted,
+            MoveRefused::OwnOldExport { .. }
+            | MoveRefused::OlderThanMove { .. }
+            | MoveRefused::NotImported { .. }
+            | MoveRefused::MovedElsewhere { .. } => Code::FailedPrecondition,
+            MoveRefused::Held { .. } => Code::AlreadyExists,
+        },
         SessionError::ShuttingDown => Code::Unavailable,
         SessionError::Persist { .. } | SessionError::Worker(_) => Code::Internal,
     }

@@ -29,6 +29,9 @@ pub enum SessionError {
     IdTaken { id: String },
     #[error("moved_to: {0}")]
     BadNodeId(#[from] super::BadNodeId),
+    /// A move transition its state does not allow (`session::moves`).
+    #[error(transparent)]
+    Move(super::moves::MoveRefused),
     /// ImportSession data that is not a whole adaspace export.
     #[error("data is not a valid adaspace session export: {why}")]
     BadExport { why: String },

@@ -1,7 +1,8 @@
 //! The ExportSession / ImportSession blob: one session's full state, moved between
 //! replicas. It is the store's framing twice over: the outer frame (magic, format
 //! version, checksum, postcard body) holds a kind tag, the session id, the exporting
-//! node, the optional buffered samples, and the session's [`SessionRecord`] as the exact
+//! node, the key its import receipt is made with (`super::moves`), the optional
+//! buffered samples, and the session's [`SessionRecord`] as the exact
 //! bytes its file would hold (itself framed, versioned and checksummed by the store).
 //! So the record's format and its decoders for older versions are reused unchanged,
 //! and this module touches the store only through `encode`/`decode` and the `Record`
@@ -9,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{SessionError, SessionRecord};
+use super::{moves::MoveKey, SessionError, SessionRecord};
 use crate::store::{decode, encode, DecodeError, Record, StoreError};
 
 /// Sets an export apart from every other adaspace frame (a session file has the same
@@ -26,17 +27,40 @@ struct ExportBody {
     record: Vec<u8>,
     /// Buffered samples, unit-cube rows packed; empty unless asked for.
     samples: Vec<f64>,
+    /// The source's key for this session's import receipts.
+    move_key: MoveKey,
+}
+
+/// Format 1: no move key (its imports answer no receipt, so CompleteMove refuses them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ExportBodyV1 {
+    kind: [u8; 8],
+    id: String,
+    source_node: String,
+    record: Vec<u8>,
+    samples: Vec<f64>,
 }
 
 impl Record for ExportBody {
-    /// 1: the first export format.
-    const FORMAT_VERSION: u32 = 1;
+    /// 1: the first export format. 2: the move key.
+    const FORMAT_VERSION: u32 = 2;
 
     fn id(&self) -> &str {
         &self.id
     }
 
-    fn decode_body(_version: u32, body: &[u8]) -> Result<Self, DecodeError> {
+    fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError> {
+        if version == 1 {
+            let v1: ExportBodyV1 = postcard::from_bytes(body)?;
+            return Ok(Self {
+                kind: v1.kind,
+                id: v1.id,
+                source_node: v1.source_node,
+                record: v1.record,
+                samples: v1.samples,
+                move_key: [0; 32],
+            });
+        }
         Ok(postcard::from_bytes(body)?)
     }
 }
@@ -47,13 +71,17 @@ pub struct Exported {
     pub record: SessionRecord,
     pub source_node: String,
     pub samples: Vec<f64>,
+    /// `None` for a format-1 export.
+    pub move_key: Option<MoveKey>,
 }
 
-/// The blob of `record` (and `samples`), exported by `source_node`.
+/// The blob of `record` (and `samples`), exported by `source_node`, whose importer
+/// makes its receipt with `move_key`.
 pub fn encode_export(
     record: &SessionRecord,
     source_node: &str,
     samples: Vec<f64>,
+    move_key: &MoveKey,
 ) -> Result<Vec<u8>, StoreError> {
     let body = ExportBody {
         kind: KIND,
@@ -61,6 +89,7 @@ pub fn encode_export(
         source_node: source_node.to_owned(),
         record: encode(record)?,
         samples,
+        move_key: *move_key,
     };
     Ok(encode(&body)?)
 }
@@ -82,7 +111,8 @@ pub fn decode_export(data: &[u8]) -> Result<Exported, SessionError> {
             super::echo(&record.id)
         )));
     }
-    Ok(Exported { record, source_node: body.source_node, samples: body.samples })
+    let move_key = (body.move_key != [0; 32]).then_some(body.move_key);
+    Ok(Exported { record, source_node: body.source_node, samples: body.samples, move_key })
 }
 
 #[cfg(test)]
@@ -115,12 +145,28 @@ mod tests {
     #[test]
     fn round_trips_and_refuses_damage_and_foreign_data() {
         let rec = record();
-        let blob = encode_export(&rec, "1", vec![0.5, 0.25]).unwrap();
+        let key = [7; 32];
+        let blob = encode_export(&rec, "1", vec![0.5, 0.25], &key).unwrap();
         let back = decode_export(&blob).unwrap();
         assert_eq!(
             back,
-            Exported { record: rec.clone(), source_node: "1".into(), samples: vec![0.5, 0.25] }
+            Exported {
+                record: rec.clone(),
+                source_node: "1".into(),
+                samples: vec![0.5, 0.25],
+                move_key: Some(key),
+            }
         );
+        // A format-1 export (no key) still imports, without a key.
+        let v1 = ExportBodyV1 {
+            kind: KIND,
+            id: rec.id.clone(),
+            source_node: "1".into(),
+            record: encode(&rec).unwrap(),
+            samples: vec![],
+        };
+        let v1 = adaspace_store::frame(1, &postcard::to_allocvec(&v1).unwrap());
+        assert_eq!(decode_export(&v1).unwrap().move_key, None);
         let mut flipped = blob.clone();
         *flipped.last_mut().unwrap() ^= 0x40;
         let e = decode_export(&flipped).unwrap_err().to_string();

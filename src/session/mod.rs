@@ -8,6 +8,7 @@
 mod error;
 mod export;
 mod ids;
+pub mod moves;
 mod redirects;
 mod registry;
 mod worker;
@@ -111,6 +112,31 @@ pub struct Session {
     /// [`mono_ms`] until which an export sealed the session: it answers, but neither
     /// adapts nor changes policy, so the copy taken stays exact while it moves.
     sealed_until_ms: AtomicU64,
+    /// What moves of this session need on this node (`moves`).
+    moving: MoveTrack,
+}
+
+/// A session's move bookkeeping, in memory only: a restart forgets it, and a move then
+/// starts over with a fresh export (the receipts of exports before the restart no longer
+/// verify, which refuses their CompleteMove and deletes nothing).
+struct MoveTrack {
+    /// The key this node's exports of the session carry.
+    key: moves::MoveKey,
+    /// The node this process imported the session from.
+    imported_from: Mutex<Option<String>>,
+}
+
+impl std::fmt::Debug for MoveTrack {
+    // The key stays out of every log line.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MoveTrack").field("imported_from", &self.imported_from).finish()
+    }
+}
+
+impl Default for MoveTrack {
+    fn default() -> Self {
+        Self { key: moves::new_key(), imported_from: Mutex::new(None) }
+    }
 }
 
 impl Session {
@@ -162,6 +188,51 @@ impl Session {
     /// Seconds the session stays sealed by an export (0: not sealed).
     pub fn sealed_secs(&self) -> u64 {
         self.sealed_until_ms.load(Ordering::Acquire).saturating_sub(mono_ms()).div_ceil(1000)
+    }
+
+    /// Lifts an export's seal now (UnsealSession, or a drain that did not move it).
+    pub fn unseal(&self) {
+        self.sealed_until_ms.store(0, Ordering::Release);
+    }
+
+    /// Seals the session for `secs` more (never shortening a seal); the seal before.
+    fn hold_seal(&self, secs: u64) -> u64 {
+        self.sealed_until_ms.fetch_max(mono_ms().saturating_add(secs * 1000), Ordering::AcqRel)
+    }
+
+    /// Puts back the seal [`Self::hold_seal`] returned.
+    fn release_seal(&self, before: u64) {
+        self.sealed_until_ms.store(before, Ordering::Release);
+    }
+
+    /// The key this node's exports of the session carry (`moves`).
+    pub fn move_key(&self) -> &moves::MoveKey {
+        &self.moving.key
+    }
+
+    /// The session's state as far as moves are concerned (it is live here).
+    pub fn move_state(&self) -> moves::MoveState {
+        let imported_from = self.moving.imported_from.lock().unwrap_or_else(|p| p.into_inner());
+        match self.sealed_secs() {
+            0 => moves::MoveState::Live { imported_from: imported_from.clone() },
+            secs => moves::MoveState::Sealed { secs, imported_from: imported_from.clone() },
+        }
+    }
+
+    fn set_imported_from(&self, node: &str) {
+        *self.moving.imported_from.lock().unwrap_or_else(|p| p.into_inner()) =
+            Some(node.to_owned());
+    }
+
+    /// The record the session's file would hold now, taken by its worker after any
+    /// adaptation in progress (so tree and version agree).
+    async fn record_now(&self) -> Result<SessionRecord, SessionError> {
+        let (reply, rx) = oneshot::channel();
+        self.commands
+            .send(worker::Command::Export { reply })
+            .await
+            .map_err(|_| SessionError::ShuttingDown)?;
+        rx.await.map_err(|_| SessionError::ShuttingDown)
     }
 
     /// Refuses a change while sealed.

@@ -5,8 +5,10 @@
 //! Kept in the data directory (`moved-sessions.json`, written atomically like a session
 //! file: temp file, fsync, rename, fsync of the directory), so a pod that is drained and
 //! comes back on the same volume still points its old sessions' clients onward. A plain
-//! JSON map: it is small (one line per moved session), and an operator may read or
-//! clear it. The store itself is left alone: it knows only `*.session` files, and its
+//! JSON map, session id → `{"to": node, "version": v}` (the version it moved at, so an
+//! export older than the move is never imported back; a file of an older build maps
+//! ids to bare node ids and reads as version 0): it is small, and an operator may read
+//! or clear it. The store itself is left alone: it knows only `*.session` files, and its
 //! start-up cleanup of `*.tmp` files covers this file's temp file too.
 
 use std::{
@@ -20,11 +22,36 @@ use std::{
 /// The file's name in the data directory.
 pub const FILE: &str = "moved-sessions.json";
 
+/// Where one session went.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Redirect {
+    pub to: String,
+    /// The version it moved at (0 when an older build wrote the redirect).
+    pub version: u64,
+}
+
+/// A redirect as the file holds it: this build writes `Full`.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+enum Stored {
+    Full { to: String, version: u64 },
+    Bare(String),
+}
+
+impl From<Stored> for Redirect {
+    fn from(s: Stored) -> Self {
+        match s {
+            Stored::Full { to, version } => Self { to, version },
+            Stored::Bare(to) => Self { to, version: 0 },
+        }
+    }
+}
+
 #[derive(Debug)]
 pub struct Redirects {
     path: PathBuf,
-    /// session id (canonical) → the node it moved to.
-    map: Mutex<BTreeMap<String, String>>,
+    /// session id (canonical) → where it moved.
+    map: Mutex<BTreeMap<String, Stored>>,
 }
 
 impl Redirects {
@@ -48,22 +75,24 @@ impl Redirects {
         Self { path, map: Mutex::new(map) }
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, String>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, Stored>> {
         self.map.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Where session `id` went, if it moved away.
-    pub fn get(&self, id: &str) -> Option<String> {
-        self.lock().get(id).cloned()
+    pub fn get(&self, id: &str) -> Option<Redirect> {
+        self.lock().get(id).cloned().map(Redirect::from)
     }
 
     /// Records (`Some`) or forgets (`None`) where `id` went, on disk before it counts.
     /// Blocking: call off the runtime.
-    pub fn set(&self, id: &str, to: Option<&str>) -> std::io::Result<()> {
+    pub fn set(&self, id: &str, to: Option<&Redirect>) -> std::io::Result<()> {
         let mut map = self.lock();
         let mut next = map.clone();
         match to {
-            Some(node) => next.insert(id.to_owned(), node.to_owned()),
+            Some(r) => {
+                next.insert(id.to_owned(), Stored::Full { to: r.to.clone(), version: r.version })
+            }
             None => next.remove(id),
         };
         if next == *map {
@@ -74,7 +103,7 @@ impl Redirects {
         Ok(())
     }
 
-    fn write(&self, map: &BTreeMap<String, String>) -> std::io::Result<()> {
+    fn write(&self, map: &BTreeMap<String, Stored>) -> std::io::Result<()> {
         let tmp = self.path.with_extension("json.tmp");
         let bytes = serde_json::to_vec_pretty(map).map_err(std::io::Error::other)?;
         let written = (|| {
@@ -101,11 +130,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let r = Redirects::load(dir.path());
         assert_eq!(r.get("a"), None);
-        r.set("a", Some("2")).unwrap();
-        r.set("b", Some("3")).unwrap();
+        let to = |to: &str, version| Redirect { to: to.into(), version };
+        r.set("a", Some(&to("2", 5))).unwrap();
+        r.set("b", Some(&to("3", 1))).unwrap();
         r.set("b", None).unwrap();
         let again = Redirects::load(dir.path());
-        assert_eq!((again.get("a").as_deref(), again.get("b")), (Some("2"), None));
+        assert_eq!((again.get("a"), again.get("b")), (Some(to("2", 5)), None));
+        // An older build's file: bare node ids, read as moved at version 0.
+        fs::write(dir.path().join(FILE), br#"{"a": "2", "c": {"to": "4", "version": 9}}"#).unwrap();
+        let old = Redirects::load(dir.path());
+        assert_eq!((old.get("a"), old.get("c")), (Some(to("2", 0)), Some(to("4", 9))));
         fs::write(dir.path().join(FILE), b"not json").unwrap();
         assert_eq!(Redirects::load(dir.path()).get("a"), None);
     }

@@ -13,6 +13,8 @@ use std::{
 use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, Notify};
 
+mod transfer;
+
 use super::{
     export::Exported, now_ms, redirects::Redirects, worker::Worker, Counters, NodeId, Policy,
     RecentDistances, SampleBuffer, Session, SessionError, SessionId, SessionRecord, SessionSpec,
@@ -75,6 +77,9 @@ pub struct Registry {
     node: Option<NodeId>,
     /// Sessions that moved away from this replica, and where to.
     redirects: Arc<Redirects>,
+    /// Held by every import and CompleteMove, so the checks of a move's state and the
+    /// transition they allow are one step (`transfer`).
+    moving: tokio::sync::Mutex<()>,
 }
 
 /// Undoes a reservation unless the creation completed.
@@ -133,6 +138,7 @@ impl Registry {
             shutting_down: AtomicBool::new(false),
             next_hint: AtomicU64::new(0),
             node,
+            moving: tokio::sync::Mutex::new(()),
         });
         for (path, rec) in store.load_all::<SessionRecord>()? {
             match registry.restore_one(rec) {
@@ -231,6 +237,7 @@ impl Registry {
             store: self.store.clone(),
             last_used_ms: AtomicU64::new(super::mono_ms()),
             sealed_until_ms: AtomicU64::new(0),
+            moving: Default::default(),
         });
         tokio::spawn(Worker::new(session.clone(), tree, rx).run());
         session
@@ -268,8 +275,8 @@ impl Registry {
     /// client routed it wrong), or it does not exist. Never NOT_FOUND for a session
     /// another node owns.
     fn missing(&self, id: SessionId) -> SessionError {
-        if let Some(owner) = self.redirects.get(&id.canonical) {
-            return SessionError::Moved { id: id.canonical, owner };
+        if let Some(moved) = self.redirects.get(&id.canonical) {
+            return SessionError::Moved { id: id.canonical, owner: moved.to };
         }
         match id.node {
             Some(owner) if Some(&owner) != self.node.as_ref() => SessionError::WrongNode {
@@ -416,50 +423,13 @@ impl Registry {
         }
     }
 
-    /// Deletes a session that was imported on node `to` (`adaspace drain`): the redirect
-    /// is on disk first, then the session is deleted, so a crash between the two leaves
-    /// the session live here (a live session wins over a redirect) and nothing lost.
-    /// If the deletion fails the redirect is taken back.
-    pub async fn delete_moved(&self, id: &str, to: &NodeId) -> Result<(), SessionError> {
-        let key = Self::key(id)?;
-        if !self.read().sessions.contains_key(&key.canonical) {
-            return Err(self.missing(key));
-        }
-        self.set_redirect(&key.canonical, Some(to.as_str())).await?;
-        match self.remove(&key.canonical, |_| true).await {
-            Some(Ok(())) => {
-                tracing::info!(id = %key.canonical, to = %to, "session moved away");
-                Ok(())
-            }
-            failed => {
-                let _ = self.set_redirect(&key.canonical, None).await;
-                failed.unwrap_or_else(|| Err(SessionError::NotFound { id: key.canonical }))
-            }
-        }
-    }
-
-    async fn set_redirect(&self, id: &str, to: Option<&str>) -> Result<(), SessionError> {
-        // Blocking file work (write, fsync, rename) off the runtime.
-        let (redirects, key, to) = (self.redirects.clone(), id.to_owned(), to.map(str::to_owned));
-        let result = tokio::task::spawn_blocking(move || redirects.set(&key, to.as_deref()))
-            .await
-            .map_err(SessionError::Worker)?;
-        result.map_err(|source| SessionError::Persist {
-            id: id.to_owned(),
-            source: StoreError::Io {
-                op: "writing",
-                path: self.store.dir().join(super::redirects::FILE),
-                source,
-            },
-        })
-    }
-
     /// Recreates an exported session under its id, version, counters and policy:
     /// checked like a restored file (INVALID_ARGUMENT if it fails), refused if the id
     /// is live here (ALREADY_EXISTS) or over the sessions limit or the memory budget
     /// (RESOURCE_EXHAUSTED), persisted before it is visible. A redirect this replica
-    /// kept for the id (it moved away and now comes back) is dropped.
-    pub async fn import(&self, exported: Exported) -> Result<Arc<Session>, SessionError> {
+    /// kept for the id (it moved away and now comes back) is dropped. The move checks
+    /// run before it (`transfer::import_moved`).
+    async fn import(&self, exported: Exported) -> Result<Arc<Session>, SessionError> {
         let Exported { record: rec, samples, .. } = exported;
         let tree = self
             .check_record(&rec)

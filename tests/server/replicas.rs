@@ -164,14 +164,21 @@ async fn a_session_moves_whole_and_its_versions_continue() {
     assert_eq!(stats_after.recorded_samples, stats_before.recorded_samples);
     assert_eq!((stats_after.adaptations, stats_after.swaps), (1, 1));
     assert_eq!(stats_after.buffer_fill, stats_before.buffer_fill);
-    // Importing it again: ALREADY_EXISTS.
-    let again = import(&mut c2, ex.data.clone()).await.unwrap_err();
-    assert_eq!(again.code(), Code::AlreadyExists);
-    assert_eq!(again.message(), format!("session {id} already exists on this node"));
+    // Importing the same state again (a rerun of an interrupted move): OK, unchanged,
+    // with the same receipt.
+    let again = import(&mut c2, ex.data.clone()).await.unwrap();
+    assert_eq!((&again.id, again.version), (&id, 2));
+    assert_eq!(again.import_receipt, imported.import_receipt);
+    assert_eq!(list(&mut c2).await.len(), 1);
 
     // The last step: deleted at the source, which now redirects to the importer.
     let done = c1
-        .complete_move(pb::CompleteMoveRequest { session_id: id.clone(), moved_to: "2".into() })
+        .complete_move(pb::CompleteMoveRequest {
+            session_id: id.clone(),
+            moved_to: "2".into(),
+            version: ex.version,
+            import_receipt: imported.import_receipt.clone(),
+        })
         .await;
     done.unwrap();
     let moved = get(&mut c1, &id).await.unwrap_err();
@@ -255,6 +262,7 @@ async fn bad_imports_get_exact_statuses_and_change_nothing() {
         .complete_move(pb::CompleteMoveRequest {
             session_id: small.get_ref().id.clone(),
             moved_to: "Node.2".into(),
+            ..Default::default()
         })
         .await
         .unwrap_err();

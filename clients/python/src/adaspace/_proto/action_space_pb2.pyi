@@ -109,20 +109,22 @@ class SessionSpec(_message.Message):
     def __init__(self, low: _Optional[_Iterable[float]] = ..., high: _Optional[_Iterable[float]] = ..., size: _Optional[int] = ..., error_function: _Optional[_Union[ErrorFunction, _Mapping]] = ..., policy: _Optional[_Union[AdaptationPolicy, _Mapping]] = ..., name: _Optional[str] = ..., max_depth: _Optional[int] = ..., idle_ttl_seconds: _Optional[int] = ...) -> None: ...
 
 class Session(_message.Message):
-    __slots__ = ("id", "spec", "dims", "version", "points", "created_at")
+    __slots__ = ("id", "spec", "dims", "version", "points", "created_at", "import_receipt")
     ID_FIELD_NUMBER: _ClassVar[int]
     SPEC_FIELD_NUMBER: _ClassVar[int]
     DIMS_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     POINTS_FIELD_NUMBER: _ClassVar[int]
     CREATED_AT_FIELD_NUMBER: _ClassVar[int]
+    IMPORT_RECEIPT_FIELD_NUMBER: _ClassVar[int]
     id: str
     spec: SessionSpec
     dims: int
     version: int
     points: int
     created_at: _timestamp_pb2.Timestamp
-    def __init__(self, id: _Optional[str] = ..., spec: _Optional[_Union[SessionSpec, _Mapping]] = ..., dims: _Optional[int] = ..., version: _Optional[int] = ..., points: _Optional[int] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ...) -> None: ...
+    import_receipt: bytes
+    def __init__(self, id: _Optional[str] = ..., spec: _Optional[_Union[SessionSpec, _Mapping]] = ..., dims: _Optional[int] = ..., version: _Optional[int] = ..., points: _Optional[int] = ..., created_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., import_receipt: _Optional[bytes] = ...) -> None: ...
 
 class GetSessionRequest(_message.Message):
     __slots__ = ("session_id",)
@@ -423,9 +425,19 @@ class ImportSessionRequest(_message.Message):
     def __init__(self, data: _Optional[bytes] = ...) -> None: ...
 
 class CompleteMoveRequest(_message.Message):
-    __slots__ = ("session_id", "moved_to")
+    __slots__ = ("session_id", "moved_to", "version", "import_receipt")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     MOVED_TO_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    IMPORT_RECEIPT_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     moved_to: str
-    def __init__(self, session_id: _Optional[str] = ..., moved_to: _Optional[str] = ...) -> None: ...
+    version: int
+    import_receipt: bytes
+    def __init__(self, session_id: _Optional[str] = ..., moved_to: _Optional[str] = ..., version: _Optional[int] = ..., import_receipt: _Optional[bytes] = ...) -> None: ...
+
+class UnsealSessionRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...

@@ -109,6 +109,11 @@ class ActionSpaceStub(object):
                 request_serializer=adaspace_dot_v1_dot_action__space__pb2.CompleteMoveRequest.SerializeToString,
                 response_deserializer=adaspace_dot_v1_dot_action__space__pb2.DeleteSessionResponse.FromString,
                 _registered_method=True)
+        self.UnsealSession = channel.unary_unary(
+                '/adaspace.v1.ActionSpace/UnsealSession',
+                request_serializer=adaspace_dot_v1_dot_action__space__pb2.UnsealSessionRequest.SerializeToString,
+                response_deserializer=adaspace_dot_v1_dot_action__space__pb2.Session.FromString,
+                _registered_method=True)
 
 
 class ActionSpaceServicer(object):
@@ -214,9 +219,14 @@ class ActionSpaceServicer(object):
 
     def ImportSession(self, request, context):
         """Recreates an exported session under the same id, version and counters on this
-        replica. A blob that is corrupt or not an adaspace export is INVALID_ARGUMENT; a
-        live session with that id ALREADY_EXISTS; the sessions limit and the memory budget
-        apply (RESOURCE_EXHAUSTED).
+        replica. A blob that is corrupt or not an adaspace export is INVALID_ARGUMENT; the
+        sessions limit and the memory budget apply (RESOURCE_EXHAUSTED). A session live here
+        already: the same state (id, version, tree, spec, policy) answers OK again (the
+        rerun of an interrupted move); an older copy (lower version: a move that never
+        completed) is replaced; anything else is ALREADY_EXISTS. A session this node moved
+        away (a redirect) is FAILED_PRECONDITION for an export this node made itself or one
+        older than the version it moved at: a replayed old export never revives it. The
+        answer carries the import receipt CompleteMove needs.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -226,7 +236,21 @@ class ActionSpaceServicer(object):
         """The last step of a move, once the session was imported on node `moved_to`: deletes
         it here (file and all, as DeleteSession does) and remembers, in the data directory,
         where it went, so every later call naming it here gets FAILED_PRECONDITION naming
-        the new owner. The redirect is written before the deletion.
+        the new owner. The redirect is written before the deletion. It carries the version
+        the destination imported and the destination's import receipt: `moved_to` equal to
+        this node's id is INVALID_ARGUMENT; a receipt that is not node `moved_to`'s for this
+        session at that version (it never imported it) is FAILED_PRECONDITION; a session
+        that adapted here past that version (its seal lapsed) is ABORTED naming the versions
+        that would be lost, and nothing is deleted. Idempotent: once the session moved to
+        `moved_to`, a repeated or concurrent call answers OK and changes nothing.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def UnsealSession(self, request, context):
+        """Lifts an export's seal at once (the session adapts and takes policy changes again):
+        for a drain that did not move a session, or an operator. Not sealed: OK, no change.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -309,6 +333,11 @@ def add_ActionSpaceServicer_to_server(servicer, server):
                     servicer.CompleteMove,
                     request_deserializer=adaspace_dot_v1_dot_action__space__pb2.CompleteMoveRequest.FromString,
                     response_serializer=adaspace_dot_v1_dot_action__space__pb2.DeleteSessionResponse.SerializeToString,
+            ),
+            'UnsealSession': grpc.unary_unary_rpc_method_handler(
+                    servicer.UnsealSession,
+                    request_deserializer=adaspace_dot_v1_dot_action__space__pb2.UnsealSessionRequest.FromString,
+                    response_serializer=adaspace_dot_v1_dot_action__space__pb2.Session.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -716,6 +745,33 @@ class ActionSpace(object):
             '/adaspace.v1.ActionSpace/CompleteMove',
             adaspace_dot_v1_dot_action__space__pb2.CompleteMoveRequest.SerializeToString,
             adaspace_dot_v1_dot_action__space__pb2.DeleteSessionResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def UnsealSession(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/adaspace.v1.ActionSpace/UnsealSession',
+            adaspace_dot_v1_dot_action__space__pb2.UnsealSessionRequest.SerializeToString,
+            adaspace_dot_v1_dot_action__space__pb2.Session.FromString,
             options,
             channel_credentials,
             insecure,
