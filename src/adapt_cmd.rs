@@ -94,14 +94,14 @@ fn check_plot_target(path: &std::path::Path) -> Result<(), AdaptCmdError> {
 /// Why `adaspace adapt` failed.
 #[derive(Debug, thiserror::Error)]
 pub enum AdaptCmdError {
-    #[error("{path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
-    #[error("{path}: {source}")]
-    Samples { path: PathBuf, source: SamplesError },
+    #[error("{path}: {cause}")]
+    Read { path: PathBuf, cause: std::io::Error },
+    #[error("{path}: {cause}")]
+    Samples { path: PathBuf, cause: SamplesError },
     #[error(transparent)]
     Space(#[from] SpaceError),
-    #[error("writing {path}: {source}")]
-    Write { path: PathBuf, source: std::io::Error },
+    #[error("writing {path}: {cause}")]
+    Write { path: PathBuf, cause: std::io::Error },
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
     #[error("--plot {path}: this adaspace was built without the `plot` feature, so it draws no figures (build with default features)")]
@@ -147,9 +147,9 @@ struct Summary {
 
 fn load(path: &PathBuf, dims: usize, bounds: &Bounds) -> Result<Vec<f64>, AdaptCmdError> {
     let text = fs::read_to_string(path)
-        .map_err(|source| AdaptCmdError::Read { path: path.clone(), source })?;
+        .map_err(|source| AdaptCmdError::Read { path: path.clone(), cause: source })?;
     let rows = samples::parse_csv(&text, dims)
-        .map_err(|source| AdaptCmdError::Samples { path: path.clone(), source })?;
+        .map_err(|source| AdaptCmdError::Samples { path: path.clone(), cause: source })?;
     let mut unit = Vec::new();
     bounds.import_batch("samples", &rows, &mut unit)?;
     Ok(unit)
@@ -237,7 +237,7 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
     if let Some(path) = &args.out {
         let set = PointSet::from_tree(&tree, &bounds, 1);
         fs::write(path, samples::to_csv(set.box_points(), args.dims))
-            .map_err(|source| AdaptCmdError::Write { path: path.clone(), source })?;
+            .map_err(|source| AdaptCmdError::Write { path: path.clone(), cause: source })?;
     }
     #[cfg(feature = "plot")]
     if let Some(path) = &args.plot {

@@ -68,6 +68,11 @@ pub struct ServeArgs {
     /// Prometheus `/metrics` listen address, or `off` (port 0 allowed).
     #[arg(long, env = "ADASPACE_METRICS_LISTEN", default_value = "127.0.0.1:9464")]
     pub metrics_listen: MetricsListen,
+    /// Connections the /metrics port serves at once; one more is answered 503 and closed.
+    /// Lowered to 1/8 of the file descriptor limit when that is smaller, so the port
+    /// cannot starve the gRPC listeners.
+    #[arg(long, env = "ADASPACE_METRICS_MAX_CONNECTIONS", default_value_t = crate::telemetry::DEFAULT_METRICS_MAX_CONNECTIONS)]
+    pub metrics_max_connections: usize,
     /// A plaintext TCP listener serving grpc.health.v1 only (no API, no reflection), for
     /// probes that can speak neither TLS nor a token, such as kubelet's `grpc` probe; or
     /// `off`.
@@ -167,14 +172,14 @@ fn node_id(flag: Option<&str>, hostname: &str) -> Result<Option<NodeId>, ConfigE
 pub enum ConfigError {
     #[error("--{flag} must be {range}, got {got}")]
     OutOfRange { flag: &'static str, range: String, got: String },
-    #[error("cannot read --{flag} file {path}: {source}")]
-    Read { flag: &'static str, path: PathBuf, source: std::io::Error },
+    #[error("cannot read --{flag} file {path}: {cause}")]
+    Read { flag: &'static str, path: PathBuf, cause: std::io::Error },
     #[error("--auth-token-file {path} holds no token")]
     EmptyToken { path: PathBuf },
 }
 
 fn read(flag: &'static str, path: &PathBuf) -> Result<Vec<u8>, ConfigError> {
-    std::fs::read(path).map_err(|source| ConfigError::Read { flag, path: path.clone(), source })
+    std::fs::read(path).map_err(|source| ConfigError::Read { flag, path: path.clone(), cause: source })
 }
 
 fn at_least<T: PartialOrd + fmt::Display>(
@@ -246,6 +251,12 @@ impl ServeArgs {
         Ok(ServerConfig {
             listen: args.listen.clone(),
             metrics_listen: args.metrics_listen.0,
+            metrics_max_connections: at_least(
+                "metrics-max-connections",
+                args.metrics_max_connections,
+                1,
+                None,
+            )?,
             health_listen: args.health_listen.0,
             data_dir: args.data_dir.clone(),
             tls,

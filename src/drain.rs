@@ -1,4 +1,4 @@
-//! `adaspace drain --target URL --to URL`: moves every session of one replica to another,
+//! `adaspace drain --target ADDR --to ADDR`: moves every session of one replica to another,
 //! for node maintenance. Per session, in this order, so a crash at any point loses
 //! nothing:
 //!
@@ -20,17 +20,20 @@
 use std::time::Duration;
 
 use clap::Args;
-use tonic::{transport::Channel, Code};
+use tonic::Code;
+
+use crate::dial::{Channel, DialArgs, DialError, Dialer};
 
 use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 
 /// `adaspace drain`: move every session of a replica to another.
 #[derive(Debug, Clone, Args)]
 pub struct DrainArgs {
-    /// The replica to empty.
+    /// The replica to empty: HOST:PORT, http://HOST:PORT, https://HOST:PORT or
+    /// unix:PATH. --tls-ca and --auth-token-file apply to both replicas.
     #[arg(long)]
     pub target: String,
-    /// The replica that takes its sessions (it must have a node id).
+    /// The replica that takes its sessions (it must have a node id); same forms.
     #[arg(long)]
     pub to: String,
     /// How long each session stays sealed (not adapting) on the source while it moves.
@@ -39,15 +42,15 @@ pub struct DrainArgs {
     /// Leave the buffered samples behind (they are moved by default).
     #[arg(long)]
     pub no_samples: bool,
+    #[command(flatten)]
+    pub dial: DialArgs,
 }
 
 /// Why a drain could not start or finish.
 #[derive(Debug, thiserror::Error)]
 pub enum DrainError {
-    #[error("{url}: not a valid endpoint: {source}")]
-    Endpoint { url: String, source: tonic::transport::Error },
-    #[error("{url}: cannot connect: {source}")]
-    Connect { url: String, source: tonic::transport::Error },
+    #[error(transparent)]
+    Dial(#[from] DialError),
     #[error("{url}: {call}: {code:?}: {message}")]
     Rpc { url: String, call: &'static str, code: Code, message: String },
     #[error("--to {url} has no node id (--node-id): sessions moved there could not be routed")]
@@ -76,14 +79,8 @@ pub enum Outcome {
     },
 }
 
-async fn connect(url: &str) -> Result<ActionSpaceClient<Channel>, DrainError> {
-    let endpoint = tonic::transport::Endpoint::from_shared(url.to_owned())
-        .map_err(|source| DrainError::Endpoint { url: url.into(), source })?
-        .connect_timeout(Duration::from_secs(10));
-    let channel = endpoint
-        .connect()
-        .await
-        .map_err(|source| DrainError::Connect { url: url.into(), source })?;
+async fn connect(url: &str, dial: &DialArgs) -> Result<ActionSpaceClient<Channel>, DrainError> {
+    let channel = Dialer::new(url, dial)?.connect(Some(Duration::from_secs(10))).await?;
     // Exports of large sessions are large: as large as the servers accept.
     Ok(ActionSpaceClient::new(channel)
         .max_decoding_message_size(usize::MAX)
@@ -96,8 +93,8 @@ fn rpc<'a>(url: &'a str, call: &'static str) -> impl FnOnce(tonic::Status) -> Dr
 
 /// Drains `args.target` into `args.to`, printing one line per session and a summary.
 pub async fn run(args: &DrainArgs) -> Result<(), DrainError> {
-    let mut src = connect(&args.target).await?;
-    let mut dst = connect(&args.to).await?;
+    let mut src = connect(&args.target, &args.dial).await?;
+    let mut dst = connect(&args.to, &args.dial).await?;
     let info = |c: &mut ActionSpaceClient<Channel>| {
         let mut c = c.clone();
         async move { c.get_server_info(pb::GetServerInfoRequest {}).await }

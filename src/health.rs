@@ -5,18 +5,21 @@
 use std::time::Duration;
 
 use clap::Args;
-use tonic::transport::Endpoint;
 use tonic_health::pb::{
     health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest,
 };
 
+use crate::dial::{DialArgs, DialError, Dialer};
+
 /// `adaspace health`: ask a server whether it is serving.
 #[derive(Debug, Clone, Args)]
 pub struct HealthArgs {
-    /// The server to ask: http://HOST:PORT or unix:PATH (no TLS: the probe runs beside
-    /// the server, as a container's HEALTHCHECK does).
+    /// The server to ask: HOST:PORT, http://HOST:PORT, https://HOST:PORT or unix:PATH
+    /// (see --tls-ca for TLS).
     #[arg(long, env = "ADASPACE_HEALTH_TARGET", default_value = "http://127.0.0.1:50051")]
     pub target: String,
+    #[command(flatten)]
+    pub dial: DialArgs,
     /// The service to ask about; empty = the server as a whole.
     #[arg(long, default_value = "")]
     pub service: String,
@@ -28,12 +31,10 @@ pub struct HealthArgs {
 /// Why the probe did not see SERVING.
 #[derive(Debug, thiserror::Error)]
 pub enum HealthError {
-    #[error("--target {target}: not a valid endpoint: {source}")]
-    Target { target: String, source: tonic::transport::Error },
     #[error("--timeout-secs must be in (0, 3600], got {0}")]
     Timeout(f64),
-    #[error("{target}: cannot connect: {source}")]
-    Connect { target: String, source: tonic::transport::Error },
+    #[error(transparent)]
+    Dial(#[from] DialError),
     #[error("{target}: health check failed: {code:?}: {message}")]
     Rpc { target: String, code: tonic::Code, message: String },
     #[error("{target}: service {service:?} is {status}")]
@@ -47,14 +48,9 @@ pub async fn probe(args: &HealthArgs) -> Result<(), HealthError> {
     }
     let timeout = Duration::from_secs_f64(args.timeout_secs);
     let target = args.target.clone();
-    let endpoint = Endpoint::from_shared(target.clone())
-        .map_err(|source| HealthError::Target { target: target.clone(), source })?
-        .connect_timeout(timeout)
-        .timeout(timeout);
-    let channel = endpoint
-        .connect()
-        .await
-        .map_err(|source| HealthError::Connect { target: target.clone(), source })?;
+    let mut dialer = Dialer::new(&target, &args.dial)?;
+    dialer.endpoint = dialer.endpoint.timeout(timeout);
+    let channel = dialer.connect(Some(timeout)).await?;
     let answer = HealthClient::new(channel)
         .check(HealthCheckRequest { service: args.service.clone() })
         .await

@@ -55,6 +55,9 @@ pub struct ServerConfig {
     pub listen: Vec<ListenAddr>,
     /// The Prometheus endpoint; `None` = off.
     pub metrics_listen: Option<SocketAddr>,
+    /// Connections the Prometheus endpoint serves at once, at most: lowered to
+    /// 1/[`METRICS_FD_SHARE`] of the descriptor limit when that is smaller ([`FdBudget`]).
+    pub metrics_max_connections: usize,
     /// A plaintext TCP listener serving grpc.health.v1 alone, for probes that can carry
     /// neither TLS nor a token (kubelet's `grpc` probe); `None` = off. It exposes only
     /// SERVING / NOT_SERVING.
@@ -78,6 +81,7 @@ impl ServerConfig {
         Self {
             listen: vec![ListenAddr::Tcp(SocketAddr::from(([127, 0, 0, 1], 0)))],
             metrics_listen: None,
+            metrics_max_connections: telemetry::DEFAULT_METRICS_MAX_CONNECTIONS,
             health_listen: None,
             data_dir: data_dir.into(),
             tls: None,
@@ -174,7 +178,7 @@ impl Drop for SocketFile {
 /// never deleted. The socket is made `0660`: its owner and group may connect.
 async fn bind_unix(path: &Path) -> Result<(UnixListener, SocketFile), ServerError> {
     let addr = ListenAddr::Unix(path.to_owned());
-    let bind_err = |source| ServerError::Bind { addr: addr.clone(), source };
+    let bind_err = |source| ServerError::Bind { addr: addr.clone(), cause: source };
     match std::fs::symlink_metadata(path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
         Err(e) => return Err(bind_err(e)),
@@ -216,27 +220,103 @@ impl std::fmt::Debug for TlsFiles {
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
     #[error("data directory: {0}")]
-    Store(#[from] StoreError),
+    Store(StoreError),
     #[error(transparent)]
     Telemetry(#[from] TelemetryError),
     #[error("--listen: no listener given")]
     NoListener,
-    #[error("binding --listen {addr}: {source}")]
-    Bind { addr: ListenAddr, source: std::io::Error },
-    #[error("binding --health-listen {addr}: {source}")]
-    HealthBind { addr: SocketAddr, source: std::io::Error },
+    #[error("binding --listen {addr}: {cause}")]
+    Bind { addr: ListenAddr, cause: std::io::Error },
+    #[error("binding --health-listen {addr}: {cause}")]
+    HealthBind { addr: SocketAddr, cause: std::io::Error },
     #[error("--listen unix:{}: the path exists and is not a socket; not removing it", path.display())]
     NotASocket { path: PathBuf },
     #[error("--listen unix:{}: another process is listening on this socket", path.display())]
     SocketInUse { path: PathBuf },
-    #[error("TLS (--tls-cert/--tls-key): {0}")]
+    #[error("TLS (--tls-cert/--tls-key): {}", crate::error_chain(.0))]
     Tls(tonic::transport::Error),
     #[error("reflection descriptor set: {0}")]
-    Reflection(#[from] tonic_reflection::server::Error),
-    #[error("gRPC transport: {0}")]
-    Transport(#[from] tonic::transport::Error),
+    Reflection(tonic_reflection::server::Error),
+    #[error("gRPC transport: {}", crate::error_chain(.0))]
+    Transport(tonic::transport::Error),
     #[error("the gRPC server task failed: {0}")]
-    Task(#[from] tokio::task::JoinError),
+    Task(tokio::task::JoinError),
+}
+
+// By hand rather than `#[from]`: each message above holds its cause, and `#[from]` would
+// make it the `source()` as well, so `adaspace serve` printed every cause twice
+// (`Address already in use (os error 98): Address already in use (os error 98)`).
+impl From<StoreError> for ServerError {
+    fn from(e: StoreError) -> Self {
+        Self::Store(e)
+    }
+}
+
+impl From<tonic_reflection::server::Error> for ServerError {
+    fn from(e: tonic_reflection::server::Error) -> Self {
+        Self::Reflection(e)
+    }
+}
+
+impl From<tonic::transport::Error> for ServerError {
+    fn from(e: tonic::transport::Error) -> Self {
+        Self::Transport(e)
+    }
+}
+
+impl From<tokio::task::JoinError> for ServerError {
+    fn from(e: tokio::task::JoinError) -> Self {
+        Self::Task(e)
+    }
+}
+
+/// The share of the descriptor limit the unauthenticated `/metrics` port may hold: one
+/// in this many. The rest stays for the gRPC listeners, the health-only listener and the
+/// data directory's files, so idle metrics connections cannot starve them.
+pub const METRICS_FD_SHARE: u64 = 8;
+
+/// The descriptors this process may open (RLIMIT_NOFILE) and the share `/metrics` gets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FdBudget {
+    /// The soft limit found at start (`None`: unlimited).
+    pub found: Option<u64>,
+    /// The soft limit in force: raised to the hard limit when that was allowed.
+    pub limit: Option<u64>,
+    /// The hard limit (`None`: unlimited).
+    pub hard: Option<u64>,
+    /// `/metrics` connections at once: the asked cap, or 1/[`METRICS_FD_SHARE`] of the
+    /// limit when that is smaller (at least 1).
+    pub metrics_max_connections: usize,
+}
+
+/// Where an unlimited hard limit is raised to: the kernel's default `fs.nr_open`, above
+/// which setrlimit fails.
+const UNLIMITED_NOFILE: u64 = 1 << 20;
+
+impl FdBudget {
+    /// Raises the soft descriptor limit to the hard one (a service manager's or a
+    /// container's default soft limit of 1 024 is often far below what it allows) and
+    /// splits the result. A refused raise keeps the limit found, with a warning.
+    pub fn raise(metrics_max_connections: usize) -> Self {
+        use rustix::process::{getrlimit, setrlimit, Resource};
+        let found = getrlimit(Resource::Nofile);
+        let target = found.maximum.unwrap_or(UNLIMITED_NOFILE);
+        let mut limit = found.current;
+        if found.current.is_some_and(|soft| soft < target) {
+            let raised = rustix::process::Rlimit { current: Some(target), maximum: found.maximum };
+            match setrlimit(Resource::Nofile, raised) {
+                Ok(()) => limit = Some(target),
+                Err(e) => tracing::warn!(error = %e, soft = ?found.current, hard = ?found.maximum,
+                    "could not raise the file descriptor limit; keeping the soft limit"),
+            }
+        }
+        Self::split(found.current, limit, found.maximum, metrics_max_connections)
+    }
+
+    fn split(found: Option<u64>, limit: Option<u64>, hard: Option<u64>, asked: usize) -> Self {
+        let share = limit.map_or(usize::MAX, |l| (l / METRICS_FD_SHARE).max(1) as usize);
+        Self { found, limit, hard, metrics_max_connections: asked.clamp(1, share) }
+    }
 }
 
 /// SIGTERM or SIGINT, whichever comes first.
@@ -296,6 +376,16 @@ impl Server {
             tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET,
             tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET,
         ]));
+        let fds = FdBudget::raise(cfg.metrics_max_connections);
+        let shown = |n: Option<u64>| n.map_or_else(|| "unlimited".to_owned(), |n| n.to_string());
+        tracing::info!(limit = %shown(fds.limit), found = %shown(fds.found), hard = %shown(fds.hard),
+            metrics_max_connections = fds.metrics_max_connections,
+            "file descriptors: /metrics serves at most metrics_max_connections at once; the rest of the limit is kept for gRPC, health and the data directory");
+        if fds.metrics_max_connections < cfg.metrics_max_connections && cfg.metrics_listen.is_some()
+        {
+            tracing::warn!(asked = cfg.metrics_max_connections, max = fds.metrics_max_connections,
+                "--metrics-max-connections lowered to 1/{METRICS_FD_SHARE} of the descriptor limit");
+        }
         let metrics_addr = match cfg.metrics_listen {
             Some(addr) => {
                 let bound = telemetry::serve_metrics(
@@ -303,6 +393,7 @@ impl Server {
                     registry.clone(),
                     &methods,
                     cfg.limits.max_batch,
+                    fds.metrics_max_connections,
                 )
                 .await?;
                 tracing::info!(%bound, "metrics listening on http://{bound}/metrics");
@@ -322,7 +413,7 @@ impl Server {
         for want in &cfg.listen {
             match want {
                 ListenAddr::Tcp(addr) => {
-                    let bind_err = |source| ServerError::Bind { addr: want.clone(), source };
+                    let bind_err = |source| ServerError::Bind { addr: want.clone(), cause: source };
                     let listener = TcpListener::bind(addr).await.map_err(bind_err)?;
                     bound.push(ListenAddr::Tcp(listener.local_addr().map_err(bind_err)?));
                     tcp.push(listener);
@@ -395,7 +486,7 @@ impl Server {
         }
         let health_addr = match cfg.health_listen {
             Some(addr) => {
-                let bind_err = |source| ServerError::HealthBind { addr, source };
+                let bind_err = |source| ServerError::HealthBind { addr, cause: source };
                 let listener = TcpListener::bind(addr).await.map_err(bind_err)?;
                 let bound = listener.local_addr().map_err(bind_err)?;
                 let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
@@ -545,4 +636,32 @@ pub async fn serve(
         let _ = out.flush();
     }
     running.run_until(shutdown).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_get_an_eighth_of_the_descriptors_at_most() {
+        let split = |limit, asked| FdBudget::split(limit, limit, limit, asked).metrics_max_connections;
+        assert_eq!(split(Some(1024), 64), 64);
+        assert_eq!(split(Some(256), 64), 32);
+        assert_eq!(split(Some(4), 64), 1);
+        assert_eq!(split(None, 64), 64);
+        assert_eq!(split(Some(1 << 20), 0), 1);
+    }
+
+    #[test]
+    fn the_soft_limit_is_raised_to_the_hard_one() {
+        let fds = FdBudget::raise(64);
+        let now = rustix::process::getrlimit(rustix::process::Resource::Nofile);
+        assert_eq!(fds.limit, now.current);
+        assert_eq!(fds.hard, now.maximum);
+        // An unlimited hard limit is raised to the kernel's default nr_open, which a
+        // host may have lowered (the raise is then refused and logged).
+        if now.maximum.is_some() {
+            assert_eq!(now.current, now.maximum);
+        }
+    }
 }

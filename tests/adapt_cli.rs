@@ -48,3 +48,20 @@ fn a_figure_is_drawn_with_the_bundled_font_or_refused_without_plot() {
         assert!(stderr.contains("built without the `plot` feature"), "{stderr}");
     }
 }
+
+#[test]
+fn a_bad_sample_is_reported_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let samples = dir.path().join("bad.csv");
+    std::fs::write(&samples, "a\n").unwrap();
+    let out = adaspace()
+        .args(["adapt", "--dims", "1", "--size", "15", "--samples"])
+        .arg(&samples)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // The cause is in the message, not repeated after it as its source.
+    let want = format!("error: {}: line 1, column 1: \"a\" is not a number\n", samples.display());
+    assert_eq!(stderr, want);
+}

@@ -418,7 +418,7 @@ impl ActionSpace for Service {
         let source = self.registry.node().map(|n| n.to_string()).unwrap_or_default();
         let version = record.version;
         let data = encode_export(&record, &source, samples)
-            .map_err(|source| SessionError::Persist { id: session.id().to_owned(), source })?;
+            .map_err(|source| SessionError::Persist { id: session.id().to_owned(), cause: source })?;
         tracing::info!(id = %session.id(), version, seal_secs = req.seal_seconds, "session exported");
         Ok(Response::new(pb::SessionExport {
             session_id: session.id().to_owned(),

@@ -35,7 +35,6 @@ pub use soak::{verdict, Interval, Soak};
 
 use std::{
     net::SocketAddr,
-    path::PathBuf,
     time::{Duration, Instant},
 };
 
@@ -44,21 +43,21 @@ use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio_stream::{wrappers::ReceiverStream, StreamExt};
-use tonic::{
-    metadata::MetadataValue,
-    service::{interceptor::InterceptedService, Interceptor},
-    transport::{Channel, Endpoint},
-    Request, Status,
-};
+use tonic::Status;
 
 use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+
+use crate::dial::{Channel, DialArgs, DialError, Dialer};
 
 /// `adaspace loadtest`: measure a running server.
 #[derive(Debug, Clone, Args)]
 pub struct LoadtestArgs {
-    /// The server, e.g. http://127.0.0.1:50051 (loopback only).
+    /// The server (loopback only): HOST:PORT, http://HOST:PORT, https://HOST:PORT or
+    /// unix:PATH.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     pub target: String,
+    #[command(flatten)]
+    pub dial: DialArgs,
     /// Concurrent streams per phase (1..=256).
     #[arg(long, default_value_t = 1)]
     pub streams: usize,
@@ -83,9 +82,6 @@ pub struct LoadtestArgs {
     /// Requests per phase at most, over all streams.
     #[arg(long, default_value_t = 5_000_000)]
     pub max_requests: u64,
-    /// Bearer token file, for a server started with --auth-token-file.
-    #[arg(long)]
-    pub auth_token_file: Option<PathBuf>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -114,16 +110,14 @@ pub enum LoadtestError {
     Arg { flag: &'static str, range: &'static str, got: String },
     #[error("--target {0}: only loopback targets (127.0.0.0/8, ::1, localhost) are load-tested")]
     NotLoopback(String),
-    #[error("reading --auth-token-file: {0}")]
-    Token(std::io::Error),
-    #[error("connecting to {target}: {source}")]
-    Connect { target: String, source: tonic::transport::Error },
+    #[error(transparent)]
+    Dial(#[from] DialError),
     #[error("{call}: {status}")]
     Rpc { call: &'static str, status: Status },
     #[error("a stream task failed: {0}")]
     Task(String),
-    #[error("reading the server's RSS from /proc/{pid}/status: {source}")]
-    Rss { pid: u32, source: std::io::Error },
+    #[error("reading the server's RSS from /proc/{pid}/status: {cause}")]
+    Rss { pid: u32, cause: std::io::Error },
     #[error("soak failed: {0}")]
     Soak(String),
 }
@@ -165,19 +159,7 @@ pub struct Report {
     pub soak: Option<Soak>,
 }
 
-#[derive(Clone)]
-struct Auth(Option<MetadataValue<tonic::metadata::Ascii>>);
-
-impl Interceptor for Auth {
-    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
-        if let Some(v) = &self.0 {
-            req.metadata_mut().insert("authorization", v.clone());
-        }
-        Ok(req)
-    }
-}
-
-type Client = ActionSpaceClient<InterceptedService<Channel, Auth>>;
+type Client = ActionSpaceClient<Channel>;
 
 fn check(args: &LoadtestArgs) -> Result<(), LoadtestError> {
     let bad = |flag, range, got: String| Err(LoadtestError::Arg { flag, range, got });
@@ -206,8 +188,12 @@ fn check(args: &LoadtestArgs) -> Result<(), LoadtestError> {
     if args.max_requests == 0 {
         return bad("max-requests", ">= 1", "0".into());
     }
-    // Decided without DNS: an IP literal on loopback, or `localhost`.
+    // Decided without DNS: an IP literal on loopback, or `localhost`; a Unix socket is
+    // on this host by definition.
     let target = args.target.as_str();
+    if target.starts_with("unix:") {
+        return Ok(());
+    }
     let hostport = target.split("://").nth(1).unwrap_or(target).trim_end_matches('/');
     let loopback = match hostport.parse::<SocketAddr>() {
         Ok(a) => a.ip().is_loopback(),
@@ -409,33 +395,13 @@ async fn swaps(client: &mut Client, id: &str) -> Result<(u64, u64), LoadtestErro
 /// Runs the load test and returns its report.
 pub async fn run(args: &LoadtestArgs) -> Result<Report, LoadtestError> {
     check(args)?;
-    let token = match &args.auth_token_file {
-        Some(p) => {
-            let raw = std::fs::read_to_string(p).map_err(LoadtestError::Token)?;
-            let v = format!("Bearer {}", raw.trim()).parse().map_err(|_| {
-                LoadtestError::Token(std::io::Error::new(
-                    std::io::ErrorKind::InvalidData,
-                    "token is not ASCII",
-                ))
-            })?;
-            Some(v)
-        }
-        None => None,
-    };
-    let endpoint = Endpoint::from_shared(args.target.clone())
-        .map_err(|e| LoadtestError::Connect { target: args.target.clone(), source: e })?
-        .tcp_nodelay(true);
+    let mut dialer = Dialer::new(&args.target, &args.dial)?;
+    dialer.endpoint = dialer.endpoint.tcp_nodelay(true);
     // Streams share a few connections, as agents in a handful of processes would.
     let mut clients = Vec::new();
     for _ in 0..args.streams.min(4) {
-        let ch = endpoint
-            .connect()
-            .await
-            .map_err(|e| LoadtestError::Connect { target: args.target.clone(), source: e })?;
-        clients.push(
-            ActionSpaceClient::with_interceptor(ch, Auth(token.clone()))
-                .max_decoding_message_size(usize::MAX),
-        );
+        let ch = dialer.connect(None).await?;
+        clients.push(ActionSpaceClient::new(ch).max_decoding_message_size(usize::MAX));
     }
     let mut control = clients[0].clone();
     let manual = pb::AdaptationPolicy {
@@ -571,7 +537,7 @@ mod tests {
             duration: 1.0,
             adapt_every: 0,
             max_requests: 1,
-            auth_token_file: None,
+            dial: DialArgs::default(),
             json: false,
             soak: false,
             interval: 60.0,

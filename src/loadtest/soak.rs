@@ -138,7 +138,7 @@ impl Intervals {
 /// which grow as code paths first run and never leak.
 fn rss_mib(pid: u32) -> Result<(f64, f64), LoadtestError> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .map_err(|source| LoadtestError::Rss { pid, source })?;
+        .map_err(|source| LoadtestError::Rss { pid, cause: source })?;
     let field = |name: &str| {
         status
             .lines()
@@ -147,7 +147,7 @@ fn rss_mib(pid: u32) -> Result<(f64, f64), LoadtestError> {
             .map(|kb| kb / 1024.0)
             .ok_or_else(|| LoadtestError::Rss {
                 pid,
-                source: std::io::Error::new(
+                cause: std::io::Error::new(
                     std::io::ErrorKind::InvalidData,
                     format!("no {name} line"),
                 ),
@@ -328,7 +328,7 @@ mod tests {
             duration: 3.0,
             adapt_every: 10,
             max_requests: 1,
-            auth_token_file: None,
+            dial: crate::dial::DialArgs::default(),
             json: false,
             soak: true,
             interval: 1.0,

@@ -16,8 +16,8 @@ pub enum SessionError {
     /// The id names another node and this replica does not hold it: the client routed
     /// it wrong. Clients find the owner in the message's last words (`send the call to
     /// node N`) or the `adaspace-owner-node` trailer.
-    #[error("session {id} is owned by node {owner}, not this node ({here}): send the call to node {owner}")]
-    WrongNode { id: String, owner: String, here: String },
+    #[error("session {id} is owned by node {owner}, {}: send the call to node {owner}", this_node(.here.as_deref()))]
+    WrongNode { id: String, owner: String, here: Option<String> },
     /// The session was moved away from this replica (`adaspace drain`).
     #[error("session {id} moved to node {owner}: send the call to node {owner}")]
     Moved { id: String, owner: String },
@@ -28,7 +28,7 @@ pub enum SessionError {
     #[error("session {id} already exists on this node")]
     IdTaken { id: String },
     #[error("moved_to: {0}")]
-    BadNodeId(#[from] super::BadNodeId),
+    BadNodeId(super::BadNodeId),
     /// ImportSession data that is not a whole adaspace export.
     #[error("data is not a valid adaspace session export: {why}")]
     BadExport { why: String },
@@ -74,10 +74,27 @@ pub enum SessionError {
     DeadlineTooShort { id: String, min_ms: u64 },
     #[error("the server is shutting down")]
     ShuttingDown,
-    #[error("session {id} could not be persisted, nothing was swapped: {source}")]
-    Persist { id: String, source: StoreError },
+    #[error("session {id} could not be persisted, nothing was swapped: {cause}")]
+    Persist { id: String, cause: StoreError },
     #[error("a background task of the session failed: {0}")]
-    Worker(#[source] tokio::task::JoinError),
+    Worker(tokio::task::JoinError),
+}
+
+// By hand, not `#[from]`: the message holds the cause, and a `source()` too would print
+// it twice wherever the chain is printed.
+impl From<super::BadNodeId> for SessionError {
+    fn from(e: super::BadNodeId) -> Self {
+        Self::BadNodeId(e)
+    }
+}
+
+/// Where a wrong-node call landed, as `WrongNode` says it: a node-less server has no id
+/// to name.
+fn this_node(here: Option<&str>) -> String {
+    match here {
+        Some(node) => format!("not this node ({node})"),
+        None => "and this server has no node id (--node-id; it is a single-node server)".into(),
+    }
 }
 
 /// The most characters of a client-supplied string a message repeats.

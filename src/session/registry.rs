@@ -275,7 +275,7 @@ impl Registry {
             Some(owner) if Some(&owner) != self.node.as_ref() => SessionError::WrongNode {
                 id: id.canonical,
                 owner: owner.to_string(),
-                here: self.node.as_ref().map_or_else(|| "none".into(), |n| n.to_string()),
+                here: self.node.as_ref().map(|n| n.to_string()),
             },
             _ => SessionError::NotFound { id: id.canonical },
         }
@@ -385,7 +385,7 @@ impl Registry {
             .map_err(|source| {
                 metrics::counter!(metric::PERSIST_FAILURES).increment(1);
                 tracing::error!(id, error = %source, "persisting a new session failed; not created");
-                SessionError::Persist { id: id.clone(), source }
+                SessionError::Persist { id: id.clone(), cause: source }
             })?;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, 1);
         let mut inner = self.write();
@@ -446,10 +446,10 @@ impl Registry {
             .map_err(SessionError::Worker)?;
         result.map_err(|source| SessionError::Persist {
             id: id.to_owned(),
-            source: StoreError::Io {
+            cause: StoreError::Io {
                 op: "writing",
                 path: self.store.dir().join(super::redirects::FILE),
-                source,
+                cause: source,
             },
         })
     }
@@ -477,7 +477,7 @@ impl Registry {
             .map_err(SessionError::Worker)?
             .map_err(|source| {
                 metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-                SessionError::Persist { id: reservation.id.clone().unwrap_or_default(), source }
+                SessionError::Persist { id: reservation.id.clone().unwrap_or_default(), cause: source }
             })?;
         let _ = self.set_redirect(&rec.id, None).await;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
@@ -570,7 +570,7 @@ impl Registry {
             metrics::counter!(metric::PERSIST_FAILURES).increment(1);
             tracing::error!(id, error = %source, "removing a deleted session's file failed; \
                 the session is not deleted");
-            return Some(Err(SessionError::Persist { id: id.to_owned(), source }));
+            return Some(Err(SessionError::Persist { id: id.to_owned(), cause: source }));
         }
         {
             let mut inner = self.write();

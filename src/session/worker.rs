@@ -191,7 +191,7 @@ impl Worker {
                 metrics::counter!(metric::PERSIST_FAILURES).increment(1);
                 tracing::error!(version, error = %source, "persisting the session failed; \
                     the previous snapshot stays on disk");
-                Err(SessionError::Persist { id, source })
+                Err(SessionError::Persist { id, cause: source })
             }
         }
     }

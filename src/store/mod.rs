@@ -8,8 +8,9 @@
 //! version number and a decoder in the record's [`Record::decode_body`]; an unknown
 //! version is never guessed at.
 //!
-//! Writes are atomic: a temp file in the same directory, fsync, rename over the old
-//! file, fsync the directory. A reader therefore sees the old or the new file, never a
+//! Writes are atomic: a temp file in the same directory (`<id>.session.<pid>.<n>.tmp`,
+//! the store crate's unique name, so no other writer's rename takes it away), fsync,
+//! rename over the old file, fsync the directory. A reader therefore sees the old or the new file, never a
 //! torn one, even across kill -9 or power loss. Files that fail to decode are moved
 //! aside (`*.corrupt-<unix secs>`) with a log line naming the reason; the rest load.
 //!
@@ -21,7 +22,9 @@
 //! One process at a time: [`Store::open`] takes an exclusive OS lock on
 //! `adaspace.lock` in the directory (holding the holder's pid) for as long as any clone
 //! of the store lives. Two servers on one directory would each write their own view of a
-//! session over the other's, and a swap one of them made would silently roll back.
+//! session over the other's, and a swap one of them made would silently roll back. The
+//! embedded mode respects the same lock (`adaspace_store::hold_dir`): it holds it shared
+//! while it has a file there, and refuses a file in a directory a server holds.
 
 use std::{
     fs::{self, File, OpenOptions, TryLockError},
@@ -32,18 +35,18 @@ use std::{
 };
 
 pub use adaspace_store::{decode, encode, DecodeError, EncodeError, Record};
+/// The lock file in the data directory; it holds the pid of the process holding it.
+pub use adaspace_store::LOCK_FILE;
 
 const EXT: &str = "session";
-/// The lock file in the data directory; it holds the pid of the process holding it.
-pub const LOCK_FILE: &str = "adaspace.lock";
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
-    #[error("{op} {path}: {source}")]
-    Io { op: &'static str, path: PathBuf, source: std::io::Error },
+    #[error("{op} {path}: {cause}")]
+    Io { op: &'static str, path: PathBuf, cause: std::io::Error },
     #[error(transparent)]
     Encode(#[from] EncodeError),
-    #[error("{dir} is in use by another adaspace process (pid {pid}, per {LOCK_FILE}); one data directory serves one server at a time")]
+    #[error("{dir} is in use by another adaspace process (pid {pid}, per {LOCK_FILE}); one data directory serves one server at a time (an embedded session with a file there holds it too)")]
     Locked { dir: PathBuf, pid: String },
 }
 
@@ -52,6 +55,8 @@ pub enum StoreError {
 pub enum LoadError {
     #[error("cannot read: {0}")]
     Read(std::io::Error),
+    #[error("it is {0}, not a regular file")]
+    NotAFile(&'static str),
     #[error(transparent)]
     Decode(#[from] DecodeError),
     #[error("holds session {holds} under another file name")]
@@ -132,7 +137,7 @@ pub struct Store {
 }
 
 fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> StoreError + 'a {
-    move |source| StoreError::Io { op, path: path.to_owned(), source }
+    move |cause| StoreError::Io { op, path: path.to_owned(), cause }
 }
 
 impl Store {
@@ -182,7 +187,7 @@ impl Store {
                 return Err(StoreError::Locked { dir: dir.to_owned(), pid });
             }
             Err(TryLockError::Error(e)) => {
-                return Err(StoreError::Io { op: "locking", path, source: e })
+                return Err(StoreError::Io { op: "locking", path, cause: e })
             }
         }
         f.set_len(0).map_err(io("writing", &path))?;
@@ -209,7 +214,7 @@ impl Store {
     pub fn save<R: Record>(&self, rec: &R) -> Result<(), StoreError> {
         let bytes = encode(rec)?;
         let path = self.path_of(rec.id());
-        let tmp = self.dir.join(format!("{}.{EXT}.tmp", rec.id()));
+        let tmp = adaspace_store::file::temp_path(&path);
         let written = self.write_and_rename(&tmp, &path, &bytes);
         if written.is_err() {
             // Best effort: the error being reported is the write's, not this one's.
@@ -227,7 +232,7 @@ impl Store {
             // A disk that fills up does so part-way: leave a torn temp file behind, as
             // the kernel would, for the cleanup to deal with.
             let _ = f.write_all(&bytes[..bytes.len() / 2]);
-            return Err(StoreError::Io { op: "writing", path: tmp.to_owned(), source: e });
+            return Err(StoreError::Io { op: "writing", path: tmp.to_owned(), cause: e });
         }
         f.write_all(bytes).map_err(io("writing", tmp))?;
         self.fault(StoreOp::Sync).map_err(io("syncing", tmp))?;
@@ -248,7 +253,7 @@ impl Store {
         match self.fault(StoreOp::Remove).and_then(|()| fs::remove_file(&path)) {
             Ok(()) => self.sync_dir(),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-            Err(e) => Err(StoreError::Io { op: "removing", path, source: e }),
+            Err(e) => Err(StoreError::Io { op: "removing", path, cause: e }),
         }
     }
 
@@ -266,8 +271,14 @@ impl Store {
         let mut out = Vec::with_capacity(paths.len());
         for path in paths {
             let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_owned();
-            let decoded = fs::read(&path)
+            // Never opened unless regular: reading a FIFO would block the start for good.
+            let decoded = fs::metadata(&path)
                 .map_err(LoadError::Read)
+                .and_then(|m| match m.is_file() {
+                    true => Ok(()),
+                    false => Err(LoadError::NotAFile(adaspace_store::file::kind_of(&m))),
+                })
+                .and_then(|()| fs::read(&path).map_err(LoadError::Read))
                 .and_then(|b| Ok(decode::<R>(&b)?))
                 .and_then(|rec| {
                     if rec.id() == stem {

@@ -17,6 +17,12 @@
 //! Every connection gets [`HEADER_READ_TIMEOUT`] to send its request head and
 //! [`CONNECTION_TIMEOUT`] in all; one request per connection. A client that connects and
 //! says nothing is dropped then, instead of holding its socket and task forever.
+//!
+//! The port is unauthenticated, so it may hold only a few descriptors: at most
+//! `max_connections` connections are served at once (the server derives the cap from its
+//! descriptor limit, `server::FdBudget`); one more is answered `503` and closed at
+//! once. A thousand idle connections to it once used up a 1 024-descriptor limit, and
+//! new gRPC connections and health probes timed out until they went away.
 
 pub mod rpc;
 pub mod sessions;
@@ -37,10 +43,13 @@ use hyper::{
 };
 use hyper_util::rt::{TokioIo, TokioTimer};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
-use tokio::net::TcpListener;
+use tokio::{net::TcpListener, sync::Semaphore};
 
 use crate::session::Registry;
 
+/// Connections `/metrics` serves at once unless `--metrics-max-connections` says
+/// otherwise: a few scrapers and a person with curl, with room to spare.
+pub const DEFAULT_METRICS_MAX_CONNECTIONS: usize = 64;
 /// Time a metrics client has, once connected, to send its whole request head. Scrapers
 /// send it at once; the clock runs from the accept, so trickling bytes does not extend
 /// it.
@@ -142,8 +151,8 @@ pub fn init_tracing(format: LogFormat) {
 pub enum TelemetryError {
     #[error("metrics recorder: {0}")]
     Recorder(String),
-    #[error("binding --metrics-listen {addr}: {source}")]
-    Bind { addr: SocketAddr, source: std::io::Error },
+    #[error("binding --metrics-listen {addr}: {cause}")]
+    Bind { addr: SocketAddr, cause: std::io::Error },
 }
 
 /// Latency buckets, seconds: 5 µs (a small NearestActions request) to 10 s.
@@ -174,13 +183,15 @@ struct Scrape {
 
 /// Installs the Prometheus recorder, registers every family, and binds the metrics
 /// listener. `methods` are the gRPC methods the server registers; `max_batch` the batch
-/// limit (the top of `adaspace_batch_size`'s buckets). Returns the bound address; the
-/// endpoint is served until the runtime ends.
+/// limit (the top of `adaspace_batch_size`'s buckets); `max_connections` how many
+/// connections it serves at once (at least 1). Returns the bound address; the endpoint is
+/// served until the runtime ends.
 pub async fn serve_metrics(
     addr: SocketAddr,
     registry: Arc<Registry>,
     methods: &rpc::Methods,
     max_batch: usize,
+    max_connections: usize,
 ) -> Result<SocketAddr, TelemetryError> {
     let recorder =
         |e: metrics_exporter_prometheus::BuildError| TelemetryError::Recorder(e.to_string());
@@ -199,7 +210,7 @@ pub async fn serve_metrics(
     process.describe();
     let scrape =
         Arc::new(Scrape { handle: handle.clone(), process, registry: Arc::downgrade(&registry) });
-    let bound = serve_endpoint(addr, scrape, Timeouts::DEFAULT).await?;
+    let bound = serve_endpoint(addr, scrape, Timeouts::DEFAULT, max_connections).await?;
     // install_recorder, unlike the exporter's install, leaves upkeep to us.
     tokio::spawn(async move {
         let mut every = tokio::time::interval(UPKEEP_EVERY);
@@ -260,18 +271,25 @@ impl Timeouts {
     const DEFAULT: Self = Self { header_read: HEADER_READ_TIMEOUT, connection: CONNECTION_TIMEOUT };
 }
 
-/// Binds `addr` and serves `handle`'s exposition on it from a spawned task.
+/// Binds `addr` and serves `handle`'s exposition on it from a spawned task, at most
+/// `max_connections` connections at once.
 async fn serve_endpoint(
     addr: SocketAddr,
     scrape: Arc<Scrape>,
     timeouts: Timeouts,
+    max_connections: usize,
 ) -> Result<SocketAddr, TelemetryError> {
     let listener =
-        TcpListener::bind(addr).await.map_err(|source| TelemetryError::Bind { addr, source })?;
-    let bound = listener.local_addr().map_err(|source| TelemetryError::Bind { addr, source })?;
-    tokio::spawn(accept_loop(listener, scrape, timeouts));
+        TcpListener::bind(addr).await.map_err(|cause| TelemetryError::Bind { addr, cause })?;
+    let bound = listener.local_addr().map_err(|cause| TelemetryError::Bind { addr, cause })?;
+    tokio::spawn(accept_loop(listener, scrape, timeouts, max_connections.max(1)));
     Ok(bound)
 }
+
+/// What a connection beyond the cap gets before it is closed: an answer a scraper logs
+/// (rather than a bare reset), small enough for any socket's send buffer.
+const BUSY_RESPONSE: &[u8] = b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: text/plain\r\n\
+content-length: 41\r\nconnection: close\r\n\r\ntoo many /metrics connections; try again\n";
 
 fn describe() {
     use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
@@ -296,7 +314,15 @@ fn describe() {
     describe_gauge!(metric::GRPC_OPEN_STREAMS, "streaming gRPC calls open");
 }
 
-async fn accept_loop(listener: TcpListener, scrape: Arc<Scrape>, timeouts: Timeouts) {
+async fn accept_loop(
+    listener: TcpListener,
+    scrape: Arc<Scrape>,
+    timeouts: Timeouts,
+    max_connections: usize,
+) {
+    let slots = Arc::new(Semaphore::new(max_connections));
+    // Logged when refusals start, not per connection: a flood must not flood the log.
+    let mut refusing = false;
     loop {
         let conn = match listener.accept().await {
             Ok((conn, _)) => conn,
@@ -308,8 +334,23 @@ async fn accept_loop(listener: TcpListener, scrape: Arc<Scrape>, timeouts: Timeo
                 continue;
             }
         };
+        let Ok(slot) = slots.clone().try_acquire_owned() else {
+            if !refusing {
+                refusing = true;
+                tracing::warn!(
+                    max_connections,
+                    "metrics listener: every connection slot is taken; refusing more with 503"
+                );
+            }
+            // Never blocks: a fresh socket's send buffer holds the whole answer. Closed
+            // when dropped, so the descriptor is back at once.
+            let _ = conn.try_write(BUSY_RESPONSE);
+            continue;
+        };
+        refusing = false;
         let scrape = scrape.clone();
         tokio::spawn(async move {
+            let _slot = slot;
             // Any method and path get the metrics.
             let service = service_fn(move |_: Request<Incoming>| {
                 let response = exposition(&scrape);
@@ -359,12 +400,17 @@ mod tests {
     /// An endpoint with `SHORT` timeouts over a recorder of its own (not the global one)
     /// that has counted one query.
     async fn endpoint() -> SocketAddr {
+        endpoint_with(3).await
+    }
+
+    async fn endpoint_with(max_connections: usize) -> SocketAddr {
         let recorder = PrometheusBuilder::new().build_recorder();
         let handle = recorder.handle();
         metrics::with_local_recorder(&recorder, || metrics::counter!(metric::QUERIES).increment(1));
         let process = metrics_process::Collector::default();
         let scrape = Arc::new(Scrape { handle, process, registry: Weak::new() });
-        serve_endpoint("127.0.0.1:0".parse().unwrap(), scrape, SHORT).await.unwrap()
+        let addr = "127.0.0.1:0".parse().unwrap();
+        serve_endpoint(addr, scrape, SHORT, max_connections).await.unwrap()
     }
 
     /// One whole response to a `GET /metrics`.
@@ -430,6 +476,38 @@ mod tests {
         assert!(!got.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&got));
         let waited = opened.elapsed();
         assert!(waited < SHORT.connection, "closed after {waited:?}: not the header timeout");
+    }
+
+    #[tokio::test]
+    async fn connections_beyond_the_cap_get_503_at_once_and_slots_come_back() {
+        let addr = endpoint_with(2).await;
+        let mut held = Vec::new();
+        for _ in 0..2 {
+            let conn = TcpStream::connect(addr).await.unwrap();
+            held.push(conn);
+        }
+        // Accepted in order: once a third connection is refused, both slots are taken.
+        let mut extra = TcpStream::connect(addr).await.unwrap();
+        let got = String::from_utf8(until_closed(&mut extra).await).unwrap();
+        assert!(got.starts_with("HTTP/1.1 503 Service Unavailable\r\n"), "{got}");
+        assert!(got.ends_with("\r\n\r\ntoo many /metrics connections; try again\n"), "{got}");
+        let length: usize = got
+            .lines()
+            .find_map(|l| l.strip_prefix("content-length: "))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap();
+        assert_eq!(length, got.split("\r\n\r\n").nth(1).unwrap().len());
+        // The held ones are still open (unanswered), and their slots come back when the
+        // header timeout closes them: then a scrape is served again.
+        for conn in &held {
+            let err = conn.try_read(&mut [0; 16]).unwrap_err();
+            assert_eq!(err.kind(), std::io::ErrorKind::WouldBlock);
+        }
+        for conn in &mut held {
+            until_closed(conn).await;
+        }
+        let text = scrape(addr).await;
+        assert!(text.starts_with("HTTP/1.1 200 OK\r\n"), "{text}");
     }
 
     #[tokio::test]

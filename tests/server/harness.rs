@@ -63,7 +63,22 @@ impl Server {
     /// [`Server::start`] on `listen`: a restarted replica comes back on its address, as
     /// a pod does behind its stable DNS name.
     pub fn start_at(listen: &str, data_dir: &Path, extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_adaspace"))
+        Self::spawn(Command::new(env!("CARGO_BIN_EXE_adaspace")), listen, data_dir, extra)
+    }
+
+    /// [`Server::start`] with at most `fd_limit` open file descriptors (soft and hard:
+    /// the shell's `ulimit -n`, so the server cannot raise it), as a service manager's
+    /// or a container's limit would have it.
+    pub fn start_with_fd_limit(data_dir: &Path, fd_limit: u32, extra: &[&str]) -> Self {
+        let mut sh = Command::new("sh");
+        sh.arg("-c")
+            .arg(format!("ulimit -n {fd_limit} && exec \"$0\" \"$@\""))
+            .arg(env!("CARGO_BIN_EXE_adaspace"));
+        Self::spawn(sh, "127.0.0.1:0", data_dir, extra)
+    }
+
+    fn spawn(mut command: Command, listen: &str, data_dir: &Path, extra: &[&str]) -> Self {
+        let mut child = command
             .args(["serve", "--listen", listen, "--metrics-listen", "127.0.0.1:0"])
             .arg("--data-dir")
             .arg(data_dir)

@@ -70,8 +70,8 @@ pub enum EmbedError {
     WorkerGone { id: String },
     /// The server's `Persist`, with its message: durable before visible, so a failed
     /// write changes nothing (at creation: no session).
-    #[error("session {id} could not be persisted, nothing was swapped: {source}")]
-    Persist { id: String, source: FileError },
+    #[error("session {id} could not be persisted, nothing was swapped: {cause}")]
+    Persist { id: String, cause: FileError },
     /// The file holds another session than the constructor describes.
     #[error("{path} holds session {id} with another spec ({diff}; file vs asked): pass the spec it was made with, or open it with Session.open(path), or use another path")]
     SpecMismatch { path: PathBuf, id: String, diff: String },
@@ -80,10 +80,14 @@ pub enum EmbedError {
     #[error("{path} is not a session file this build can serve: {reason}")]
     Corrupt { path: PathBuf, reason: String },
     /// The file could not be read (permissions, a directory, an I/O error).
-    #[error("cannot read the session file: {source}")]
-    Unreadable { source: FileError },
+    #[error("cannot read the session file: {cause}")]
+    Unreadable { cause: FileError },
     #[error("no session file at {path}")]
     NoFile { path: PathBuf },
+    /// The path may not be used: it is not a regular file, or a running server holds
+    /// its directory (the message names the server's pid).
+    #[error("{cause}")]
+    Unusable { cause: FileError },
 }
 
 impl EmbedError {
@@ -100,7 +104,7 @@ impl EmbedError {
             Self::AdaptationOff { .. } | Self::Forked { .. } => Code::FailedPrecondition,
             Self::Deadline { .. } => Code::DeadlineExceeded,
             Self::Closed { .. } => Code::StreamClosed,
-            Self::SpecMismatch { .. } => Code::FailedPrecondition,
+            Self::SpecMismatch { .. } | Self::Unusable { .. } => Code::FailedPrecondition,
             Self::Corrupt { .. } => Code::DataLoss,
             Self::NoFile { .. } => Code::NotFound,
             Self::WorkerGone { .. } | Self::Persist { .. } | Self::Unreadable { .. } => {

@@ -28,7 +28,9 @@ use adaspace_core::{
     adapt_with, best_mean_error as best, decide_swap, key_diff, DistanceMedians, IterationReport,
     PointSet, RecentDistances, SampleBuffer, SwapDecision, Tree,
 };
-use adaspace_store::{Counters, FileError, Policy, PolicyMode, SessionRecord, SessionSpec};
+use adaspace_store::{
+    Counters, DirHold, FileError, Policy, PolicyMode, SessionRecord, SessionSpec,
+};
 use arc_swap::ArcSwap;
 
 use crate::{error::EmbedError, spec};
@@ -234,6 +236,9 @@ impl Shared {
 pub struct Session {
     pub shared: Arc<Shared>,
     worker: std::sync::Mutex<Option<JoinHandle<()>>>,
+    /// With a file: the shared hold on its directory's server lock, so no server starts
+    /// there while this session may write; released once the worker's last write is done.
+    dir: std::sync::Mutex<Option<DirHold>>,
 }
 
 /// `Command` behind a newtype so `Session` can derive `Debug`.
@@ -247,6 +252,17 @@ impl std::fmt::Debug for CommandBox {
             Command::Stop => "Stop",
         })
     }
+}
+
+/// The directory of `path` held against a server ([`adaspace_store::hold_dir`]), and
+/// the temp files crashed writers of `path` left removed.
+fn hold(path: &Path) -> Result<DirHold, EmbedError> {
+    let dir = adaspace_store::hold_dir(path).map_err(|cause| match cause {
+        FileError::Served { .. } => EmbedError::Unusable { cause },
+        cause => EmbedError::Unreadable { cause },
+    })?;
+    adaspace_store::remove_stale_temps(path);
+    Ok(dir)
 }
 
 impl Session {
@@ -275,11 +291,16 @@ impl Session {
             tree: tree.snapshot(),
             counters: Counters::default(),
         };
-        if let Some(path) = &path {
-            adaspace_store::save(path, &rec)
-                .map_err(|source| EmbedError::Persist { id: rec.id.clone(), source })?;
-        }
-        Self::start(rec, tree, path, buffer_samples)
+        let dir = match &path {
+            Some(path) => {
+                let dir = hold(path)?;
+                adaspace_store::save(path, &rec)
+                    .map_err(|cause| EmbedError::Persist { id: rec.id.clone(), cause })?;
+                Some(dir)
+            }
+            None => None,
+        };
+        Self::start(rec, tree, path, dir, buffer_samples)
     }
 
     /// The session stored at `path`, after the server's restore checks (a canonical
@@ -292,11 +313,13 @@ impl Session {
         buffer_samples: usize,
     ) -> Result<Option<Self>, EmbedError> {
         let corrupt = |reason: String| EmbedError::Corrupt { path: path.to_owned(), reason };
+        let dir = hold(path)?;
         let rec = match adaspace_store::load::<SessionRecord>(path) {
             Ok(Some(rec)) => rec,
             Ok(None) => return Ok(None),
-            Err(FileError::Decode { source, .. }) => return Err(corrupt(source.to_string())),
-            Err(source) => return Err(EmbedError::Unreadable { source }),
+            Err(FileError::Decode { cause, .. }) => return Err(corrupt(cause.to_string())),
+            Err(cause @ FileError::NotAFile { .. }) => return Err(EmbedError::Unusable { cause }),
+            Err(cause) => return Err(EmbedError::Unreadable { cause }),
         };
         if !spec::is_canonical_uuid(&rec.id) {
             return Err(corrupt(format!(
@@ -308,7 +331,7 @@ impl Session {
         if let Some(diff) = expect.and_then(|want| spec::spec_mismatch(&rec.spec, want)) {
             return Err(EmbedError::SpecMismatch { path: path.to_owned(), id: rec.id, diff });
         }
-        Self::start(rec, tree, Some(path.to_owned()), buffer_samples).map(Some)
+        Self::start(rec, tree, Some(path.to_owned()), Some(dir), buffer_samples).map(Some)
     }
 
     /// Publishes the record's set (its tree is `tree`) at its version, with its
@@ -317,6 +340,7 @@ impl Session {
         rec: SessionRecord,
         tree: Tree,
         path: Option<PathBuf>,
+        dir: Option<DirHold>,
         buffer_samples: usize,
     ) -> Result<Self, EmbedError> {
         let (tx, rx) = mpsc::channel();
@@ -342,7 +366,11 @@ impl Session {
             .name("adaspace-adapt".into())
             .spawn(move || worker.run())
             .map_err(|_| EmbedError::WorkerGone { id: shared.id.clone() })?;
-        Ok(Self { shared, worker: std::sync::Mutex::new(Some(handle)) })
+        Ok(Self {
+            shared,
+            worker: std::sync::Mutex::new(Some(handle)),
+            dir: std::sync::Mutex::new(dir),
+        })
     }
 
     fn send(&self, cmd: Command) -> Result<(), EmbedError> {
@@ -389,6 +417,7 @@ impl Session {
         if let Some(h) = handle {
             let _ = h.join();
         }
+        self.dir.lock().unwrap_or_else(|p| p.into_inner()).take();
     }
 }
 
@@ -453,9 +482,9 @@ impl Worker {
             tree: tree.snapshot(),
             counters,
         };
-        adaspace_store::save(path, &rec).map_err(|source| {
+        adaspace_store::save(path, &rec).map_err(|cause| {
             s.stats.persist_failures.fetch_add(1, Ordering::Relaxed);
-            EmbedError::Persist { id: s.id.clone(), source }
+            EmbedError::Persist { id: s.id.clone(), cause }
         })
     }
 

@@ -8,7 +8,9 @@ raise the documented exceptions and change nothing; no temp file is left behind.
 from __future__ import annotations
 
 import os
+import re
 import shutil
+import threading
 
 import numpy as np
 import pytest
@@ -196,10 +198,77 @@ def test_damaged_and_unreadable_files_raise_typed_errors(tmp_path):
     with pytest.raises(errors.NotFound, match="no session file"):
         Session.open(tmp_path / "missing.session")
     (tmp_path / "dir.session").mkdir()
-    with pytest.raises(errors.Internal, match="cannot read the session file"):
+    with pytest.raises(errors.FailedPrecondition, match=r"is not a regular file \(it is a directory\)"):
         Session(**SPEC, path=tmp_path / "dir.session")
     with pytest.raises(errors.Internal, match="could not be persisted"):
         Session(**SPEC, path=tmp_path / "no" / "such" / "dir.session")
+
+
+def test_a_fifo_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "s.session"
+    os.mkfifo(fifo)
+    outcome = []
+
+    def construct():
+        try:
+            Session(**SPEC, path=fifo).close()
+            outcome.append("opened")
+        except Exception as exc:  # the assertion below says which
+            outcome.append(exc)
+
+    worker = threading.Thread(target=construct, daemon=True)
+    worker.start()
+    worker.join(timeout=60)
+    if worker.is_alive():
+        # Blocked in open(2), waiting for a writer: give it one so the thread ends.
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        worker.join(timeout=60)
+        pytest.fail("Session(path=FIFO) blocked until a writer opened the FIFO")
+    (exc,) = outcome
+    assert isinstance(exc, errors.FailedPrecondition), repr(exc)
+    assert "is not a regular file (it is a FIFO)" in exc.message
+    with pytest.raises(errors.FailedPrecondition, match=r"\(it is a FIFO\)"):
+        Session.open(fifo)
+    assert listing(tmp_path) == ["s.session"]
+
+
+def test_a_running_servers_data_directory_is_refused_naming_the_server(tmp_path):
+    data = tmp_path / "data"
+    server = serve(data)
+    try:
+        with adaspace.Client(server.target, timeout=60) as client:
+            served = client.create_session(**SPEC, name="served")
+            sid = served.id
+            served.close()
+        before = listing(data)
+        pid = server.proc.pid
+        lock = data / "adaspace.lock"
+        want = rf"running adaspace server \(pid {pid}, per {re.escape(str(lock))}\)"
+        # A new file beside the server's, and the server's own file: both refused, and
+        # nothing written (no file, no temp file).
+        with pytest.raises(errors.FailedPrecondition, match=want):
+            Session(**SPEC, path=data / "mine.session")
+        with pytest.raises(errors.FailedPrecondition, match=want):
+            Session.open(data / f"{sid}.session")
+        with pytest.raises(errors.FailedPrecondition, match=want):
+            Session(**SPEC, name="served", path=data / f"{sid}.session")
+        assert listing(data) == before
+    finally:
+        server.stop(timeout=15)
+    # Stopped: the file is the embedded mode's now, and while it is open no server
+    # takes the directory.
+    with Session.open(data / f"{sid}.session") as local:
+        assert local.id == sid
+        blocked = LocalServer(binary=server_binary(), data_dir=data)
+        with pytest.raises(RuntimeError, match="in use by another adaspace process"):
+            blocked.start()
+        blocked.stop(timeout=15)
+    again = serve(data)
+    try:
+        with adaspace.Client(again.target, timeout=60) as client:
+            assert client.session(sid).stats().version == 1
+    finally:
+        again.stop(timeout=15)
 
 
 def fnv1a64(data: bytes) -> int:

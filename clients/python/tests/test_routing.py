@@ -5,12 +5,14 @@ followed to its new owner, and the hash matches the Rust client's (FNV-1a 64).""
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import numpy as np
 import pytest
 
 import adaspace
+from adaspace import errors
 from adaspace.routing import RoutingClient, fnv1a64, node_of, owner_in_message
 
 from conftest import server_binary
@@ -75,3 +77,40 @@ def test_routes_by_name_load_and_id_and_follows_a_drain(three):
             assert again.node == "0"
             assert again.stats().version == 1
         assert router.client("1").list_sessions() == []
+
+
+def test_a_redirect_loop_between_two_replicas_is_named(start_server, tmp_path):
+    # Replica s says the session moved to d (a forged redirects file); d says the id's
+    # node, s, owns it: each points at the other.
+    sid = "s.6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f"
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "moved-sessions.json").write_text(json.dumps({sid: "d"}))
+    s = start_server(data_dir=tmp_path / "s", args=["--node-id", "s"])
+    d = start_server(data_dir=tmp_path / "d", args=["--node-id", "d"])
+    with RoutingClient([s.target, d.target], timeout=60) as router:
+        with pytest.raises(errors.FailedPrecondition) as info:
+            router.session(sid)
+        message = info.value.message
+        assert message.startswith(f"session {sid}: redirect loop between nodes s -> d -> s"), message
+        assert message.endswith("send the call to node s)"), message
+
+
+def test_a_handle_stops_at_a_loop_that_appears_under_it(start_server, tmp_path):
+    s = start_server(data_dir=tmp_path / "s", args=["--node-id", "s"])
+    d = start_server(data_dir=tmp_path / "d", args=["--node-id", "d"])
+    with RoutingClient([s.target, d.target], timeout=60) as router:
+        created = router.client("s").create_session(low=[0.0], high=[1.0], size=15, adaptation="manual")
+        handle = router.session(created.id)
+        assert handle.node == "s"
+        assert handle.nearest(np.array([[0.25]]), k=1).version == 1
+        # Moved to d, then deleted there: s redirects to d, and d names the id's node, s.
+        out = subprocess.run(
+            [server_binary(), "drain", "--target", s.target, "--to", d.target],
+            capture_output=True, text=True, timeout=120,
+        )
+        assert out.returncode == 0, out.stdout + out.stderr
+        router.client("d").delete(created.id)
+        with pytest.raises(errors.FailedPrecondition) as info:
+            handle.nearest(np.array([[0.25]]), k=1)
+        message = info.value.message
+        assert f"session {created.id}: redirect loop between nodes s -> d -> s" in message, message

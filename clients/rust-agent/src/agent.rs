@@ -31,7 +31,15 @@ pub enum AgentError {
     #[error("the action space returned no actions")]
     NoActions,
     #[error("writing metrics: {0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
+}
+
+// By hand, not `#[from]`: the message holds the cause; a `source()` too would print it
+// twice wherever the chain is printed.
+impl From<std::io::Error> for AgentError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Io(e)
+    }
 }
 
 /// Maps between the environment's action box and the networks' `[-1, 1]` units.

@@ -48,8 +48,8 @@ pub enum MultiError {
     NoCheckpoints,
     #[error("the action space returned no actions")]
     NoActions,
-    #[error("writing {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("writing {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error(
         "bad arm {0:?}: expected uniform:SIZE, adaptive:SIZE:ITERATIONS or grid:PER_AXIS, \
          optionally followed by :reach and/or :floorLEVEL (floor: adaptive arms only)"
@@ -432,7 +432,7 @@ pub struct MultiRun {
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> MultiError {
     let path = path.display().to_string();
-    move |source| MultiError::Io { path, source }
+    move |source| MultiError::Io { path, cause: source }
 }
 
 fn write_outputs(run: &MultiRun, rows: &[EpisodeRow]) -> Result<String, MultiError> {

@@ -12,7 +12,10 @@
 //! - Every other call by the id's node. A replica that does not hold the session answers
 //!   FAILED_PRECONDITION naming the owner (`send the call to node N`, and the
 //!   `adaspace-owner-node` trailer): [`RoutingClient::call`] follows it (a session that
-//!   moved with `adaspace drain`) and remembers where the session now is.
+//!   moved with `adaspace drain`) and remembers where the session now is. It follows at
+//!   most [`MAX_HOPS`] redirects, and stops at once when one leads back to a node it
+//!   already asked (two replicas each saying the other holds the session): a loop is
+//!   FAILED_PRECONDITION naming the nodes in the order they were asked.
 //! - Plain-UUID ids (single-node servers, sessions from before node ids) go to the first
 //!   target unless a redirect taught otherwise.
 
@@ -27,13 +30,13 @@ use tonic::{transport::Channel, Code, Status};
 use crate::v1::{self as pb, action_space_client::ActionSpaceClient};
 
 /// How many redirects one call follows before giving up (a moved session is one hop).
-const MAX_HOPS: usize = 3;
+pub const MAX_HOPS: usize = 3;
 
 /// Why a routing client could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum RoutingError {
-    #[error("{target}: not a valid endpoint: {source}")]
-    Target { target: String, source: tonic::codegen::http::uri::InvalidUri },
+    #[error("{target}: not a valid endpoint: {cause}")]
+    Target { target: String, cause: tonic::codegen::http::uri::InvalidUri },
     #[error("{target}: GetServerInfo: {status}")]
     Info { target: String, status: Status },
     #[error("{target} has no node id (--node-id): with several targets every replica needs one")]
@@ -98,7 +101,7 @@ impl RoutingClient {
         let mut nodes: BTreeMap<String, (String, ActionSpaceClient<Channel>)> = BTreeMap::new();
         for target in targets {
             let channel = Channel::from_shared(target.clone())
-                .map_err(|source| RoutingError::Target { target: target.clone(), source })?
+                .map_err(|source| RoutingError::Target { target: target.clone(), cause: source })?
                 .connect_lazy();
             let mut client = ActionSpaceClient::new(channel)
                 .max_decoding_message_size(usize::MAX)
@@ -204,22 +207,37 @@ impl RoutingClient {
         Fut: Future<Output = Result<T, Status>>,
     {
         let mut node = self.node_for_session(session_id);
-        for _ in 0..MAX_HOPS {
+        let mut asked = vec![node.clone()];
+        loop {
             let client = self.node(&node).expect("a known node");
-            match f(client).await {
-                Err(s) => match owner_of(&s) {
-                    Some(owner) if owner != node && self.nodes.contains_key(&owner) => {
-                        self.learn(session_id, &owner);
-                        node = owner;
-                    }
-                    _ => return Err(s),
-                },
+            let status = match f(client).await {
+                Err(s) => s,
                 ok => return ok,
+            };
+            let owner = match owner_of(&status) {
+                Some(owner) if owner != node && self.nodes.contains_key(&owner) => owner,
+                _ => return Err(status),
+            };
+            if asked.contains(&owner) {
+                asked.push(owner);
+                return Err(Status::failed_precondition(format!(
+                    "session {session_id}: redirect loop between nodes {}: each says another \
+                     holds the session (last: {})",
+                    asked.join(" -> "),
+                    status.message()
+                )));
             }
+            if asked.len() > MAX_HOPS {
+                return Err(Status::failed_precondition(format!(
+                    "session {session_id}: more than {MAX_HOPS} redirects ({}); last: {}",
+                    asked.join(" -> "),
+                    status.message()
+                )));
+            }
+            self.learn(session_id, &owner);
+            asked.push(owner.clone());
+            node = owner;
         }
-        Err(Status::failed_precondition(format!(
-            "session {session_id}: more than {MAX_HOPS} redirects"
-        )))
     }
 }
 

@@ -23,10 +23,10 @@ pub trait Record: Serialize + Sized {
 
 /// A record postcard could not encode.
 #[derive(Debug, thiserror::Error)]
-#[error("encoding session {id}: {source}")]
+#[error("encoding session {id}: {cause}")]
 pub struct EncodeError {
     pub id: String,
-    pub source: postcard::Error,
+    pub cause: postcard::Error,
 }
 
 /// Why a file could not be read back.
@@ -41,7 +41,15 @@ pub enum DecodeError {
     #[error("checksum mismatch (stored {stored:016x}, computed {computed:016x})")]
     Checksum { stored: u64, computed: u64 },
     #[error("body does not decode: {0}")]
-    Body(#[from] postcard::Error),
+    Body(postcard::Error),
+}
+
+// By hand rather than `#[from]`, which would also make the postcard error the
+// `source()` and print it twice wherever the chain is printed after the message.
+impl From<postcard::Error> for DecodeError {
+    fn from(e: postcard::Error) -> Self {
+        Self::Body(e)
+    }
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -67,7 +75,7 @@ pub fn frame(version: u32, body: &[u8]) -> Vec<u8> {
 /// The bytes of a record's file, in the current format.
 pub fn encode<R: Record>(rec: &R) -> Result<Vec<u8>, EncodeError> {
     let body = postcard::to_stdvec(rec)
-        .map_err(|source| EncodeError { id: rec.id().to_owned(), source })?;
+        .map_err(|cause| EncodeError { id: rec.id().to_owned(), cause })?;
     Ok(frame(R::FORMAT_VERSION, &body))
 }
 

@@ -9,7 +9,8 @@
 //! - [`spec`]: what the record holds: [`SessionSpec`], [`Policy`] ([`PolicyMode`]) and
 //!   [`Counters`].
 //! - [`file`]: one record in one file, written atomically (temp file, fsync, rename,
-//!   fsync of the directory) and read back.
+//!   fsync of the directory) and read back; regular files only, never one in a running
+//!   server's data directory.
 //!
 //! It depends on the core, serde, postcard and thiserror only: no runtime, no transport
 //! (`tests/architecture.rs` checks), so the embedded mode can link it. The server's data
@@ -21,7 +22,7 @@ pub mod frame;
 pub mod record;
 pub mod spec;
 
-pub use file::{load, save, write_atomic, FileError};
+pub use file::{hold_dir, load, remove_stale_temps, save, write_atomic, DirHold, FileError, LOCK_FILE};
 pub use frame::{decode, encode, frame, DecodeError, EncodeError, Record, HEADER_LEN, MAGIC};
 pub use record::{RecordError, SessionRecord};
 pub use spec::{Counters, LiveCounters, Policy, PolicyMode, SessionSpec};

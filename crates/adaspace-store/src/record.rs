@@ -43,11 +43,18 @@ impl Record for SessionRecord {
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     #[error("its spec or tree is refused by the limits: {0}")]
-    Space(#[from] SpaceError),
+    Space(SpaceError),
     #[error("the tree does not match the session spec")]
     TreeMismatch,
     #[error("its action-set version is 0")]
     VersionZero,
+}
+
+// By hand, not `#[from]`: the message already holds the cause (see `DecodeError`).
+impl From<SpaceError> for RecordError {
+    fn from(e: SpaceError) -> Self {
+        Self::Space(e)
+    }
 }
 
 impl SessionRecord {

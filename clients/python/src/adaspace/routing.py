@@ -13,7 +13,10 @@ the session. `RoutingClient(targets=[...])` connects to every replica, asks each
 - every other call goes to the id's node. A replica that does not hold the session
   answers `FailedPrecondition` ending in `send the call to node N` (the session moved,
   e.g. by `adaspace drain`); the returned `RoutedSession` follows it to node N, re-opens
-  its stream there, retries the call once, and remembers the move.
+  its stream there, retries the call once, and remembers the move. At most `_MAX_HOPS`
+  redirects are followed per call, and a redirect back to a node already asked (two
+  replicas each saying the other holds the session) stops at once with
+  `FailedPrecondition` naming the nodes in the order they were asked.
 
 Plain-UUID ids (sessions from single-node servers) go to the first node unless a
 redirect taught otherwise. Targets are a list; a DNS name resolving to every replica is
@@ -50,6 +53,23 @@ def owner_in_message(message: str) -> Optional[str]:
     """The owner node a wrong-replica status message names, if it names one."""
     m = _OWNER.search(message)
     return m.group(1) if m else None
+
+
+def _next_hop(session_id: str, asked: List[str], owner: str, exc: errors.AdaspaceError) -> None:
+    """Checks the redirect from `asked[-1]` to `owner` and records it in `asked`: raises
+    `FailedPrecondition` for a loop or for more than `_MAX_HOPS` redirects."""
+    if owner in asked:
+        path = " -> ".join(asked + [owner])
+        raise errors.FailedPrecondition(
+            f"session {session_id}: redirect loop between nodes {path}: each says another "
+            f"holds the session (last: {exc.message})"
+        ) from exc
+    if len(asked) > _MAX_HOPS:
+        path = " -> ".join(asked)
+        raise errors.FailedPrecondition(
+            f"session {session_id}: more than {_MAX_HOPS} redirects ({path}); last: {exc.message}"
+        ) from exc
+    asked.append(owner)
 
 
 def node_of(session_id: str) -> Optional[str]:
@@ -132,16 +152,17 @@ class RoutingClient:
     def session(self, session_id: str) -> "RoutedSession":
         """A handle on an existing session, wherever it is now."""
         node = self.node_for_session(session_id)
-        for _ in range(_MAX_HOPS):
+        asked = [node]
+        while True:
             try:
                 return RoutedSession(self, self._clients[node].session(session_id))
             except errors.FailedPrecondition as exc:
                 owner = owner_in_message(exc.message)
                 if owner is None or owner not in self._clients or owner == node:
                     raise
+                _next_hop(session_id, asked, owner, exc)
                 self._learn(session_id, owner)
                 node = owner
-        raise errors.FailedPrecondition(f"session {session_id}: more than {_MAX_HOPS} redirects")
 
     def list_sessions(self) -> list:
         """Every live session of every node."""
@@ -174,17 +195,28 @@ class RoutedSession:
         return self._router.node_for_session(self.id)
 
     def _call(self, method: str, *args: Any, **kwargs: Any) -> Any:
-        for _ in range(_MAX_HOPS):
+        asked = [self.node]
+        while True:
             try:
                 return getattr(self._session, method)(*args, **kwargs)
             except errors.FailedPrecondition as exc:
-                owner = owner_in_message(exc.message)
-                if owner is None or owner not in self._router._clients:
-                    raise
+                failure = exc
+            # Follow the redirect; opening the session on the new owner may itself be
+            # redirected, which counts as a hop of the same call.
+            while True:
+                owner = owner_in_message(failure.message)
+                if owner is None or owner not in self._router._clients or owner == asked[-1]:
+                    raise failure
+                _next_hop(self.id, asked, owner, failure)
                 self._router._learn(self.id, owner)
+                try:
+                    moved = self._router._clients[owner].session(self.id)
+                except errors.FailedPrecondition as exc:
+                    failure = exc
+                    continue
                 self._session.close()
-                self._session = self._router._clients[owner].session(self.id)
-        raise errors.FailedPrecondition(f"session {self.id}: more than {_MAX_HOPS} redirects")
+                self._session = moved
+                break
 
     def nearest(self, *args: Any, **kwargs: Any) -> Any:
         return self._call("nearest", *args, **kwargs)

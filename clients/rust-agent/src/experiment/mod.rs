@@ -60,14 +60,14 @@ use statistics::mean;
 pub enum ExperimentError {
     #[error("{0}")]
     Config(String),
-    #[error("{path}: {source}")]
-    Create { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {cause}")]
+    Create { path: PathBuf, cause: std::io::Error },
     #[error("writing results: {0}")]
-    Write(#[from] std::io::Error),
-    #[error("writing {path}: {source}")]
-    Csv { path: PathBuf, source: csv::Error },
+    Write(std::io::Error),
+    #[error("writing {path}: {cause}")]
+    Csv { path: PathBuf, cause: csv::Error },
     #[error("writing results.json: {0}")]
-    Json(#[from] serde_json::Error),
+    Json(serde_json::Error),
     #[error("drawing {path}: {reason}")]
     Draw { path: PathBuf, reason: String },
     #[error("reading {path}: {reason}")]
@@ -78,8 +78,22 @@ pub enum ExperimentError {
     Networks(#[from] DdpgError),
     #[error(transparent)]
     ActionSpace(#[from] ActionSpaceError),
-    #[error("size {size}, K ratio {k_ratio}, seed {seed}: {source}")]
-    Run { size: u64, k_ratio: f64, seed: u64, source: Box<ExperimentError> },
+    #[error("size {size}, K ratio {k_ratio}, seed {seed}: {cause}")]
+    Run { size: u64, k_ratio: f64, seed: u64, cause: Box<ExperimentError> },
+}
+
+// By hand, not `#[from]`: the messages hold the cause; a `source()` too would print it
+// twice wherever the chain is printed.
+impl From<std::io::Error> for ExperimentError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Write(e)
+    }
+}
+
+impl From<serde_json::Error> for ExperimentError {
+    fn from(e: serde_json::Error) -> Self {
+        Self::Json(e)
+    }
 }
 
 /// Everything one experiment run needs.
@@ -181,7 +195,7 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
     check(cfg)?;
     let opts = EnvOptions { reward: RewardKind::Precision, ..cfg.env_options.clone() };
     std::fs::create_dir_all(cfg.out.join("figures"))
-        .map_err(|source| ExperimentError::Create { path: cfg.out.clone(), source })?;
+        .map_err(|source| ExperimentError::Create { path: cfg.out.clone(), cause: source })?;
     let total = cfg.sizes.len() * cfg.k_ratios.len() * cfg.seeds as usize;
     let bar = progress_bar(cfg.progress, total as u64);
     let mut runs = Vec::with_capacity(total);
@@ -197,11 +211,11 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
                     size,
                     k_ratio: SHARED_TRAIN_K_RATIO,
                     seed,
-                    source: Box::new(e),
+                    cause: Box::new(e),
                 })?;
                 std::fs::create_dir_all(&agents_dir).map_err(|source| ExperimentError::Create {
                     path: agents_dir.clone(),
-                    source,
+                    cause: source,
                 })?;
                 trained.ddpg.save(&agents_dir.join(format!("seed{seed}.safetensors")))?;
                 Some(trained)
@@ -226,7 +240,7 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, Experi
                     size,
                     k_ratio,
                     seed,
-                    source: Box::new(e),
+                    cause: Box::new(e),
                 })?;
                 // A hidden bar drops println; --quiet still reports each run.
                 let line = format!(
@@ -267,7 +281,7 @@ pub fn redraw_figures(dir: &std::path::Path) -> Result<Vec<PathBuf>, ExperimentE
     let cells = output::read_results_csv(&dir.join("results.csv"))?;
     let figures = dir.join("figures");
     std::fs::create_dir_all(&figures)
-        .map_err(|source| ExperimentError::Create { path: figures.clone(), source })?;
+        .map_err(|source| ExperimentError::Create { path: figures.clone(), cause: source })?;
     let paths = [figures.join("ratio_vs_size.png"), figures.join("ratio_vs_size.svg")];
     for path in &paths {
         figures::ratio_figure(path, &cells)?;

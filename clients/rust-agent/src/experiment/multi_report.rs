@@ -21,10 +21,10 @@ use super::statistics::mean_ci;
 /// Why a report could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
-    #[error("{path}: {source}")]
-    Read { path: PathBuf, source: super::composites::ReadError },
+    #[error("{path}: {cause}")]
+    Io { path: PathBuf, cause: std::io::Error },
+    #[error("{path}: {cause}")]
+    Read { path: PathBuf, cause: super::composites::ReadError },
     #[error("no rows for the floor arm {0:?}")]
     NoFloor(String),
     #[error("drawing {path}: {reason}")]
@@ -112,8 +112,8 @@ fn read_all(inputs: &[PathBuf]) -> Result<Vec<EpisodeRow>, ReportError> {
     for dir in inputs {
         let path = dir.join("episodes.csv");
         let text = std::fs::read_to_string(&path)
-            .map_err(|source| ReportError::Io { path: path.clone(), source })?;
-        for r in read_episodes(&text).map_err(|source| ReportError::Read { path, source })? {
+            .map_err(|source| ReportError::Io { path: path.clone(), cause: source })?;
+        for r in read_episodes(&text).map_err(|source| ReportError::Read { path, cause: source })? {
             if seen.insert((r.arm.clone(), r.unit.clone(), r.seed, r.episode)) {
                 rows.push(r);
             }
@@ -257,11 +257,11 @@ pub fn report(cfg: &ReportConfig) -> Result<String, ReportError> {
         let _ = writeln!(out, "| `{fam}` | {} | {reached} |", measured.join("; "));
     }
     std::fs::create_dir_all(&cfg.out)
-        .map_err(|source| ReportError::Io { path: cfg.out.clone(), source })?;
+        .map_err(|source| ReportError::Io { path: cfg.out.clone(), cause: source })?;
     let png = cfg.out.join("efficiency.png");
     draw_efficiency(&png, &cfg.title, &curves, floor_gm)?;
     let path = cfg.out.join("report.md");
-    std::fs::write(&path, &out).map_err(|source| ReportError::Io { path, source })?;
+    std::fs::write(&path, &out).map_err(|source| ReportError::Io { path, cause: source })?;
     Ok(out)
 }
 

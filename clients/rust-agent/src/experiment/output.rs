@@ -33,10 +33,10 @@ pub fn results_csv_header() -> String {
 pub(super) fn read_results_csv(path: &Path) -> Result<Vec<CellSummary>, ExperimentError> {
     let bad = |reason: String| ExperimentError::Results { path: path.to_path_buf(), reason };
     let mut reader = csv::Reader::from_path(path)
-        .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), source })?;
+        .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), cause: source })?;
     let header = reader
         .headers()
-        .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), source })?
+        .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), cause: source })?
         .clone();
     if header.iter().collect::<Vec<_>>() != results_columns() {
         return Err(bad(format!("header is not {}", results_csv_header())));
@@ -44,7 +44,7 @@ pub(super) fn read_results_csv(path: &Path) -> Result<Vec<CellSummary>, Experime
     let mut cells = Vec::new();
     for (i, record) in reader.records().enumerate() {
         let record =
-            record.map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), source })?;
+            record.map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), cause: source })?;
         let line = i + 2;
         let field = |col: usize| -> Result<&str, ExperimentError> {
             record.get(col).ok_or_else(|| bad(format!("line {line}: column {} missing", col + 1)))
@@ -100,14 +100,14 @@ impl Table {
     /// A table whose header comes from the first row's field names.
     fn create(path: PathBuf) -> Result<Self, ExperimentError> {
         let file = File::create(&path)
-            .map_err(|source| ExperimentError::Create { path: path.clone(), source })?;
+            .map_err(|source| ExperimentError::Create { path: path.clone(), cause: source })?;
         Ok(Self { path, csv: csv::Writer::from_writer(file) })
     }
 
     /// A table with an explicit header, for rows whose columns are not all field names.
     fn with_header(path: PathBuf, header: &[String]) -> Result<Self, ExperimentError> {
         let file = File::create(&path)
-            .map_err(|source| ExperimentError::Create { path: path.clone(), source })?;
+            .map_err(|source| ExperimentError::Create { path: path.clone(), cause: source })?;
         let mut table =
             Self { path, csv: csv::WriterBuilder::new().has_headers(false).from_writer(file) };
         table.csv.write_record(header).map_err(|e| table.error(e))?;
@@ -123,7 +123,7 @@ impl Table {
     }
 
     fn error(&self, source: csv::Error) -> ExperimentError {
-        ExperimentError::Csv { path: self.path.clone(), source }
+        ExperimentError::Csv { path: self.path.clone(), cause: source }
     }
 }
 
@@ -480,7 +480,7 @@ fn write_json(
     // Through a Value: its maps sort their keys, the order results.json has always had.
     let doc = serde_json::to_value(doc)?;
     let file = File::create(path)
-        .map_err(|source| ExperimentError::Create { path: path.to_path_buf(), source })?;
+        .map_err(|source| ExperimentError::Create { path: path.to_path_buf(), cause: source })?;
     let mut out = BufWriter::new(file);
     serde_json::to_writer_pretty(&mut out, &doc)?;
     writeln!(out)?;

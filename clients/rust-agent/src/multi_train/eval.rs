@@ -259,7 +259,7 @@ pub fn evaluate_trained(run: &TrainedEval) -> Result<String, MultiTrainError> {
         let text = std::fs::read_to_string(&previous).map_err(io_error(&previous))?;
         rows = read_episodes(&text).map_err(|source| MultiTrainError::Episodes {
             path: previous.display().to_string(),
-            source,
+            cause: source,
         })?;
     }
     let mut report = if rows.is_empty() { String::new() } else { write_eval_outputs(run, &rows)? };

@@ -69,12 +69,12 @@ pub enum MultiTrainError {
     Multi(#[from] MultiError),
     #[error("the action space returned no actions")]
     NoActions,
-    #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{path}, line {line}: {reason}")]
     SetFile { path: String, line: usize, reason: String },
-    #[error("{path}: {source}")]
-    Episodes { path: String, source: crate::experiment::composites::ReadError },
+    #[error("{path}: {cause}")]
+    Episodes { path: String, cause: crate::experiment::composites::ReadError },
     #[error("bad training run {0:?}: expected LABEL=DIR")]
     Run(String),
     #[error("bad comparison {0:?}: expected ARM_A=ARM_B")]
@@ -85,7 +85,7 @@ pub enum MultiTrainError {
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> MultiTrainError {
     let path = path.display().to_string();
-    move |source| MultiTrainError::Io { path, source }
+    move |source| MultiTrainError::Io { path, cause: source }
 }
 
 /// How the training session's set changes.
