@@ -179,7 +179,11 @@ pub enum ConfigError {
 }
 
 fn read(flag: &'static str, path: &PathBuf) -> Result<Vec<u8>, ConfigError> {
-    std::fs::read(path).map_err(|source| ConfigError::Read { flag, path: path.clone(), cause: source })
+    std::fs::read(path).map_err(|source| ConfigError::Read {
+        flag,
+        path: path.clone(),
+        cause: source,
+    })
 }
 
 fn at_least<T: PartialOrd + fmt::Display>(

@@ -115,7 +115,10 @@ impl Dialer {
             (format!("https://{}", host_port(rest).map_err(bad)?), true)
         } else if let Some(rest) = target.strip_prefix("http://") {
             if args.tls_ca.is_some() {
-                return Err(DialError::PlaintextWithCa { target: target.into(), scheme: "http://" });
+                return Err(DialError::PlaintextWithCa {
+                    target: target.into(),
+                    scheme: "http://",
+                });
             }
             (format!("http://{}", host_port(rest).map_err(bad)?), false)
         } else if target.contains("://") {
@@ -215,7 +218,7 @@ mod tests {
             ("http://h:1/path", "only HOST:PORT"),
             ("ftp://h:1", "unknown scheme"),
             ("unix:", "needs a socket path"),
-            ("h:port", "not HOST:PORT"),
+            ("h:port", "needs a port"),
         ] {
             let e = uri(target, &plain).unwrap_err();
             assert!(e.contains(why) && e.contains("HOST:PORT, http://"), "{target}: {e}");

@@ -383,8 +383,11 @@ impl Server {
             "file descriptors: /metrics serves at most metrics_max_connections at once; the rest of the limit is kept for gRPC, health and the data directory");
         if fds.metrics_max_connections < cfg.metrics_max_connections && cfg.metrics_listen.is_some()
         {
-            tracing::warn!(asked = cfg.metrics_max_connections, max = fds.metrics_max_connections,
-                "--metrics-max-connections lowered to 1/{METRICS_FD_SHARE} of the descriptor limit");
+            tracing::warn!(
+                asked = cfg.metrics_max_connections,
+                max = fds.metrics_max_connections,
+                "--metrics-max-connections lowered to 1/{METRICS_FD_SHARE} of the descriptor limit"
+            );
         }
         let metrics_addr = match cfg.metrics_listen {
             Some(addr) => {
@@ -644,7 +647,8 @@ mod tests {
 
     #[test]
     fn metrics_get_an_eighth_of_the_descriptors_at_most() {
-        let split = |limit, asked| FdBudget::split(limit, limit, limit, asked).metrics_max_connections;
+        let split =
+            |limit, asked| FdBudget::split(limit, limit, limit, asked).metrics_max_connections;
         assert_eq!(split(Some(1024), 64), 64);
         assert_eq!(split(Some(256), 64), 32);
         assert_eq!(split(Some(4), 64), 1);

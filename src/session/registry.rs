@@ -477,7 +477,10 @@ impl Registry {
             .map_err(SessionError::Worker)?
             .map_err(|source| {
                 metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-                SessionError::Persist { id: reservation.id.clone().unwrap_or_default(), cause: source }
+                SessionError::Persist {
+                    id: reservation.id.clone().unwrap_or_default(),
+                    cause: source,
+                }
             })?;
         let _ = self.set_redirect(&rec.id, None).await;
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);

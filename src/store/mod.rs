@@ -34,9 +34,9 @@ use std::{
     time::{SystemTime, UNIX_EPOCH},
 };
 
-pub use adaspace_store::{decode, encode, DecodeError, EncodeError, Record};
 /// The lock file in the data directory; it holds the pid of the process holding it.
 pub use adaspace_store::LOCK_FILE;
+pub use adaspace_store::{decode, encode, DecodeError, EncodeError, Record};
 
 const EXT: &str = "session";
 

@@ -78,6 +78,9 @@ async fn a_redirect_loop_between_two_replicas_is_named() {
         .unwrap_err();
     assert_eq!(err.code(), Code::FailedPrecondition);
     let m = err.message();
-    assert!(m.starts_with(&format!("session {id}: redirect loop between nodes s -> d -> s")), "{m}");
+    assert!(
+        m.starts_with(&format!("session {id}: redirect loop between nodes s -> d -> s")),
+        "{m}"
+    );
     assert!(m.ends_with("send the call to node s)"), "{m}");
 }

@@ -94,8 +94,8 @@ async fn health_and_drain_reach_a_tls_and_token_deployment() {
         .env_remove("ADASPACE_AUTH_TOKEN_FILE")
         .output()
         .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).into_owned()
-        + &String::from_utf8_lossy(&out.stderr);
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && text.trim() == "SERVING", "{text}");
     // Without a CA the probe speaks plaintext, which the TLS port does not answer.
     let (ok, text) = run(&["health", "--target", &bare_a, "--timeout-secs", "5"], &[]);
@@ -109,7 +109,10 @@ async fn health_and_drain_reach_a_tls_and_token_deployment() {
     let env = [("ADASPACE_AUTH_TOKEN_FILE", token.as_path()), ("ADASPACE_TLS_CA", cert.as_path())];
     let (ok, text) = run(&["drain", "--target", &https_a, "--to", &https_b], &env);
     assert!(ok, "{text}");
-    assert!(text.contains("drained node 2 into node 0: 3 sessions, 3 moved, 0 not moved"), "{text}");
+    assert!(
+        text.contains("drained node 2 into node 0: 3 sessions, 3 moved, 0 not moved"),
+        "{text}"
+    );
     let left = c.list_sessions(pb::ListSessionsRequest {}).await.unwrap().into_inner().sessions;
     assert!(left.is_empty(), "{left:?}");
 }
@@ -128,7 +131,10 @@ async fn the_commands_take_the_address_serve_prints() {
     assert!(ok && text.trim() == "SERVING", "{text}");
     let (ok, text) = run(&["drain", "--target", &bare_a, "--to", &bare_b], &[]);
     assert!(ok, "{text}");
-    assert!(text.contains("drained node a into node b: 1 sessions, 1 moved, 0 not moved"), "{text}");
+    assert!(
+        text.contains("drained node a into node b: 1 sessions, 1 moved, 0 not moved"),
+        "{text}"
+    );
     let (ok, text) = run(
         &["loadtest", "--target", &bare_b, "--duration", "0.2", "--max-requests", "20", "--json"],
         &[],
@@ -139,7 +145,10 @@ async fn the_commands_take_the_address_serve_prints() {
     for bad in ["127.0.0.1", "ftp://127.0.0.1:1", "http://h:1/path"] {
         let (ok, text) = run(&["health", "--target", bad], &[]);
         assert!(!ok, "{bad}: {text}");
-        assert!(text.contains("(HOST:PORT, http://HOST:PORT, https://HOST:PORT or unix:PATH)"), "{text}");
+        assert!(
+            text.contains("(HOST:PORT, http://HOST:PORT, https://HOST:PORT or unix:PATH)"),
+            "{text}"
+        );
         assert_eq!(text.lines().count(), 1, "one line: {text}");
     }
 }

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import resource
 import shutil
 import threading
 
@@ -300,17 +301,20 @@ def test_a_failed_write_swaps_nothing_and_leaves_no_temp_file(tmp_path):
     try:
         on_disk = path.read_bytes()
         feed(local)
-        # The temp file's name is taken by a directory: the write fails before the
-        # rename, as on a full or read-only disk (root ignores permissions).
-        blocker = tmp_path / "s.session.tmp"
-        blocker.mkdir()
-        (blocker / "x").write_bytes(b"x")
-        with pytest.raises(errors.Internal, match="could not be persisted, nothing was swapped"):
-            local.adapt()
+        # Files of this process may not grow past 64 bytes: the temp file's write fails
+        # half-way (EFBIG; Python ignores SIGXFSZ), as on a full disk, before the rename
+        # (root ignores permissions, and every write has its own temp name to block).
+        soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (64, hard))
+        try:
+            with pytest.raises(errors.Internal, match="could not be persisted, nothing was swapped"):
+                local.adapt()
+        finally:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
         assert local.action_set().version == 1 and local.stats().swaps == 0
         assert local.persist_failures == 1
         assert path.read_bytes() == on_disk
-        shutil.rmtree(blocker)
+        assert listing(tmp_path) == ["s.session"]
         # The disk recovers: the next adaptation lands, in the file first.
         feed(local, seed=3)
         assert local.adapt().swapped

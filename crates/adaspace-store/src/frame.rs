@@ -74,8 +74,8 @@ pub fn frame(version: u32, body: &[u8]) -> Vec<u8> {
 
 /// The bytes of a record's file, in the current format.
 pub fn encode<R: Record>(rec: &R) -> Result<Vec<u8>, EncodeError> {
-    let body = postcard::to_stdvec(rec)
-        .map_err(|cause| EncodeError { id: rec.id().to_owned(), cause })?;
+    let body =
+        postcard::to_stdvec(rec).map_err(|cause| EncodeError { id: rec.id().to_owned(), cause })?;
     Ok(frame(R::FORMAT_VERSION, &body))
 }
 

@@ -22,7 +22,9 @@ pub mod frame;
 pub mod record;
 pub mod spec;
 
-pub use file::{hold_dir, load, remove_stale_temps, save, write_atomic, DirHold, FileError, LOCK_FILE};
+pub use file::{
+    hold_dir, load, remove_stale_temps, save, write_atomic, DirHold, FileError, LOCK_FILE,
+};
 pub use frame::{decode, encode, frame, DecodeError, EncodeError, Record, HEADER_LEN, MAGIC};
 pub use record::{RecordError, SessionRecord};
 pub use spec::{Counters, LiveCounters, Policy, PolicyMode, SessionSpec};

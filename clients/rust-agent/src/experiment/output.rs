@@ -43,8 +43,8 @@ pub(super) fn read_results_csv(path: &Path) -> Result<Vec<CellSummary>, Experime
     }
     let mut cells = Vec::new();
     for (i, record) in reader.records().enumerate() {
-        let record =
-            record.map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), cause: source })?;
+        let record = record
+            .map_err(|source| ExperimentError::Csv { path: path.to_path_buf(), cause: source })?;
         let line = i + 2;
         let field = |col: usize| -> Result<&str, ExperimentError> {
             record.get(col).ok_or_else(|| bad(format!("line {line}: column {} missing", col + 1)))
