@@ -26,21 +26,21 @@ pub enum LabError {
     Config(String),
     #[error("no checkpoints given")]
     NoCheckpoints,
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {cause}")]
+    Io { path: PathBuf, cause: std::io::Error },
     #[error("writing results: {0}")]
-    Write(#[from] std::io::Error),
-    #[error("writing {path}: {source}")]
-    Csv { path: PathBuf, source: csv::Error },
+    Write(std::io::Error),
+    #[error("writing {path}: {cause}")]
+    Csv { path: PathBuf, cause: csv::Error },
     #[error("writing results.json: {0}")]
-    Json(#[from] serde_json::Error),
+    Json(serde_json::Error),
     #[error("drawing {path}: {reason}")]
     Draw { path: PathBuf, reason: String },
     /// A result file this lab wrote does not read back (`reason` names line and column).
     #[error("reading {path}: {reason}")]
     Results { path: PathBuf, reason: String },
-    #[error("{path}: {source}")]
-    Episodes { path: PathBuf, source: ReadError },
+    #[error("{path}: {cause}")]
+    Episodes { path: PathBuf, cause: ReadError },
     #[error("{path}, line {line}: {reason}")]
     SetFile { path: PathBuf, line: usize, reason: String },
     #[error(
@@ -57,8 +57,22 @@ pub enum LabError {
     #[error("no rows for the floor arm {0:?}")]
     NoFloor(String),
     /// One cell of the experiment's grid failed.
-    #[error("size {size}, K ratio {k_ratio}, seed {seed}: {source}")]
-    Cell { size: u64, k_ratio: f64, seed: u64, source: Box<LabError> },
+    #[error("size {size}, K ratio {k_ratio}, seed {seed}: {cause}")]
+    Cell { size: u64, k_ratio: f64, seed: u64, cause: Box<LabError> },
+}
+
+// The cause is written into each message above, so no variant also returns it as its
+// `source()`: a chain printer (anyhow's `{:#}`) would print it twice.
+impl From<std::io::Error> for LabError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Write(e)
+    }
+}
+
+impl From<serde_json::Error> for LabError {
+    fn from(e: serde_json::Error) -> Self {
+        Self::Json(e)
+    }
 }
 
 // The agent's parts fail with their own errors; `?` lifts them through the agent's.
@@ -83,5 +97,5 @@ impl From<EnvError> for LabError {
 /// A `map_err` for an I/O failure on `path`.
 pub(crate) fn io_error(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> LabError {
     let path = path.to_path_buf();
-    move |source| LabError::Io { path, source }
+    move |source| LabError::Io { path, cause: source }
 }

@@ -54,10 +54,10 @@ impl Curve {
 fn columns(path: &Path, x: &str, y: &str) -> Result<Vec<(f64, f64)>, LabError> {
     let bad = |reason: String| LabError::Results { path: path.to_path_buf(), reason };
     let mut reader = csv::Reader::from_path(path)
-        .map_err(|source| LabError::Csv { path: path.to_path_buf(), source })?;
+        .map_err(|source| LabError::Csv { path: path.to_path_buf(), cause: source })?;
     let header = reader
         .headers()
-        .map_err(|source| LabError::Csv { path: path.to_path_buf(), source })?
+        .map_err(|source| LabError::Csv { path: path.to_path_buf(), cause: source })?
         .clone();
     let col = |name: &str| {
         header.iter().position(|h| h == name).ok_or_else(|| bad(format!("no column {name:?}")))
@@ -65,7 +65,7 @@ fn columns(path: &Path, x: &str, y: &str) -> Result<Vec<(f64, f64)>, LabError> {
     let (xi, yi) = (col(x)?, col(y)?);
     let mut out = Vec::new();
     for (i, record) in reader.records().enumerate() {
-        let record = record.map_err(|source| LabError::Csv { path: path.to_path_buf(), source })?;
+        let record = record.map_err(|source| LabError::Csv { path: path.to_path_buf(), cause: source })?;
         let num = |c: usize| -> Result<f64, LabError> {
             let text = record.get(c).unwrap_or("");
             text.parse().map_err(|_| {

@@ -189,7 +189,7 @@ impl Registry {
             .map_err(SessionError::Worker)?;
         result.map_err(|source| SessionError::Persist {
             id: id.to_owned(),
-            source: StoreError::Io { op: "writing", path: self.store.dir().join(FILE), source },
+            cause: StoreError::Io { op: "writing", path: self.store.dir().join(FILE), cause: source },
         })
     }
 }

@@ -70,7 +70,7 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, LabErr
     check(cfg)?;
     let opts = EnvOptions { reward: RewardKind::Precision, ..cfg.env_options.clone() };
     std::fs::create_dir_all(cfg.out.join("figures"))
-        .map_err(|source| LabError::Io { path: cfg.out.clone(), source })?;
+        .map_err(|source| LabError::Io { path: cfg.out.clone(), cause: source })?;
     let total = cfg.sizes.len() * cfg.k_ratios.len() * cfg.seeds as usize;
     let mut bar = Progress::new(total as u64, "runs", cfg.progress);
     let mut runs = Vec::with_capacity(total);
@@ -86,10 +86,10 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, LabErr
                     size,
                     k_ratio: SHARED_TRAIN_K_RATIO,
                     seed,
-                    source: Box::new(e),
+                    cause: Box::new(e),
                 })?;
                 std::fs::create_dir_all(&agents_dir)
-                    .map_err(|source| LabError::Io { path: agents_dir.clone(), source })?;
+                    .map_err(|source| LabError::Io { path: agents_dir.clone(), cause: source })?;
                 trained.ddpg.save(&agents_dir.join(format!("seed{seed}.safetensors")))?;
                 Some(trained)
             }
@@ -113,7 +113,7 @@ pub fn run_experiment(cfg: &ExperimentConfig) -> Result<ExperimentOutput, LabErr
                     size,
                     k_ratio,
                     seed,
-                    source: Box::new(e),
+                    cause: Box::new(e),
                 })?;
                 let line = format!(
                     "size {size} K ratio {k_ratio} seed {seed}: mean |theta| uniform {:.5} adaptive {:.5}, ratio after first adaptation {:.3}",
@@ -154,7 +154,7 @@ pub fn redraw_figures(dir: &std::path::Path) -> Result<Vec<PathBuf>, LabError> {
     let cells = log_ratio_cells(&output::read_runs_csv(&dir.join("runs.csv"))?);
     let figures = dir.join("figures");
     std::fs::create_dir_all(&figures)
-        .map_err(|source| LabError::Io { path: figures.clone(), source })?;
+        .map_err(|source| LabError::Io { path: figures.clone(), cause: source })?;
     let paths = [figures.join("ratio_vs_size.png"), figures.join("ratio_vs_size.svg")];
     for path in &paths {
         figures::ratio_figure(path, &cells)?;

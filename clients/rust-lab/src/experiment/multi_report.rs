@@ -100,8 +100,8 @@ fn read_all(inputs: &[PathBuf]) -> Result<Vec<EpisodeRow>, LabError> {
     for dir in inputs {
         let path = dir.join("episodes.csv");
         let text = std::fs::read_to_string(&path)
-            .map_err(|source| LabError::Io { path: path.clone(), source })?;
-        for r in read_episodes(&text).map_err(|source| LabError::Episodes { path, source })? {
+            .map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
+        for r in read_episodes(&text).map_err(|source| LabError::Episodes { path, cause: source })? {
             if seen.insert((r.arm.clone(), r.unit.clone(), r.seed, r.episode)) {
                 rows.push(r);
             }
@@ -245,11 +245,11 @@ pub fn report(cfg: &ReportConfig) -> Result<String, LabError> {
         let _ = writeln!(out, "| `{fam}` | {} | {reached} |", measured.join("; "));
     }
     std::fs::create_dir_all(&cfg.out)
-        .map_err(|source| LabError::Io { path: cfg.out.clone(), source })?;
+        .map_err(|source| LabError::Io { path: cfg.out.clone(), cause: source })?;
     let png = cfg.out.join("efficiency.png");
     draw_efficiency(&png, &cfg.title, &curves, floor_gm)?;
     let path = cfg.out.join("report.md");
-    std::fs::write(&path, &out).map_err(|source| LabError::Io { path, source })?;
+    std::fs::write(&path, &out).map_err(|source| LabError::Io { path, cause: source })?;
     Ok(out)
 }
 

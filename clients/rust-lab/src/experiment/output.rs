@@ -35,7 +35,7 @@ pub fn results_csv_header() -> String {
 /// name; anything missing or not a number is refused with the line and the column.
 pub(super) fn read_runs_csv(path: &Path) -> Result<Vec<RunRatios>, LabError> {
     let bad = |reason: String| LabError::Results { path: path.to_path_buf(), reason };
-    let csv_error = |source| LabError::Csv { path: path.to_path_buf(), source };
+    let csv_error = |source| LabError::Csv { path: path.to_path_buf(), cause: source };
     let mut reader = csv::Reader::from_path(path).map_err(csv_error)?;
     let header = reader.headers().map_err(csv_error)?.clone();
     let col = |name: &str| {
@@ -84,14 +84,14 @@ impl Table {
     /// A table whose header comes from the first row's field names.
     fn create(path: PathBuf) -> Result<Self, LabError> {
         let file =
-            File::create(&path).map_err(|source| LabError::Io { path: path.clone(), source })?;
+            File::create(&path).map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
         Ok(Self { path, csv: csv::Writer::from_writer(file) })
     }
 
     /// A table with an explicit header, for rows whose columns are not all field names.
     fn with_header(path: PathBuf, header: &[String]) -> Result<Self, LabError> {
         let file =
-            File::create(&path).map_err(|source| LabError::Io { path: path.clone(), source })?;
+            File::create(&path).map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
         let mut table =
             Self { path, csv: csv::WriterBuilder::new().has_headers(false).from_writer(file) };
         table.csv.write_record(header).map_err(|e| table.error(e))?;
@@ -107,7 +107,7 @@ impl Table {
     }
 
     fn error(&self, source: csv::Error) -> LabError {
-        LabError::Csv { path: self.path.clone(), source }
+        LabError::Csv { path: self.path.clone(), cause: source }
     }
 }
 
@@ -461,7 +461,7 @@ fn write_json(
     // Through a Value: its maps sort their keys, the order results.json has always had.
     let doc = serde_json::to_value(doc)?;
     let file =
-        File::create(path).map_err(|source| LabError::Io { path: path.to_path_buf(), source })?;
+        File::create(path).map_err(|source| LabError::Io { path: path.to_path_buf(), cause: source })?;
     let mut out = BufWriter::new(file);
     serde_json::to_writer_pretty(&mut out, &doc)?;
     writeln!(out)?;

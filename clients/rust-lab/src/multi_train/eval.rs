@@ -258,7 +258,7 @@ pub fn evaluate_trained(run: &TrainedEval) -> Result<String, LabError> {
     if run.resume && previous.exists() {
         let text = std::fs::read_to_string(&previous).map_err(io_error(&previous))?;
         rows = read_episodes(&text)
-            .map_err(|source| LabError::Episodes { path: previous.to_path_buf(), source })?;
+            .map_err(|source| LabError::Episodes { path: previous.to_path_buf(), cause: source })?;
     }
     let mut report = if rows.is_empty() { String::new() } else { write_eval_outputs(run, &rows)? };
     for &seed in &run.seeds {
