@@ -65,9 +65,8 @@ fn the_agent_links_neither_its_lab_nor_a_plotting_or_statistics_crate() {
     for extra in [&[][..], &["--no-default-features"]] {
         assert_none_of("adaspace-agent", extra, &["adaspace-lab", "plotters", "statrs"]);
     }
-    // serde_json reaches the default build only through the embedded server; the agent
-    // itself writes no JSON.
-    assert_none_of("adaspace-agent", &["--no-default-features"], &["serde_json"]);
+    // The agent itself writes no JSON (serde_json still arrives through candle's
+    // safetensors, which the checkpoints need).
     let direct = normal_dependencies("adaspace-agent", &["--depth", "1"]);
     assert!(!direct.iter().any(|d| d == "serde_json"), "{direct:?}");
     // The lab does reach the agent (the check above would pass on a renamed package).

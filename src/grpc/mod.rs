@@ -26,8 +26,7 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::{
     session::{
         check_policy, decode_export, encode_export, moves, NewSession, NodeId, RecentDistances,
-        Registry,
-        Session, SessionError, SessionEvent,
+        Registry, Session, SessionError, SessionEvent,
     },
     telemetry::metric,
 };
@@ -427,9 +426,10 @@ impl ActionSpace for Service {
         let (record, samples) = session.export(req.include_samples, req.seal_seconds).await?;
         let source = self.registry.node().map(|n| n.to_string()).unwrap_or_default();
         let version = record.version;
-        let data = encode_export(&record, &source, samples, session.move_key()).map_err(|source| {
-            SessionError::Persist { id: session.id().to_owned(), cause: source }
-        })?;
+        let data =
+            encode_export(&record, &source, samples, session.move_key()).map_err(|source| {
+                SessionError::Persist { id: session.id().to_owned(), cause: source }
+            })?;
         tracing::info!(id = %session.id(), version, seal_secs = req.seal_seconds, "session exported");
         Ok(Response::new(pb::SessionExport {
             session_id: session.id().to_owned(),

@@ -29,7 +29,8 @@ fn forged(base: &[u8], forge: impl FnOnce(&mut SessionRecord)) -> Vec<u8> {
     let ex = decode_export(base).unwrap();
     let mut rec = ex.record;
     forge(&mut rec);
-    encode_export(&rec, &ex.source_node, ex.samples).unwrap()
+    let key = ex.move_key.expect("a current export carries its move key");
+    encode_export(&rec, &ex.source_node, ex.samples, &key).unwrap()
 }
 
 /// The message CreateSession gives for the same fault, which the import's must end with.

@@ -324,7 +324,7 @@ async fn a_fresh_server_exposes_every_counter_at_zero_and_its_build_and_process(
         .into_iter()
         .filter(|(k, _)| k.contains("adaspace.v1.ActionSpace"))
         .count();
-    assert_eq!(methods, 15);
+    assert_eq!(methods, 16);
     for (name, v) in [("adaspace_sessions", 0.0), ("adaspace_draining", 0.0)] {
         assert_eq!(m.value(name, &[]), v, "{name}");
     }

@@ -99,7 +99,7 @@ impl Progress {
                 let step = (self.total / LINES_PER_RUN).max(1);
                 self.next_line = (pos / step + 1) * step;
                 let secs = self.started.elapsed().as_secs_f64();
-                let pct = if self.total > 0 { 100 * pos / self.total } else { 100 };
+                let pct = (100 * pos).checked_div(self.total).unwrap_or(100);
                 let mut line = format!(
                     "progress {pos}/{} {} ({pct}%), {secs:.0} s, {:.0} {}/s",
                     self.total,

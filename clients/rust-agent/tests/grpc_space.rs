@@ -183,8 +183,8 @@ fn coverage_points_are_recorded_beside_the_agents_and_keep_the_set_spread() {
 
 #[test]
 fn adapt_iterations_caps_the_tree_updates() {
-    // The same crowded proto-actions on two 2-D sessions: the default adaptation runs
-    // several tree updates, `adapt_iterations(1)` exactly one (the thesis's schedule).
+    // The same crowded proto-actions on two 2-D sessions: up to 10 tree updates run
+    // several, `adapt_iterations(1)` exactly one (the thesis's schedule).
     let (low, high) = (vec![-10.0, -10.0], vec![10.0, 10.0]);
     let mut cfg = SessionConfig::uniform(&low, &high, 341);
     cfg.policy = adaspace_agent::grpc_space::policy_manual();
@@ -196,7 +196,7 @@ fn adapt_iterations_caps_the_tree_updates() {
             let p = [3.0 + rng.random_range(-0.5f32..0.5), rng.random_range(-0.5f32..0.5)];
             space.nearest(&p, 1).unwrap();
         }
-        reports.push(if one { space.adapt_iterations(1) } else { space.adapt_now() }.unwrap());
+        reports.push(space.adapt_iterations(if one { 1 } else { 10 }).unwrap());
     }
     assert!(reports[0].iterations.len() > 1, "{:?}", reports[0]);
     assert_eq!(reports[1].iterations.len(), 1, "{:?}", reports[1]);

@@ -65,7 +65,8 @@ fn columns(path: &Path, x: &str, y: &str) -> Result<Vec<(f64, f64)>, LabError> {
     let (xi, yi) = (col(x)?, col(y)?);
     let mut out = Vec::new();
     for (i, record) in reader.records().enumerate() {
-        let record = record.map_err(|source| LabError::Csv { path: path.to_path_buf(), cause: source })?;
+        let record =
+            record.map_err(|source| LabError::Csv { path: path.to_path_buf(), cause: source })?;
         let num = |c: usize| -> Result<f64, LabError> {
             let text = record.get(c).unwrap_or("");
             text.parse().map_err(|_| {

@@ -189,7 +189,11 @@ impl Registry {
             .map_err(SessionError::Worker)?;
         result.map_err(|source| SessionError::Persist {
             id: id.to_owned(),
-            cause: StoreError::Io { op: "writing", path: self.store.dir().join(FILE), cause: source },
+            cause: StoreError::Io {
+                op: "writing",
+                path: self.store.dir().join(FILE),
+                cause: source,
+            },
         })
     }
 }

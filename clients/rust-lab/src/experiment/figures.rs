@@ -564,10 +564,13 @@ impl plotters::coord::ranged1d::ValueFormatter<f64> for SizeAxis {
 /// (K ratio, x, centre, CI low, CI high) of each drawable cell of one metric.
 type RatioMarker = (f64, f64, f64, f64, f64);
 
+/// One metric of a cell: its centre and, with more than one seed, its CI.
+type RatioMetric = fn(&LogRatioCell) -> (f64, Option<(f64, f64)>);
+
 fn ratio_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     cells: &[LogRatioCell],
-    metric: fn(&LogRatioCell) -> (f64, Option<(f64, f64)>),
+    metric: RatioMetric,
     title: &str,
 ) -> DrawResult<DB> {
     let mut k_ratios: Vec<f64> = cells.iter().map(|c| c.k_ratio).collect();

@@ -101,7 +101,9 @@ fn read_all(inputs: &[PathBuf]) -> Result<Vec<EpisodeRow>, LabError> {
         let path = dir.join("episodes.csv");
         let text = std::fs::read_to_string(&path)
             .map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
-        for r in read_episodes(&text).map_err(|source| LabError::Episodes { path, cause: source })? {
+        for r in
+            read_episodes(&text).map_err(|source| LabError::Episodes { path, cause: source })?
+        {
             if seen.insert((r.arm.clone(), r.unit.clone(), r.seed, r.episode)) {
                 rows.push(r);
             }

@@ -83,15 +83,15 @@ struct Table {
 impl Table {
     /// A table whose header comes from the first row's field names.
     fn create(path: PathBuf) -> Result<Self, LabError> {
-        let file =
-            File::create(&path).map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
+        let file = File::create(&path)
+            .map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
         Ok(Self { path, csv: csv::Writer::from_writer(file) })
     }
 
     /// A table with an explicit header, for rows whose columns are not all field names.
     fn with_header(path: PathBuf, header: &[String]) -> Result<Self, LabError> {
-        let file =
-            File::create(&path).map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
+        let file = File::create(&path)
+            .map_err(|source| LabError::Io { path: path.clone(), cause: source })?;
         let mut table =
             Self { path, csv: csv::WriterBuilder::new().has_headers(false).from_writer(file) };
         table.csv.write_record(header).map_err(|e| table.error(e))?;
@@ -460,8 +460,8 @@ fn write_json(
     };
     // Through a Value: its maps sort their keys, the order results.json has always had.
     let doc = serde_json::to_value(doc)?;
-    let file =
-        File::create(path).map_err(|source| LabError::Io { path: path.to_path_buf(), cause: source })?;
+    let file = File::create(path)
+        .map_err(|source| LabError::Io { path: path.to_path_buf(), cause: source })?;
     let mut out = BufWriter::new(file);
     serde_json::to_writer_pretty(&mut out, &doc)?;
     writeln!(out)?;
