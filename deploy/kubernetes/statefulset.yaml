@@ -69,7 +69,7 @@ spec:
           # Built from the repository's Dockerfile and pushed to your registry.
           image: adaspace:0.1.0
           imagePullPolicy: IfNotPresent
-          # The node id (issue 14's routing) is the StatefulSet ordinal, which the server
+          # The node id (what routing and moves key on) is the StatefulSet ordinal, which the server
           # takes from the hostname (a StatefulSet pod's hostname is its name,
           # adaspace-N); nothing to set here.
           args:

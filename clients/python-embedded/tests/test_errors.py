@@ -122,8 +122,8 @@ def test_a_closed_session_raises_stream_closed(client):
     local.close()  # idempotent
 
 
-def test_the_issue_10_policy_fields_are_validated_by_the_core():
-    # The server's proto gains these fields in issue 10; until then, the core's messages.
+def test_the_held_out_and_floor_policy_fields_are_validated_by_the_core():
+    # The fields the core checks itself answer with the core's messages.
     with pytest.raises(adaspace.InvalidArgument, match=r"holdout_fraction must be in \[0, 0.9\], got 0.95"):
         Embedded(**BASE, holdout_fraction=0.95)
     with pytest.raises(adaspace.InvalidArgument, match="holdout_fraction"):

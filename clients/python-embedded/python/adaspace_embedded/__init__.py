@@ -65,7 +65,7 @@ T = TypeVar("T")
 
 def _build(cls: Type[T], values: Dict[str, Any]) -> T:
     """`cls(**values)` with only the fields `cls` has: the gRPC client's types gain fields
-    (issue 10 adds held-out figures), and an older or newer one must still work."""
+    (held-out figures were added later), and an older or newer one must still work."""
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     return cls(**{k: v for k, v in values.items() if k in names})
 
@@ -106,7 +106,7 @@ class Session:
     `power=`, or a bare exponent), `adaptation` ("auto": every `adapt_every` recorded
     samples after `warmup`; "manual": only on `adapt()`; "off"), `preset_samples` (S, n)
     to adapt to before the first query, `name`, `max_iterations`, `max_depth`; and the
-    policy fields of issue 10: `holdout_fraction` (None = 0.2, 0 = no validation),
+    held-out and floor policy fields: `holdout_fraction` (None = 0.2, 0 = no validation),
     `min_level` (the coverage floor), `expansion` ("demand" or "thesis").
     `buffer_samples` is the sample buffer's capacity (the server's default).
 
