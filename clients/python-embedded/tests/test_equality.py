@@ -167,7 +167,7 @@ def _raw_policy(mode, holdout_fraction, min_level, expansion, max_iterations=10)
     "holdout_fraction,min_level,expansion",
     [(0.0, 2, "thesis"), (0.5, 0, "demand"), (0.2, 3, "demand")],
 )
-def test_the_issue_10_policy_fields_match_the_server(client, holdout_fraction, min_level, expansion):
+def test_the_held_out_and_floor_policy_fields_match_the_server(client, holdout_fraction, min_level, expansion):
     from adaspace._proto import action_space_pb2 as pb
     from adaspace.types import SessionInfo
 
