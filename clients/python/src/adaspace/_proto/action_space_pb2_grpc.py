@@ -219,9 +219,11 @@ class ActionSpaceServicer(object):
 
     def ImportSession(self, request, context):
         """Recreates an exported session under the same id, version and counters on this
-        replica. A blob that is corrupt or not an adaspace export is INVALID_ARGUMENT; the
-        sessions limit and the memory budget apply (RESOURCE_EXHAUSTED). A session live here
-        already: the same state (id, version, tree, spec, policy) answers OK again (the
+        replica. A blob that is corrupt or not an adaspace export, or whose session
+        CreateSession would refuse (name, box, size, depth, policy) or whose version cannot
+        advance (not in 1..=2^53 - 2), is INVALID_ARGUMENT naming the field and the limit;
+        the sessions limit and the memory budget apply (RESOURCE_EXHAUSTED). A session live
+        here already: the same state (id, version, tree, spec, policy) answers OK again (the
         rerun of an interrupted move); an older copy (lower version: a move that never
         completed) is replaced; anything else is ALREADY_EXISTS. A session this node moved
         away (a redirect) is FAILED_PRECONDITION for an export this node made itself or one
