@@ -115,7 +115,7 @@ type Client = ActionSpaceClient<Channel>;
 
 /// The source's owner trailer: where it says the session is.
 fn owner_of(s: &tonic::Status) -> Option<String> {
-    let owner = s.metadata().get("adaspace-owner-node")?.to_str().ok()?;
+    let owner = s.metadata().get(adaspace_proto::OWNER_NODE_TRAILER)?.to_str().ok()?;
     Some(owner.to_owned())
 }
 

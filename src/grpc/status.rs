@@ -10,7 +10,7 @@ use tonic::{Code, Status};
 
 use crate::session::{moves::MoveRefused, SessionError};
 use adaspace_core::SpaceError;
-use adaspace_proto::v1::RpcStatus;
+use adaspace_proto::{v1::RpcStatus, OWNER_NODE_TRAILER};
 
 pub fn code_of(e: &SessionError) -> Code {
     match e {
@@ -91,10 +91,6 @@ pub fn message_of(e: &SessionError) -> String {
     m
 }
 
-/// The trailer naming a session's owner on a wrong-replica FAILED_PRECONDITION, so a
-/// routing client need not parse the message (which says the same in words).
-pub const OWNER_NODE_HEADER: &str = "adaspace-owner-node";
-
 /// The node that owns the session `e` is about, when `e` says the call went to the
 /// wrong replica.
 pub fn owner_of(e: &SessionError) -> Option<&str> {
@@ -110,7 +106,7 @@ impl From<SessionError> for Status {
         if let Some(owner) = owner_of(&e) {
             // Node ids are [a-z0-9-]: always a valid header value.
             if let Ok(v) = owner.parse() {
-                status.metadata_mut().insert(OWNER_NODE_HEADER, v);
+                status.metadata_mut().insert(OWNER_NODE_TRAILER, v);
             }
         }
         status
@@ -119,5 +115,9 @@ impl From<SessionError> for Status {
 
 /// The in-band form, for a NearestActions response.
 pub fn rpc_status(e: &SessionError) -> RpcStatus {
-    RpcStatus { code: code_of(e) as i32, message: message_of(e) }
+    RpcStatus {
+        code: code_of(e) as i32,
+        message: message_of(e),
+        owner_node: owner_of(e).unwrap_or_default().to_owned(),
+    }
 }

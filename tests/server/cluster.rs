@@ -16,7 +16,7 @@ use std::{
 };
 
 use adaspace_proto::{
-    routing::{node_of, owner_in_message, RoutingClient},
+    routing::{node_of, owner_in_band, RoutingClient},
     v1 as pb,
 };
 use rand::{rngs::StdRng, SeedableRng};
@@ -50,7 +50,7 @@ async fn ask(rc: &RoutingClient, id: &str, rows: Vec<f32>, record: bool) -> Resu
         match r.error {
             None => return Ok(r.version),
             Some(e) if e.code == Code::FailedPrecondition as i32 => {
-                let owner = owner_in_message(&e.message).ok_or(e.message)?;
+                let owner = owner_in_band(&e).ok_or(e.message)?;
                 rc.learn(id, &owner);
             }
             Some(e) => return Err(format!("{id} on node {node}: {} {}", e.code, e.message)),

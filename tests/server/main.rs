@@ -26,6 +26,7 @@ mod move_faults;
 mod moves;
 mod ops_commands;
 mod replicas;
+mod routing_fields;
 mod safe_adaptation;
 mod security;
 mod shutdown;

@@ -64,7 +64,7 @@ pub async fn adapt_once(c: &mut Client, id: &str, rng: &mut StdRng) -> Result<u6
 
 /// The owner a FAILED_PRECONDITION names in its trailer.
 pub fn owner(s: &tonic::Status) -> Option<String> {
-    s.metadata().get("adaspace-owner-node").map(|v| v.to_str().unwrap().to_owned())
+    s.metadata().get(adaspace_proto::OWNER_NODE_TRAILER).map(|v| v.to_str().unwrap().to_owned())
 }
 
 /// Two nodes, `a` and `b`, and a manual session of 40 points on `a`.

@@ -68,7 +68,7 @@ async fn ids_name_their_node_and_the_wrong_replica_is_told_the_owner() {
         wrong.message(),
         format!("session {id} is owned by node 1, not this node (2): send the call to node 1")
     );
-    assert_eq!(wrong.metadata().get("adaspace-owner-node").unwrap(), "1");
+    assert_eq!(wrong.metadata().get(adaspace_proto::OWNER_NODE_TRAILER).unwrap(), "1");
     let wrong_single = get(&mut c3, &id).await.unwrap_err();
     assert_eq!(wrong_single.code(), Code::FailedPrecondition);
     assert!(wrong_single.message().ends_with("send the call to node 1"));
@@ -78,6 +78,7 @@ async fn ids_name_their_node_and_the_wrong_replica_is_told_the_owner() {
     let e = r.error.expect("an in-band error");
     assert_eq!(e.code, Code::FailedPrecondition as i32);
     assert!(e.message.ends_with("send the call to node 1"), "{}", e.message);
+    assert_eq!(e.owner_node, "1", "the in-band owner field");
     let own = c2.create_session(spec(vec![0.0], vec![1.0], 15, MANUAL, 0)).await.unwrap();
     assert!(stream.ask(query(&own.get_ref().id, vec![0.5], 1)).await.error.is_none());
     stream.finish().await;
@@ -184,7 +185,7 @@ async fn a_session_moves_whole_and_its_versions_continue() {
     let moved = get(&mut c1, &id).await.unwrap_err();
     assert_eq!(moved.code(), Code::FailedPrecondition);
     assert_eq!(moved.message(), format!("session {id} moved to node 2: send the call to node 2"));
-    assert_eq!(moved.metadata().get("adaspace-owner-node").unwrap(), "2");
+    assert_eq!(moved.metadata().get(adaspace_proto::OWNER_NODE_TRAILER).unwrap(), "2");
     assert_eq!(session_files(d1.path()), 0);
     // The importer serves it and adapts it: the version continues from the source's.
     let r = c2.adapt(pb::AdaptRequest { session_id: id.clone(), max_iterations: 1 }).await;

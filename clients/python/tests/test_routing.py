@@ -1,7 +1,8 @@
-"""The routing client against three real `adaspace serve` replicas (node ids 0, 1, 2):
+"""The routing client against real `adaspace serve` replicas (node ids 0, 1, 2):
 named sessions land on the node their name hashes to, unnamed ones on the least
 loaded, every call goes to the id's node, a session moved by `adaspace drain` is
-followed to its new owner, and the hash matches the Rust client's (FNV-1a 64)."""
+followed to its new owner (read from the owner trailer or the in-band field, whatever
+the message says), and the hash matches the Rust client's (FNV-1a 64)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 
 import adaspace
 from adaspace import errors
-from adaspace.routing import RoutingClient, fnv1a64, node_of, owner_in_message
+from adaspace.routing import RoutingClient, fnv1a64, node_of
 
 from conftest import server_binary
 
@@ -25,12 +26,10 @@ def three(start_server, tmp_path):
     ]
 
 
-def test_the_hash_and_the_owner_message_match_the_rust_client():
+def test_the_hash_and_the_node_of_an_id_match_the_rust_client():
     # The published FNV-1a 64 vectors, also checked by adaspace_proto::routing's tests.
     assert fnv1a64(b"") == 0xCBF29CE484222325
     assert fnv1a64(b"a") == 0xAF63DC4C8601EC8C
-    assert owner_in_message("session 1.x moved to node 2: send the call to node 2") == "2"
-    assert owner_in_message("session x not found") is None
     assert node_of("2.6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f") == "2"
     assert node_of("6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f") is None
 
@@ -56,7 +55,7 @@ def test_routes_by_name_load_and_id_and_follows_a_drain(three):
         other = next(n for n in router.node_ids if n != node_of(first.id))
         with pytest.raises(adaspace.FailedPrecondition) as info:
             router.client(other).session(first.id)
-        assert owner_in_message(info.value.message) == node_of(first.id)
+        assert info.value.owner_node == node_of(first.id)
 
         # Drain node 1 into node 0: its sessions are followed there, versions kept.
         moving = [s for s in sessions if node_of(s.id) == "1"]
@@ -114,3 +113,42 @@ def test_a_handle_stops_at_a_loop_that_appears_under_it(start_server, tmp_path):
             handle.nearest(np.array([[0.25]]), k=1)
         message = info.value.message
         assert f"session {created.id}: redirect loop between nodes s -> d -> s" in message, message
+
+
+def _reworded(make):
+    """`make` (an `errors` constructor) with every message replaced by one that shares no
+    words with the server's: what routing sees if the server rewords its messages."""
+
+    def wrapped(*args, **kwargs):
+        exc = make(*args, **kwargs)
+        return type(exc)("reworded by the test", exc.code, exc.owner_node)
+
+    return wrapped
+
+
+def test_a_drained_session_is_followed_whatever_the_messages_say(start_server, tmp_path, monkeypatch):
+    zero = start_server(data_dir=tmp_path / "node-0", args=["--node-id", "0"])
+    one = start_server(data_dir=tmp_path / "node-1", args=["--node-id", "1"])
+    with RoutingClient([zero.target, one.target], timeout=60) as router:
+        created = router.client("1").create_session([0.0], [1.0], 15, adaptation="manual")
+        handle = router.session(created.id)
+        assert handle.nearest([0.5], k=1).version == 1
+        out = subprocess.run(
+            [server_binary(), "drain", "--target", one.target, "--to", zero.target],
+            capture_output=True, text=True, timeout=120,
+        )
+        assert out.returncode == 0, out.stdout + out.stderr
+        monkeypatch.setattr(errors, "from_code", _reworded(errors.from_code))
+        monkeypatch.setattr(errors, "from_rpc_error", _reworded(errors.from_rpc_error))
+        with pytest.raises(errors.FailedPrecondition) as info:
+            router.client("1").session(created.id)
+        assert (info.value.message, info.value.owner_node) == ("reworded by the test", "0")
+        # The open handle's next query meets node 1's refusal (in band, or as the
+        # stream's status) and follows it to node 0.
+        assert handle.nearest([0.5], k=1).version == 1
+        assert handle.node == "0"
+        # A fresh router finds the session from its id alone (GetSession's trailer).
+        with RoutingClient([zero.target, one.target], timeout=60) as fresh:
+            again = fresh.session(created.id)
+            assert again.node == "0"
+            assert again.stats().version == 1

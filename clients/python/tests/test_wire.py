@@ -61,7 +61,7 @@ def check_same(raw, msg):
     np.testing.assert_array_equal(raw.keys, np.array(msg.keys, dtype=np.uint64))
     np.testing.assert_array_equal(raw.distances, np.array(msg.distances, dtype=np.float32))
     if msg.HasField("error"):
-        assert raw.error == (msg.error.code, msg.error.message)
+        assert raw.error == (msg.error.code, msg.error.message, msg.error.owner_node)
     else:
         assert raw.error is None
 
@@ -126,11 +126,13 @@ def test_varint_keys_are_unknown_fields_as_in_protobuf():
 
 def test_error_response():
     msg = pb.NearestActionsResponse(request_id=9, error=pb.RpcStatus(code=3, message="k must be >= 1"))
+    moved = pb.NearestActionsResponse(request_id=2, error=pb.RpcStatus(code=9, message="elsewhere", owner_node="eu-3"))
     empty_error = pb.NearestActionsResponse(request_id=1, error=pb.RpcStatus())
     for parse in PARSERS:
         raw = parse(msg.SerializeToString())
-        assert raw.error == (3, "k must be >= 1") and raw.request_id == 9 and raw.keys.size == 0
-        assert parse(empty_error.SerializeToString()).error == (0, "")
+        assert raw.error == (3, "k must be >= 1", "") and raw.request_id == 9 and raw.keys.size == 0
+        assert parse(empty_error.SerializeToString()).error == (0, "", "")
+        assert parse(moved.SerializeToString()).error == (9, "elsewhere", "eu-3")
 
 
 @pytest.mark.parametrize(

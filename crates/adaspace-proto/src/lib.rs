@@ -12,5 +12,10 @@ pub mod v1 {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/adaspace_descriptor.bin"));
 
+/// The trailer (response metadata) that names a session's owner node on a wrong-replica
+/// FAILED_PRECONDITION; the in-band form is `RpcStatus.owner_node`. Routing clients read
+/// this, never the status message, whose wording is for people.
+pub const OWNER_NODE_TRAILER: &str = "adaspace-owner-node";
+
 /// Session-affine routing over several replicas (`<node>.<uuid>` ids).
 pub mod routing;

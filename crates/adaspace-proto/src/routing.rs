@@ -10,8 +10,8 @@
 //!   session by name lands on the same replica; an unnamed one to the least-loaded node
 //!   (fewest points in use per `GetServerInfo`, ties by node id).
 //! - Every other call by the id's node. A replica that does not hold the session answers
-//!   FAILED_PRECONDITION naming the owner (`send the call to node N`, and the
-//!   `adaspace-owner-node` trailer): [`RoutingClient::call`] follows it (a session that
+//!   FAILED_PRECONDITION naming the owner in the [`OWNER_NODE_TRAILER`] trailer (in
+//!   band, `RpcStatus.owner_node`): [`RoutingClient::call`] follows it (a session that
 //!   moved with `adaspace drain`) and remembers where the session now is. It follows at
 //!   most [`MAX_HOPS`] redirects, and stops at once when one leads back to a node it
 //!   already asked (two replicas each saying the other holds the session): a loop is
@@ -27,7 +27,10 @@ use std::{
 
 use tonic::{transport::Channel, Code, Status};
 
-use crate::v1::{self as pb, action_space_client::ActionSpaceClient};
+use crate::{
+    v1::{self as pb, action_space_client::ActionSpaceClient},
+    OWNER_NODE_TRAILER,
+};
 
 /// How many redirects one call follows before giving up (a moved session is one hop).
 pub const MAX_HOPS: usize = 3;
@@ -57,25 +60,28 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
     h
 }
 
-/// The node a FAILED_PRECONDITION names as the session's owner, if it is one.
+/// The node a FAILED_PRECONDITION names as the session's owner, if it is one: read from
+/// the [`OWNER_NODE_TRAILER`] trailer, never from the message (whose wording is for
+/// people and may change).
 pub fn owner_of(status: &Status) -> Option<String> {
     if status.code() != Code::FailedPrecondition {
         return None;
     }
-    if let Some(v) = status.metadata().get("adaspace-owner-node").and_then(|v| v.to_str().ok()) {
-        return Some(v.to_owned());
-    }
-    owner_in_message(status.message())
+    let owner = status.metadata().get(OWNER_NODE_TRAILER)?.to_str().ok()?;
+    valid_node(owner).then(|| owner.to_owned())
 }
 
-/// The owner a wrong-replica message names (`… send the call to node N`); what an
-/// in-band NearestActions error carries.
-pub fn owner_in_message(message: &str) -> Option<String> {
-    let (_, node) = message.rsplit_once("send the call to node ")?;
-    let node = node.trim();
-    let ok = !node.is_empty()
-        && node.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
-    ok.then(|| node.to_owned())
+/// The owner an in-band NearestActions error names (`RpcStatus.owner_node`), if it is a
+/// FAILED_PRECONDITION naming one.
+pub fn owner_in_band(status: &pb::RpcStatus) -> Option<String> {
+    let named = status.code == Code::FailedPrecondition as i32 && valid_node(&status.owner_node);
+    named.then(|| status.owner_node.clone())
+}
+
+/// Node ids are `[a-z0-9-]+`; anything else is not a node this client could know.
+fn valid_node(node: &str) -> bool {
+    !node.is_empty()
+        && node.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-')
 }
 
 /// The node part of a session id (`None` for a plain UUID).
@@ -246,14 +252,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn owners_are_read_from_the_message() {
-        let m = "session 1.x is owned by node 1, not this node (2): send the call to node 1";
-        assert_eq!(owner_in_message(m).as_deref(), Some("1"));
-        assert_eq!(
-            owner_in_message("session x moved to node eu-3: send the call to node eu-3").as_deref(),
-            Some("eu-3")
-        );
-        assert_eq!(owner_in_message("session x not found"), None);
+    fn owners_are_read_from_the_trailer_and_the_in_band_field_not_the_message() {
+        let mut wrong = Status::failed_precondition("reworded: ask elsewhere");
+        wrong.metadata_mut().insert(OWNER_NODE_TRAILER, "eu-3".parse().unwrap());
+        assert_eq!(owner_of(&wrong).as_deref(), Some("eu-3"));
+        // The English phrase alone names no owner.
+        let phrase_only = Status::failed_precondition("session x moved: send the call to node 1");
+        assert_eq!(owner_of(&phrase_only), None);
+        let mut not_a_redirect = Status::not_found("session x not found");
+        not_a_redirect.metadata_mut().insert(OWNER_NODE_TRAILER, "1".parse().unwrap());
+        assert_eq!(owner_of(&not_a_redirect), None);
+        let in_band = pb::RpcStatus {
+            code: Code::FailedPrecondition as i32,
+            message: "reworded".into(),
+            owner_node: "2".into(),
+        };
+        assert_eq!(owner_in_band(&in_band).as_deref(), Some("2"));
+        assert_eq!(owner_in_band(&pb::RpcStatus { owner_node: String::new(), ..in_band }), None);
         assert_eq!(node_of("2.6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f"), Some("2"));
         assert_eq!(node_of("6f1c2a3e-9b7d-4e21-8f00-5a4b3c2d1e0f"), None);
         // The published vectors of FNV-1a 64, so the Python client can check the same.

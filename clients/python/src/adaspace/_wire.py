@@ -138,7 +138,8 @@ class RawNearest(NamedTuple):
     actions: np.ndarray  # float32, flat B*K*n
     keys: np.ndarray  # uint64, flat B*K
     distances: np.ndarray  # float32, flat B*K
-    error: Optional[Tuple[int, str]]
+    # (code, message, owner node: "" unless the session lives on another node)
+    error: Optional[Tuple[int, str, str]]
 
 
 def _read_varint(buf: bytes, pos: int, end: int) -> Tuple[int, int]:
@@ -229,7 +230,7 @@ def parse_generated(buf: bytes) -> RawNearest:
         actions=np.array(m.actions, dtype=np.float32),
         keys=np.array(m.keys, dtype=np.uint64),
         distances=np.array(m.distances, dtype=np.float32),
-        error=(m.error.code, m.error.message) if m.HasField("error") else None,
+        error=(m.error.code, m.error.message, m.error.owner_node) if m.HasField("error") else None,
     )
 
 
@@ -242,7 +243,7 @@ def parse_raw(buf: bytes) -> RawNearest:
     actions: List[np.ndarray] = []
     keys: List[np.ndarray] = []
     distances: List[np.ndarray] = []
-    error: Optional[Tuple[int, str]] = None
+    error: Optional[Tuple[int, str, str]] = None
     while pos < end:
         tag, pos = _read_varint(buf, pos, end)
         field, wire_type = tag >> 3, tag & 7
@@ -287,9 +288,9 @@ def parse_raw(buf: bytes) -> RawNearest:
             status = pb.RpcStatus()
             if error is not None:
                 # A repeated singular message field merges into the earlier one.
-                status.code, status.message = error
+                status.code, status.message, status.owner_node = error
             status.MergeFromString(buf[pos : pos + n])
-            error = (status.code, status.message)
+            error = (status.code, status.message, status.owner_node)
             pos += n
         else:
             # Including keys as varints (wire type 0, what servers before fixed64 sent):

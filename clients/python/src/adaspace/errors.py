@@ -3,7 +3,10 @@ of a NearestActions response) becomes a subclass of `AdaspaceError`.
 
 Callers catch the class for the failure they can handle (`NotFound` for a session that is
 gone, `InvalidArgument` for a bad query, `Unavailable` to retry) and read `.code` /
-`.message` for the rest.
+`.message` for the rest. A call that reached a replica not holding its session is
+`FailedPrecondition` with `.owner_node` naming the node that does (from the
+`adaspace-owner-node` trailer, or the in-band `RpcStatus.owner_node`): programs read
+that, never the message, whose wording is for people.
 """
 
 from __future__ import annotations
@@ -32,23 +35,32 @@ __all__ = [
     "Unauthenticated",
     "ConcurrentUseError",
     "StreamClosed",
+    "OWNER_NODE_TRAILER",
     "from_code",
     "from_rpc_error",
 ]
+
+#: The trailer naming a session's owner node on a wrong-replica FAILED_PRECONDITION
+#: (`adaspace_proto::OWNER_NODE_TRAILER` on the server's side).
+OWNER_NODE_TRAILER = "adaspace-owner-node"
 
 
 class AdaspaceError(Exception):
     """Base of every error raised by the adaspace client.
 
     `code` is the `grpc.StatusCode` (None for purely client-side errors), `message` the
-    server's (or client's) message text.
+    server's (or client's) message text, `owner_node` the node that holds the session
+    when the call reached another replica (None otherwise).
     """
 
     default_code: Optional[grpc.StatusCode] = None
 
-    def __init__(self, message: str = "", code: Optional[grpc.StatusCode] = None):
+    def __init__(
+        self, message: str = "", code: Optional[grpc.StatusCode] = None, owner_node: Optional[str] = None
+    ):
         self.message = message
         self.code = code if code is not None else self.default_code
+        self.owner_node = owner_node
         super().__init__(message)
 
     def __str__(self) -> str:
@@ -182,8 +194,9 @@ _BY_CODE = {
 _BY_VALUE = {code.value[0]: code for code in grpc.StatusCode}
 
 
-def from_code(code: "grpc.StatusCode | int", message: str = "") -> AdaspaceError:
-    """The typed exception for a status code (a `grpc.StatusCode` or its integer)."""
+def from_code(code: "grpc.StatusCode | int", message: str = "", owner_node: Optional[str] = None) -> AdaspaceError:
+    """The typed exception for a status code (a `grpc.StatusCode` or its integer);
+    `owner_node` is kept on a FAILED_PRECONDITION only (where it means "ask that node")."""
     if isinstance(code, int):
         status = _BY_VALUE.get(code)
         if status is None:
@@ -194,11 +207,21 @@ def from_code(code: "grpc.StatusCode | int", message: str = "") -> AdaspaceError
         # An `error` field carrying OK is a server bug; still not a success.
         return Unknown(message or "error status with code OK", grpc.StatusCode.UNKNOWN)
     cls = _BY_CODE.get(code, Unknown)
-    return cls(message, code)
+    owner = owner_node if code == grpc.StatusCode.FAILED_PRECONDITION and owner_node else None
+    return cls(message, code, owner)
+
+
+def _owner_trailer(exc: grpc.RpcError) -> Optional[str]:
+    trailing = getattr(exc, "trailing_metadata", None)
+    for key, value in (trailing() if callable(trailing) else None) or ():
+        if key == OWNER_NODE_TRAILER:
+            return value.decode() if isinstance(value, bytes) else str(value)
+    return None
 
 
 def from_rpc_error(exc: grpc.RpcError) -> AdaspaceError:
-    """Translate a `grpc.RpcError` (which is also a `grpc.Call`) to a typed exception."""
+    """Translate a `grpc.RpcError` (which is also a `grpc.Call`) to a typed exception,
+    with the owner node from the `adaspace-owner-node` trailer when there is one."""
     code = exc.code() if hasattr(exc, "code") else grpc.StatusCode.UNKNOWN
     details = exc.details() if hasattr(exc, "details") else str(exc)
-    return from_code(code or grpc.StatusCode.UNKNOWN, details or "")
+    return from_code(code or grpc.StatusCode.UNKNOWN, details or "", _owner_trailer(exc))

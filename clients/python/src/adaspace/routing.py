@@ -11,8 +11,10 @@ the session. `RoutingClient(targets=[...])` connects to every replica, asks each
   its session by name lands on the same replica; an unnamed session goes to the
   least-loaded replica (fewest points in use per `GetServerInfo`, ties by node id).
 - every other call goes to the id's node. A replica that does not hold the session
-  answers `FailedPrecondition` ending in `send the call to node N` (the session moved,
-  e.g. by `adaspace drain`); the returned `RoutedSession` follows it to node N, re-opens
+  answers `FailedPrecondition` naming node N in the `adaspace-owner-node` trailer (in
+  band, `RpcStatus.owner_node`), which the client reads as the error's `owner_node`,
+  never parsing the message (the session moved, e.g. by `adaspace drain`); the
+  returned `RoutedSession` follows it to node N, re-opens
   its stream there, retries the call once, and remembers the move. At most `_MAX_HOPS`
   redirects are followed per call, and a redirect back to a node already asked (two
   replicas each saying the other holds the session) stops at once with
@@ -26,7 +28,6 @@ Service gives every pod its own name: `adaspace-0.adaspace:50051`, ...).
 
 from __future__ import annotations
 
-import re
 import threading
 from typing import Any, Dict, List, Optional, Sequence
 
@@ -34,9 +35,8 @@ from . import errors
 from ._proto import action_space_pb2 as pb
 from .client import Client, Session
 
-__all__ = ["RoutingClient", "RoutedSession", "fnv1a64", "owner_in_message", "node_of"]
+__all__ = ["RoutingClient", "RoutedSession", "fnv1a64", "node_of"]
 
-_OWNER = re.compile(r"send the call to node ([a-z0-9-]+)\s*$")
 _MAX_HOPS = 3
 
 
@@ -47,12 +47,6 @@ def fnv1a64(data: bytes) -> int:
         h ^= b
         h = (h * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
     return h
-
-
-def owner_in_message(message: str) -> Optional[str]:
-    """The owner node a wrong-replica status message names, if it names one."""
-    m = _OWNER.search(message)
-    return m.group(1) if m else None
 
 
 def _next_hop(session_id: str, asked: List[str], owner: str, exc: errors.AdaspaceError) -> None:
@@ -157,7 +151,7 @@ class RoutingClient:
             try:
                 return RoutedSession(self, self._clients[node].session(session_id))
             except errors.FailedPrecondition as exc:
-                owner = owner_in_message(exc.message)
+                owner = exc.owner_node
                 if owner is None or owner not in self._clients or owner == node:
                     raise
                 _next_hop(session_id, asked, owner, exc)
@@ -204,7 +198,7 @@ class RoutedSession:
             # Follow the redirect; opening the session on the new owner may itself be
             # redirected, which counts as a hop of the same call.
             while True:
-                owner = owner_in_message(failure.message)
+                owner = failure.owner_node
                 if owner is None or owner not in self._router._clients or owner == asked[-1]:
                     raise failure
                 _next_hop(self.id, asked, owner, failure)

@@ -195,12 +195,14 @@ class NearestActionsResponse(_message.Message):
     def __init__(self, request_id: _Optional[int] = ..., version: _Optional[int] = ..., k: _Optional[int] = ..., k_truncated: bool = ..., actions: _Optional[_Iterable[float]] = ..., keys: _Optional[_Iterable[int]] = ..., distances: _Optional[_Iterable[float]] = ..., error: _Optional[_Union[RpcStatus, _Mapping]] = ...) -> None: ...
 
 class RpcStatus(_message.Message):
-    __slots__ = ("code", "message")
+    __slots__ = ("code", "message", "owner_node")
     CODE_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    OWNER_NODE_FIELD_NUMBER: _ClassVar[int]
     code: int
     message: str
-    def __init__(self, code: _Optional[int] = ..., message: _Optional[str] = ...) -> None: ...
+    owner_node: str
+    def __init__(self, code: _Optional[int] = ..., message: _Optional[str] = ..., owner_node: _Optional[str] = ...) -> None: ...
 
 class AdaptRequest(_message.Message):
     __slots__ = ("session_id", "max_iterations")
