@@ -4,7 +4,8 @@
     session = Session(low=[-2.0], high=[2.0], size=255, adaptation="auto")
     result = session.nearest(proto_actions, k=25)  # adaspace.NearestResult, as over gRPC
 
-`Session` has the gRPC `adaspace.Session`'s methods (`nearest`, `adapt`, `action_set`,
+`Session` satisfies `adaspace.types.SessionProtocol`, as the gRPC `adaspace.Session`
+does: the same methods with the same signatures (`nearest`, `adapt`, `action_set`,
 `stats`, `update_policy`, `refresh`, `close`, `delete`), returns its result types
 (`NearestResult`, `AdaptReport`, `ActionSet`, `SessionStats`, `SessionInfo`) and raises
 its exceptions (`adaspace.InvalidArgument`, ...), so code moves between the two by
@@ -34,17 +35,21 @@ import uuid
 from typing import Any, Dict, Optional, Type, TypeVar, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from adaspace import errors
-from adaspace.client import _as_box
 from adaspace.types import (
     ADAPTATION_MODES,
     ActionSet,
+    AdaptationMode,
     AdaptReport,
+    ErrorFunctionName,
+    Expansion,
     IterationReport,
     NearestResult,
     SessionInfo,
     SessionStats,
+    as_box,
 )
 
 from . import _native
@@ -87,7 +92,7 @@ def _mode(adaptation: str) -> str:
     return mode
 
 
-def _error_function(error_fn: Union[str, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
+def _error_function(error_fn: Union[ErrorFunctionName, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
     if isinstance(error_fn, (int, float)) and not isinstance(error_fn, bool):
         return "power", float(error_fn)
     kind = str(error_fn).lower()
@@ -128,14 +133,14 @@ class Session:
 
     def __init__(
         self,
-        low: Any,
-        high: Any,
+        low: ArrayLike,
+        high: ArrayLike,
         size: int,
-        error_fn: Union[str, float] = "square",
-        adaptation: str = "auto",
+        error_fn: Union[ErrorFunctionName, float] = "square",
+        adaptation: AdaptationMode = "auto",
         adapt_every: int = 10000,
         warmup: int = 0,
-        preset_samples: Any = None,
+        preset_samples: Optional[ArrayLike] = None,
         name: Optional[str] = None,
         max_iterations: Optional[int] = None,
         *,
@@ -143,11 +148,11 @@ class Session:
         max_depth: Optional[int] = None,
         holdout_fraction: Optional[float] = None,
         min_level: int = 0,
-        expansion: str = "demand",
+        expansion: Expansion = "demand",
         buffer_samples: int = 100_000,
         path: Union[str, "os.PathLike[str]", None] = None,
     ):
-        lo, hi = _as_box(low, high)
+        lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
             raise errors.InvalidArgument(f"size must be a non-negative integer; got {size!r}")
         kind, power = _error_function(error_fn, power)
@@ -217,8 +222,9 @@ class Session:
 
     @property
     def policy(self) -> Dict[str, Any]:
-        """The resolved policy, the issue-10 fields included (`holdout_fraction`,
-        `min_level`, `expansion`), which `SessionInfo` may not carry yet."""
+        """The resolved policy, the held-out and floor fields included
+        (`holdout_fraction`, `min_level`, `expansion`), which an older `SessionInfo` may
+        not carry."""
         d = self._core.info()
         keys = ("adaptation", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
         return {k: d[k] for k in keys}
@@ -257,7 +263,7 @@ class Session:
 
     # -- hot path -------------------------------------------------------------------
 
-    def nearest(self, proto_actions: Any, k: int = 1, record: bool = True) -> NearestResult:
+    def nearest(self, proto_actions: ArrayLike, k: int = 1, record: bool = True) -> NearestResult:
         """The `k` nearest discrete actions to each proto-action, as the gRPC `Session`
         answers: `proto_actions` (n,) or (B, n) in box coordinates (clamped to the box;
         read as float32, as the wire carries them; a C-contiguous float32 array is read
@@ -306,7 +312,7 @@ class Session:
 
     def update_policy(
         self,
-        adaptation: Optional[str] = None,
+        adaptation: Optional[AdaptationMode] = None,
         adapt_every: Optional[int] = None,
         warmup: Optional[int] = None,
         max_iterations: Optional[int] = None,
@@ -314,7 +320,7 @@ class Session:
         *,
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
-        expansion: Optional[str] = None,
+        expansion: Optional[Expansion] = None,
     ) -> SessionInfo:
         """Change the adaptation policy; arguments left as None keep the current values.
         The policy is replaced whole and at once: a refused value changes nothing."""

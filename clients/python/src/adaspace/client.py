@@ -20,6 +20,7 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tupl
 
 import grpc
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _wire, errors
 from ._proto import action_space_pb2 as pb
@@ -29,11 +30,15 @@ from .types import (
     ERROR_FUNCTIONS,
     EXPANSIONS,
     ActionSet,
+    AdaptationMode,
     AdaptReport,
+    ErrorFunctionName,
+    Expansion,
     NearestResult,
     SessionInfo,
     SessionStats,
     SwapEvent,
+    as_box,
 )
 
 __all__ = ["Client", "Session", "Watch"]
@@ -79,15 +84,7 @@ def _channel_credentials(tls: TlsArg) -> Optional[grpc.ChannelCredentials]:
     )
 
 
-def _as_box(low: Any, high: Any) -> Tuple[np.ndarray, np.ndarray]:
-    lo = np.asarray(low, dtype=np.float64)
-    hi = np.asarray(high, dtype=np.float64)
-    # A scalar bound next to a vector one means "the same on every axis" (like gymnasium).
-    lo, hi = np.broadcast_arrays(lo, hi)
-    return np.atleast_1d(lo).ravel(), np.atleast_1d(hi).ravel()
-
-
-def _error_function(error_fn: Union[str, float], power: Optional[float]) -> "pb.ErrorFunction":
+def _error_function(error_fn: Union[ErrorFunctionName, float], power: Optional[float]) -> "pb.ErrorFunction":
     if isinstance(error_fn, (int, float)) and not isinstance(error_fn, bool):
         return pb.ErrorFunction(kind=pb.ErrorFunction.KIND_POWER, power=float(error_fn))
     kind = ERROR_FUNCTIONS.get(str(error_fn).lower())
@@ -298,7 +295,7 @@ class Session:
 
     # -- hot path -------------------------------------------------------------------
 
-    def nearest(self, proto_actions: Any, k: int = 1, record: bool = True) -> NearestResult:
+    def nearest(self, proto_actions: ArrayLike, k: int = 1, record: bool = True) -> NearestResult:
         """The `k` nearest discrete actions to each proto-action.
 
         `proto_actions`: array-like of shape (n,) (one proto-action) or (B, n), in box
@@ -383,7 +380,7 @@ class Session:
     @staticmethod
     def _decode(resp: _wire.RawNearest, batch: int, dims: int) -> NearestResult:
         if resp.error is not None:
-            raise errors.from_code(resp.error[0], resp.error[1])
+            raise errors.from_code(resp.error[0], resp.error[1], owner_node=resp.error[2] or None)
         k = int(resp.k)
         try:
             actions = resp.actions.reshape(batch, k, dims)
@@ -443,7 +440,7 @@ class Session:
 
     def update_policy(
         self,
-        adaptation: Optional[str] = None,
+        adaptation: Optional[AdaptationMode] = None,
         adapt_every: Optional[int] = None,
         warmup: Optional[int] = None,
         max_iterations: Optional[int] = None,
@@ -451,7 +448,7 @@ class Session:
         *,
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
-        expansion: Optional[str] = None,
+        expansion: Optional[Expansion] = None,
     ) -> SessionInfo:
         """Change the adaptation policy. The server replaces the policy whole; arguments
         left as None keep the session's current values (read from the server first).
@@ -602,14 +599,14 @@ class Client:
 
     def create_session(
         self,
-        low: Any,
-        high: Any,
+        low: ArrayLike,
+        high: ArrayLike,
         size: int,
-        error_fn: Union[str, float] = "square",
-        adaptation: str = "auto",
+        error_fn: Union[ErrorFunctionName, float] = "square",
+        adaptation: AdaptationMode = "auto",
         adapt_every: int = 10000,
         warmup: int = 0,
-        preset_samples: Any = None,
+        preset_samples: Optional[ArrayLike] = None,
         name: Optional[str] = None,
         max_iterations: Optional[int] = None,
         *,
@@ -617,7 +614,7 @@ class Client:
         max_depth: Optional[int] = None,
         holdout_fraction: Optional[float] = None,
         min_level: int = 0,
-        expansion: str = "demand",
+        expansion: Expansion = "demand",
         idle_ttl_seconds: Optional[int] = None,
         timeout: Optional[float] = None,
     ) -> Session:
@@ -640,7 +637,7 @@ class Client:
         `idle_ttl_seconds`: the server deletes the session once it has been idle this
         long (0 = never; None = the server's `--session-idle-ttl`).
         """
-        lo, hi = _as_box(low, high)
+        lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
             raise errors.InvalidArgument(f"size must be a non-negative integer; got {size!r}")
         request = pb.CreateSessionRequest(

@@ -13,7 +13,7 @@ an agent's continuous proto-actions into the session's discrete actions.
   per step.
 - `DiscreteActionWrapper`: the old name of `SnapToActionSet` (deprecated).
 
-Everything here takes either kind of session, by duck typing: a gRPC `Session` or an
+Everything here takes any `adaspace.types.SessionProtocol`: a gRPC `Session` or an
 embedded one (`adaspace.embedded.Session`, in-process; pass it as `session=`).
 
 Sessions the wrappers create: deleted on `close()`, when the wrapper is garbage-collected
@@ -37,7 +37,7 @@ import numpy as np
 
 from .client import Client, Session
 from .errors import InvalidArgument, NotFound
-from .types import NearestResult
+from .types import NearestResult, SessionProtocol
 
 __all__ = [
     "ADASPACE_ACTION_KEY",
@@ -183,7 +183,7 @@ def session_from_box(
     # One tree update per adaptation, stated rather than left to the server (whose
     # default is the same) so an older server behaves the same: for an agent acting
     # through the set, up to 10 made trained agents fall (reference agent,
-    # multi-cart-pole; root README "When does adapting pay").
+    # multi-cart-pole; docs/results.md, "When does adapting pay").
     kwargs.setdefault("max_iterations", 1)
     return client.create_session(low, high, size, **kwargs)
 
@@ -197,7 +197,7 @@ class ActionMapper:
     distances, version) for logging.
     """
 
-    def __init__(self, session: Session, space: Any = None, record: bool = True):
+    def __init__(self, session: SessionProtocol, space: Any = None, record: bool = True):
         self.session = session
         self.space = space
         self.record = record
@@ -246,8 +246,8 @@ class ActionMapper:
 
 
 def _open_session(
-    wrapper: str, space: Any, client: Optional[Client], size: Optional[int], session: Optional[Session], kwargs: Dict[str, Any]
-) -> Tuple[Session, bool]:
+    wrapper: str, space: Any, client: Optional[Client], size: Optional[int], session: Optional[SessionProtocol], kwargs: Dict[str, Any]
+) -> Tuple[SessionProtocol, bool]:
     """The wrapper's session and whether the wrapper created it (and so owns it). The
     space and the arguments are checked before anything is created."""
     check_action_space(space, wrapper)
@@ -267,7 +267,7 @@ def _open_session(
         raise InvalidArgument(f"{wrapper} over {_describe(space)}: {exc}") from None
 
 
-def _delete_abandoned(session: Session) -> None:
+def _delete_abandoned(session: SessionProtocol) -> None:
     """The finalizer of a wrapper dropped without `close()`: delete its session. Best
     effort, since it may run at interpreter exit, after the client was closed or with
     the server gone; the session's idle TTL covers those cases."""
@@ -284,13 +284,13 @@ class _SessionOwner:
     caller and is left alone, handle included. A created session is also deleted when
     the wrapper is garbage-collected or the interpreter exits without `close()`."""
 
-    session: Session
+    session: SessionProtocol
     delete_on_close: bool
     _owns_session: bool
     _session_released: bool = False
     _finalizer: Optional[weakref.finalize] = None
 
-    def _adopt_session(self, session: Session, owns: bool, delete_on_close: Optional[bool]) -> None:
+    def _adopt_session(self, session: SessionProtocol, owns: bool, delete_on_close: Optional[bool]) -> None:
         self.session, self._owns_session = session, owns
         self.delete_on_close = owns if delete_on_close is None else bool(delete_on_close)
         if owns and self.delete_on_close:
@@ -362,7 +362,7 @@ if _gymnasium is not None:
             client: Optional[Client] = None,
             size: Optional[int] = None,
             *,
-            session: Optional[Session] = None,
+            session: Optional[SessionProtocol] = None,
             record: bool = True,
             delete_on_close: Optional[bool] = None,
             **session_kwargs: Any,
@@ -464,7 +464,7 @@ if _gymnasium is not None and hasattr(_gymnasium.vector, "VectorActionWrapper"):
             client: Optional[Client] = None,
             size: Optional[int] = None,
             *,
-            session: Optional[Session] = None,
+            session: Optional[SessionProtocol] = None,
             record: bool = True,
             delete_on_close: Optional[bool] = None,
             **session_kwargs: Any,

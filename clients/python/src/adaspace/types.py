@@ -1,4 +1,7 @@
-"""Plain-Python / numpy views of the adaspace.v1 messages that the client returns.
+"""Plain-Python / numpy views of the adaspace.v1 messages that the client returns, the
+names of modes, error functions, expansions and stop reasons as `Literal` types, and
+`SessionProtocol`: the one contract that a gRPC `adaspace.Session` and an embedded
+`adaspace.embedded.Session` both satisfy (code written against it runs on either).
 
 Callers get numpy arrays with fixed shapes and dtypes instead of flat protobuf repeated
 fields; each object keeps the message it came from as `.raw` for anything not surfaced.
@@ -8,13 +11,20 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass, field
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Literal, Optional, Protocol, Tuple, Union, cast, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._proto import action_space_pb2 as pb
 
 __all__ = [
+    "AdaptationMode",
+    "ErrorFunctionName",
+    "Expansion",
+    "StopReason",
+    "SessionProtocol",
+    "as_box",
     "ERROR_FUNCTIONS",
     "ADAPTATION_MODES",
     "SessionInfo",
@@ -26,13 +36,27 @@ __all__ = [
     "SwapEvent",
 ]
 
+#: When a session adapts: "auto" (every `adapt_every` recorded samples after `warmup`),
+#: "manual" (only on `adapt()`), "off" (never).
+AdaptationMode = Literal["auto", "manual", "off"]
+#: How a sample's distance becomes its error ("power" takes `power=`; a bare number is
+#: a power exponent too).
+ErrorFunctionName = Literal["direct", "square", "sqrt", "power"]
+#: How an update grows the tree: "demand" (the size stays `size`) or "thesis".
+Expansion = Literal["demand", "thesis"]
+#: Why an adaptation stopped: "not_better" means the updates changed the set but it did
+#: not beat the serving one on the held-out samples, so nothing was swapped.
+StopReason = Literal["unchanged", "oscillation", "max_iterations", "no_samples", "not_better"]
+#: What a field reads when the server sent a value this client does not know.
+UnknownName = Literal["unknown"]
+
 ERROR_FUNCTIONS = {
     "direct": pb.ErrorFunction.KIND_DIRECT,
     "square": pb.ErrorFunction.KIND_SQUARE,
     "sqrt": pb.ErrorFunction.KIND_SQRT,
     "power": pb.ErrorFunction.KIND_POWER,
 }
-_ERROR_FUNCTION_NAMES = {v: k for k, v in ERROR_FUNCTIONS.items()}
+_ERROR_FUNCTION_NAMES: Dict[int, ErrorFunctionName] = {v: cast(ErrorFunctionName, k) for k, v in ERROR_FUNCTIONS.items()}
 # The proto's documented defaults for unset enums.
 _ERROR_FUNCTION_NAMES[pb.ErrorFunction.KIND_UNSPECIFIED] = "square"
 
@@ -41,7 +65,7 @@ ADAPTATION_MODES = {
     "manual": pb.AdaptationPolicy.MODE_MANUAL,
     "off": pb.AdaptationPolicy.MODE_OFF,
 }
-_MODE_NAMES = {v: k for k, v in ADAPTATION_MODES.items()}
+_MODE_NAMES: Dict[int, AdaptationMode] = {v: cast(AdaptationMode, k) for k, v in ADAPTATION_MODES.items()}
 _MODE_NAMES[pb.AdaptationPolicy.MODE_UNSPECIFIED] = "auto"
 
 # How an update grows the tree: "demand" (the default: the size stays `size`) or
@@ -50,11 +74,20 @@ EXPANSIONS = {
     "demand": pb.AdaptationPolicy.EXPANSION_DEMAND,
     "thesis": pb.AdaptationPolicy.EXPANSION_THESIS,
 }
-_EXPANSION_NAMES = {v: k for k, v in EXPANSIONS.items()}
+_EXPANSION_NAMES: Dict[int, Expansion] = {v: cast(Expansion, k) for k, v in EXPANSIONS.items()}
 _EXPANSION_NAMES[pb.AdaptationPolicy.EXPANSION_UNSPECIFIED] = "demand"
 
 # The server's default held-out fraction when a policy leaves it unset.
 DEFAULT_HOLDOUT_FRACTION = 0.2
+
+
+def as_box(low: ArrayLike, high: ArrayLike) -> Tuple[np.ndarray, np.ndarray]:
+    """The box `low..high` as two flat float64 arrays of one length; a scalar bound next
+    to a vector one means "the same on every axis" (as in gymnasium)."""
+    lo = np.asarray(low, dtype=np.float64)
+    hi = np.asarray(high, dtype=np.float64)
+    lo, hi = np.broadcast_arrays(lo, hi)
+    return np.atleast_1d(lo).ravel(), np.atleast_1d(hi).ravel()
 
 
 def _timestamp(msg: Any, present: bool = True) -> Optional[_dt.datetime]:
@@ -73,15 +106,15 @@ class SessionInfo:
     low: np.ndarray
     high: np.ndarray
     size: int
-    error_fn: str
+    error_fn: Union[ErrorFunctionName, UnknownName]
     power: float
-    adaptation: str
+    adaptation: Union[AdaptationMode, UnknownName]
     adapt_every: int
     warmup: int
     max_iterations: int
     holdout_fraction: float
     min_level: int
-    expansion: str
+    expansion: Union[Expansion, UnknownName]
     max_depth: int
     version: int
     points: int
@@ -212,7 +245,7 @@ class AdaptReport:
     pruned: int
     expanded: int
     swapped: bool
-    stop_reason: str
+    stop_reason: StopReason
     version_before: int
     version_after: int
     seconds: float
@@ -234,7 +267,7 @@ class AdaptReport:
             pruned=msg.pruned,
             expanded=msg.expanded,
             swapped=msg.swapped,
-            stop_reason=msg.stop_reason,
+            stop_reason=cast(StopReason, msg.stop_reason),
             version_before=msg.version_before,
             version_after=msg.version_after,
             seconds=msg.seconds,
@@ -329,3 +362,73 @@ class SwapEvent:
             swapped_at=_timestamp(msg.swapped_at, msg.HasField("swapped_at")),
             action_set=ActionSet.from_proto(msg.action_set) if msg.HasField("action_set") else None,
         )
+
+
+@runtime_checkable
+class SessionProtocol(Protocol):
+    """One adaptive action set, wherever it lives: the contract that the gRPC
+    `adaspace.Session` and the embedded `adaspace.embedded.Session` both satisfy, member
+    for member with the same signatures (a test compares them). Each side adds its own
+    extras (the gRPC `watch()`, the embedded `path` and `policy`), which are not part of
+    it. `timeout` is in seconds; the embedded session has no transport and ignores it
+    where nothing can wait."""
+
+    id: str
+    info: SessionInfo
+
+    @property
+    def dims(self) -> int: ...
+
+    @property
+    def low(self) -> np.ndarray: ...
+
+    @property
+    def high(self) -> np.ndarray: ...
+
+    def refresh(self) -> SessionInfo:
+        """Re-read the session (version, point count, policy)."""
+        ...
+
+    def nearest(self, proto_actions: ArrayLike, k: int = 1, record: bool = True) -> NearestResult:
+        """The `k` nearest discrete actions to each proto-action ((n,) or (B, n), box
+        coordinates); `record=False` does not feed adaptation."""
+        ...
+
+    def adapt(self, max_iterations: Optional[int] = None, timeout: Optional[float] = None) -> AdaptReport:
+        """Adapt now on the buffered samples and report what happened."""
+        ...
+
+    def action_set(self, timeout: Optional[float] = None) -> ActionSet:
+        """Every current discrete action."""
+        ...
+
+    def stats(self, timeout: Optional[float] = None) -> SessionStats:
+        """Counters and adaptation figures."""
+        ...
+
+    def update_policy(
+        self,
+        adaptation: Optional[AdaptationMode] = None,
+        adapt_every: Optional[int] = None,
+        warmup: Optional[int] = None,
+        max_iterations: Optional[int] = None,
+        timeout: Optional[float] = None,
+        *,
+        holdout_fraction: Optional[float] = None,
+        min_level: Optional[int] = None,
+        expansion: Optional[Expansion] = None,
+    ) -> SessionInfo:
+        """Change the adaptation policy; None keeps a field's current value."""
+        ...
+
+    def delete(self) -> None:
+        """Delete the session and close this handle."""
+        ...
+
+    def close(self) -> None:
+        """Close this handle (a server-side session stays on the server)."""
+        ...
+
+    def __enter__(self) -> "SessionProtocol": ...
+
+    def __exit__(self, *exc: Any) -> None: ...
