@@ -1,7 +1,9 @@
 //! `adaspace loadtest` against a real server: the JSON report has every phase, each ended
-//! by its request budget, and the load generator deletes the sessions it made. And the
-//! soak's CI form: 64 adapting streams for 60 s with no error and bounded memory (the
-//! README's 10-minute soak holds it to the strict criteria).
+//! by its request budget, its counts agree with the arguments and with the server's own
+//! counters, and the load generator deletes the sessions it made. And the soak's CI
+//! form: 64 adapting streams for 60 s with no error and bounded memory (the 10-minute
+//! soak of docs/measurements/ holds it to the strict criteria); it is `#[ignore]`d so
+//! the quick `cargo test` stays quick, and `scripts/test-all` runs it by name.
 
 use std::process::Command;
 
@@ -24,19 +26,41 @@ async fn loadtest_reports_every_phase_and_cleans_up() {
     .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let shape = ["dims", "size", "k", "batch", "adapt_every"].map(|f| report[f].as_u64());
+    assert_eq!(shape, [2, 85, 5, 4, 300].map(Some), "{report}");
     let phases = report["phases"].as_array().unwrap();
     let names: Vec<_> = phases.iter().map(|p| p["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["ping", "nearest", "nearest_adapting"]);
+    let count =
+        |p: &serde_json::Value, f: &str| p[f].as_u64().unwrap_or_else(|| panic!("{f}: {p}"));
     for p in phases {
         // The request budget, not the 30 s, ends each phase.
-        assert_eq!(p["requests"], 600, "{p}");
-        assert!(p["p50_us"].as_f64().unwrap() <= p["p99_us"].as_f64().unwrap());
+        assert_eq!((count(p, "requests"), count(p, "streams")), (600, 3), "{p}");
+        let [p50, p90, p99, max] =
+            ["p50_us", "p90_us", "p99_us", "max_us"].map(|f| p[f].as_f64().unwrap());
+        assert!(0.0 < p50 && p50 <= p90 && p90 <= p99 && p99 <= max, "{p}");
+        let (seconds, rate) =
+            (p["seconds"].as_f64().unwrap(), p["requests_per_sec"].as_f64().unwrap());
+        assert!((rate * seconds - 600.0).abs() < 1.0, "{p}");
     }
-    assert_eq!(phases[1]["proto_actions"], 2400);
-    assert_eq!(phases[1]["adaptations"], 0, "manual mode while measuring the baseline");
-    // How many adaptations finish inside the phase is up to the scheduler; that they
-    // happen at all is the adaptation tests' business.
-    assert!(phases[2]["adaptations"].is_u64() && phases[2]["swaps"].is_u64());
+    assert_eq!(count(&phases[0], "proto_actions"), 0, "a ping carries no proto-action");
+    // Every NearestActions request of the budget carried --batch proto-actions.
+    assert_eq!(count(&phases[1], "proto_actions"), 600 * 4);
+    assert_eq!(count(&phases[2], "proto_actions"), 600 * 4);
+    assert_eq!(count(&phases[1], "adaptations"), 0, "manual mode while measuring the baseline");
+    // How many adaptations finish inside the phase is up to the scheduler, but auto mode
+    // starts at most one per --adapt-every samples recorded since the last one (the
+    // baseline's samples are still pending when it turns auto on), and each swaps at most
+    // once.
+    let (adaptations, swaps) = (count(&phases[2], "adaptations"), count(&phases[2], "swaps"));
+    assert!(swaps <= adaptations && adaptations <= 2 * 600 * 4 / 300, "{}", phases[2]);
+
+    // The server counted the same: the two NearestActions phases' requests, all answered,
+    // none refused, and every proto-action they carried.
+    let metrics = scrape(server.metrics_addr()).await;
+    assert_eq!(metric_value(&metrics, r#"adaspace_requests_total{outcome="ok"}"#), 1200.0);
+    assert_eq!(metric_value(&metrics, r#"adaspace_requests_total{outcome="error"}"#), 0.0);
+    assert_eq!(metric_value(&metrics, "adaspace_queries_total "), 4800.0);
     let mut c = server.client().await;
     assert!(list(&mut c).await.is_empty());
 }
@@ -47,6 +71,7 @@ async fn loadtest_reports_every_phase_and_cleans_up() {
 /// interval stays within 2× (loose: a 60 s run on a shared CI machine is no place for
 /// the 10% the long form checks; latency is not checked at all).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "runs for 60 s: scripts/test-all runs it with --ignored"]
 async fn a_short_soak_has_no_errors_and_bounded_memory() {
     let dir = temp_dir();
     let server = Server::start(dir.path(), &[]);

@@ -24,6 +24,7 @@ use adaspace::telemetry::{CONNECTION_TIMEOUT, HEADER_READ_TIMEOUT};
 use crate::harness::*;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "waits out the 10 s header read timeout: scripts/test-all runs it with --ignored"]
 async fn clients_that_never_send_a_request_neither_block_scrapes_nor_stay_connected() {
     let dir = temp_dir();
     let server = Server::start(dir.path(), &[]);

@@ -16,6 +16,7 @@ const FD_LIMIT: u32 = 256;
 const FLOOD: usize = 320;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "waits out the 10 s header read timeout: scripts/test-all runs it with --ignored"]
 async fn idle_metrics_connections_beyond_the_cap_are_refused_and_grpc_still_answers() {
     let dir = temp_dir();
     let server = Server::start_with_fd_limit(dir.path(), FD_LIMIT, &[]);
