@@ -69,15 +69,29 @@ pub struct AdaptArgs {
     /// Write the final points here (same coordinates as the input).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Draw a figure (.svg or .png).
-    #[arg(long)]
-    pub plot: Option<PathBuf>,
+    /// Draw a figure (.svg or .png). Without a file name: runs/adapt/<samples' stem>.png
+    /// (runs/ is where the project's commands write what they make; git ignores it).
+    #[arg(long, value_name = "FIGURE", num_args = 0..=1)]
+    pub plot: Option<Option<PathBuf>>,
     /// Also report the mean error on these samples (e.g. a held-out test set).
     #[arg(long)]
     pub test: Option<PathBuf>,
     /// One JSON object per line instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Where `--plot` with no file name draws, relative to the working directory.
+pub const DEFAULT_PLOT_DIR: &str = "runs/adapt";
+
+/// The figure `args` asks for, if any: the named file, or the default one under
+/// [`DEFAULT_PLOT_DIR`] named after the samples file.
+fn plot_target(args: &AdaptArgs) -> Option<PathBuf> {
+    let named = args.plot.clone()?;
+    Some(named.unwrap_or_else(|| {
+        let stem = args.samples.file_stem().map_or("adapt".into(), |s| s.to_string_lossy());
+        PathBuf::from(DEFAULT_PLOT_DIR).join(format!("{stem}.png"))
+    }))
 }
 
 /// Refuses a figure this build cannot draw before any work is done, so a long run never
@@ -160,7 +174,8 @@ fn load(path: &PathBuf, dims: usize, bounds: &Bounds) -> Result<Vec<f64>, AdaptC
 /// Runs the command, printing to stdout.
 pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
     let started = Instant::now();
-    if let Some(path) = &args.plot {
+    let plot_path = plot_target(args);
+    if let Some(path) = &plot_path {
         check_plot_target(path)?;
     }
     let limits = Limits::default();
@@ -190,11 +205,20 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
 
     for r in &outcome.iterations {
         if args.json {
-            let line = serde_json::to_string(&Line { event: "iteration", report: r })
+            let mut r = *r;
+            if run.holdout.samples == 0 {
+                r.holdout_mean_error = None;
+            }
+            let line = serde_json::to_string(&Line { event: "iteration", report: &r })
                 .expect("reports serialize");
             println!("{line}");
         } else {
-            let held = r.holdout_mean_error.map(|h| format!("  held-out ME {h:.7}"));
+            // A fraction too small for the sample count holds none out: its "error" is
+            // the mean of nothing, which is no number to print.
+            let held = r.holdout_mean_error.map(|h| match run.holdout.samples {
+                0 => "  no held-out samples".to_owned(),
+                _ => format!("  held-out ME {h:.7}"),
+            });
             println!(
                 "iteration {:>3}  size {:>7}  pruned {:>7}  expanded {:>7}  sample ME {:.7}{}",
                 r.iteration,
@@ -242,7 +266,11 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
             .map_err(|source| AdaptCmdError::Write { path: path.clone(), cause: source })?;
     }
     #[cfg(feature = "plot")]
-    if let Some(path) = &args.plot {
+    if let Some(path) = &plot_path {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            fs::create_dir_all(dir)
+                .map_err(|source| AdaptCmdError::Write { path: dir.to_owned(), cause: source })?;
+        }
         plot::adapt_figure(
             path,
             &plot::AdaptFigure {
@@ -288,6 +316,11 @@ fn print_summary(s: &Summary, args: &AdaptArgs) {
             s.holdout_error_before,
             s.holdout_error_after,
             test.unwrap_or_default()
+        );
+    } else if s.holdout_fraction > 0.0 {
+        println!(
+            "held-out: no held-out samples (--holdout {} of {} samples holds none out)",
+            s.holdout_fraction, s.samples
         );
     } else {
         println!("held-out: none (--holdout {})", s.holdout_fraction);

@@ -65,3 +65,55 @@ fn a_bad_sample_is_reported_once() {
     let want = format!("error: {}: line 1, column 1: \"a\" is not a number\n", samples.display());
     assert_eq!(stderr, want);
 }
+
+/// `adapt` in `cwd` on `samples` (1-D, 15 points, 2 iterations) with `extra` flags.
+fn adapt_in(cwd: &std::path::Path, samples: &str, extra: &[&str]) -> std::process::Output {
+    let csv = cwd.join("few.csv");
+    std::fs::write(&csv, samples).unwrap();
+    let mut c = Command::new(env!("CARGO_BIN_EXE_adaspace"));
+    c.current_dir(cwd).args(["adapt", "--dims", "1", "--size", "15", "--iterations", "2"]);
+    c.arg("--samples").arg(&csv).args(extra).output().unwrap()
+}
+
+#[test]
+fn too_few_samples_to_hold_any_out_say_so_instead_of_an_error_of_nothing() {
+    // Every fifth sample is held out at 0.2: four samples hold none out.
+    let dir = tempfile::tempdir().unwrap();
+    let out = adapt_in(dir.path(), "0.1\n0.2\n0.3\n0.4\n", &[]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!stdout.contains("held-out ME"), "{stdout}");
+    assert!(stdout
+        .lines()
+        .any(|l| l.starts_with("iteration") && l.ends_with("no held-out samples")));
+    assert!(
+        stdout.contains("held-out: no held-out samples (--holdout 0.2 of 4 samples"),
+        "{stdout}"
+    );
+    let json = adapt_in(dir.path(), "0.1\n0.2\n0.3\n0.4\n", &["--json"]);
+    let first: serde_json::Value =
+        serde_json::from_slice(json.stdout.split(|&b| b == b'\n').next().unwrap()).unwrap();
+    assert_eq!(first["event"], "iteration");
+    assert!(first["holdout_mean_error"].is_null(), "{first}");
+}
+
+#[test]
+fn a_figure_without_a_file_name_goes_under_runs_named_after_the_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = adapt_in(dir.path(), "0.1\n0.2\n0.3\n0.4\n0.5\n0.6\n", &["--plot"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if cfg!(feature = "plot") {
+        assert!(out.status.success(), "{stderr}");
+        let png = std::fs::read(dir.path().join("runs/adapt/few.png")).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+        // Nothing else was written beside the samples.
+        let mut names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["few.csv", "runs"]);
+    } else {
+        assert!(stderr.contains("built without the `plot` feature"), "{stderr}");
+    }
+}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 import threading
 import time
 
@@ -18,6 +19,8 @@ import pytest
 
 import adaspace
 from adaspace._proto import action_space_pb2 as pb
+
+from conftest import server_binary
 
 
 def unit(points, low, high):
@@ -566,3 +569,23 @@ def test_latency_bench_compares_tcp_and_a_unix_socket_in_one_run():
     for transport in ("tcp", "unix"):
         for row in ("nearest B=1", "nearest B=256", "Ping (transport floor)"):
             assert rows[f"{row} [{transport}]"]["transport"] == transport
+
+
+def test_a_local_server_leaves_no_unclosed_file_under_warnings_as_errors(tmp_path):
+    # A fresh interpreter with every warning an error: a pipe left for the garbage
+    # collector prints "Exception ignored ... ResourceWarning: unclosed file" there.
+    script = (
+        "import gc, adaspace\n"
+        "with adaspace.LocalServer(binary=BINARY, transport='tcp') as server:\n"
+        "    with adaspace.Client(server.target) as client:\n"
+        "        client.create_session([0.0], [1.0], 3, adaptation='off').nearest([0.5])\n"
+        "del server\n"
+        "gc.collect()\n"
+        "print('done')\n"
+    ).replace("BINARY", repr(server_binary()))
+    out = subprocess.run(
+        [sys.executable, "-X", "dev", "-W", "error", "-c", script],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )
+    assert out.returncode == 0 and out.stdout == "done\n", out.stdout + out.stderr
+    assert "Warning" not in out.stderr, out.stderr

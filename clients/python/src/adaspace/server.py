@@ -259,6 +259,12 @@ class LocalServer:
         for t in self._threads:
             t.join(timeout=5)
         self._threads = []
+        # The readers are done with the pipes (the process has exited): close them here,
+        # or the garbage collector does, with a ResourceWarning for each.
+        if self.proc is not None:
+            for stream in (self.proc.stdout, self.proc.stderr):
+                if stream is not None:
+                    stream.close()
 
     def cleanup(self) -> None:
         """Stop the server and remove its temp data dir (if this object made it)."""
