@@ -3,7 +3,7 @@
 //! on every row alike: `NearestActions` with one proto-action per request and the
 //! `Ping` floor, each over its own long-lived stream, as an agent would hold them.
 //! `adaspace loadtest` measures TCP only (it refuses non-loopback targets, and a socket
-//! has no address to check); this is the README's Rust row of the transport table.
+//! has no address to check); this is the Rust row of the transport table in docs/benchmarks.md.
 //!
 //! ```text
 //! adaspace serve --listen 127.0.0.1:50051 --listen unix:/tmp/adaspace.sock --metrics-listen off &

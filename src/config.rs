@@ -128,7 +128,7 @@ pub struct ServeArgs {
     #[arg(long, env = "ADASPACE_MAX_PRESET_SAMPLES", default_value_t = 1_000_000)]
     pub max_preset_samples: usize,
     /// The memory budget: the sum of live sessions' sizes at most (default: half the
-    /// machine's memory at the measured peak bytes per point; README, "Memory").
+    /// machine's memory at the measured peak bytes per point; docs/operations.md, "Memory").
     #[arg(long, env = "ADASPACE_MAX_TOTAL_POINTS")]
     pub max_total_points: Option<u64>,
     /// Seconds a session may stay idle before it is deleted, file and all, when its

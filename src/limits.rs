@@ -29,7 +29,7 @@ impl ServerLimits {
 
     /// Resident bytes per point of a session while it adapts, rounded up from the
     /// measured peak (456 B per point of size for a 3-D session of 2^20 points adapting
-    /// on 100 000 samples; 388 B steady once adapted; README, "Memory"). The budget is
+    /// on 100 000 samples; 388 B steady once adapted; docs/operations.md, "Memory"). The budget is
     /// charged at this rate so that every session adapting at once still fits.
     pub const PEAK_BYTES_PER_POINT: u64 = 512;
 

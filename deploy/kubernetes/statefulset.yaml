@@ -2,7 +2,7 @@
 # PersistentVolumeClaim for --data-dir (every session lives in exactly one pod; its
 # file is on that pod's volume). Pods are named adaspace-0, adaspace-1, ... and reach
 # each other and their clients through the headless Service (service.yaml) as
-# adaspace-N.adaspace.NAMESPACE.svc. Sizing: README, "Running on a cluster".
+# adaspace-N.adaspace.NAMESPACE.svc. Sizing: docs/cluster.md, "Sizing".
 #
 # Secrets it mounts (create them first; never commit them):
 #   kubectl create secret tls adaspace-tls --cert=server.crt --key=server.key
@@ -121,7 +121,7 @@ spec:
             failureThreshold: 3
           resources:
             # Memory: 512 B per budgeted point (the measured adaptation peak, 456 B,
-            # rounded up: README "Memory") x 2 000 000 = 977 MiB, + sample buffers at
+            # rounded up: docs/operations.md "Memory") x 2 000 000 = 977 MiB, + sample buffers at
             # most 64 sessions x 100 000 samples x 16 dims x 8 B = 781 MiB, + 30 MiB
             # (idle server 7.6 MiB, the metrics recorder 15-19 MiB) = 1 788 MiB.
             # Requests = limits: the pod is never the first one evicted for memory.

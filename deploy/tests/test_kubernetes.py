@@ -31,10 +31,10 @@ OPTIONAL = sorted((K8S / "optional").glob("*.yaml"))
 # persistentVolumeClaimRetentionPolicy is on by default since 1.27) and the newest
 # schema the package ships.
 VERSIONS = ["1.30.0", kubernetes_validate.latest_version()]
-# What the sizing assumes of a budgeted point and of a buffered sample (README, "Memory").
+# What the sizing assumes of a budgeted point and of a buffered sample (docs/operations.md, "Memory").
 BYTES_PER_POINT = 512
 BYTES_PER_SAMPLE_DIM = 8
-# Idle server plus the metrics recorder, rounded up (README, "Speed", soak).
+# Idle server plus the metrics recorder, rounded up (docs/benchmarks.md, "Soak").
 BASE_MIB = 30
 
 

@@ -212,7 +212,7 @@ impl Session {
     }
 
     /// Whether the session has been idle past its TTL (never, for a TTL of 0). The rule
-    /// (README, "Idle TTL"): each request or call naming the session is a use, at its
+    /// (docs/api.md, "Idle TTL"): each request or call naming the session is a use, at its
     /// instant; work in progress (an Adapt, an adaptation, an export) and a seal in
     /// force are use for as long as they last. An open stream between requests is not.
     pub fn is_expired(&self) -> bool {

@@ -2,7 +2,7 @@
 //! filter, `info` by default), every metric name in one place, and the Prometheus
 //! endpoint on its own listener.
 //!
-//! What a scrape holds (README, "Metrics", lists every family):
+//! What a scrape holds (docs/operations.md, "Metrics", lists every family):
 //! - the recorder's families: counters (all registered at 0 when the endpoint starts, so
 //!   an alert on a counter that has not moved yet can be written), gauges, histograms
 //!   (latencies in seconds; `adaspace_batch_size` in powers of two up to the batch

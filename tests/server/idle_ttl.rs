@@ -2,7 +2,7 @@
 //! line and a count; a session in use is not; TTL 0 never expires; a request's TTL
 //! overrides `--session-idle-ttl`; the TTL survives a restart in the session's record.
 //!
-//! What counts as use (README, "Idle TTL"): each request or call naming the session, at
+//! What counts as use (docs/api.md, "Idle TTL"): each request or call naming the session, at
 //! its instant (so a stream whose requests come more often than the TTL keeps it, and a
 //! stream left open without requests does not); work in progress for as long as it runs
 //! (an Adapt, an export); a seal in force, until it ends.

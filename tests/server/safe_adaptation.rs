@@ -122,7 +122,7 @@ async fn on_uniform_samples_an_auto_adapting_session_is_never_worse_than_the_uni
         assert_eq!(served.keys.len() as u64, size, "{dims}-D: the size stays k");
         let test = uniform_rows(&mut rng, dims, 20_000);
         let (before, after) = (mean_distance(&uniform, &test), mean_distance(&served, &test));
-        // README's table quotes these (`-- --nocapture`).
+        // docs/results.md's table quotes these (`-- --nocapture`).
         eprintln!(
             "| {dims} | {size} | {before:.7} | {after:.7} | {:+.2}% | v{} |",
             (after - before) / before * 100.0,

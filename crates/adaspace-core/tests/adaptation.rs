@@ -122,7 +122,7 @@ fn the_coverage_floor_keeps_levels_0_to_3_under_a_narrow_peak() {
     }
 }
 
-/// The benchmark sets (README's quality table): the test ME stays within 0.5% of the
+/// The benchmark sets (the quality table of docs/results.md): the test ME stays within 0.5% of the
 /// figures before validation and the size guarantee, or better.
 #[test]
 fn the_benchmark_sets_keep_their_quality() {

@@ -40,7 +40,7 @@ impl Policy {
     pub const DEFAULT_ADAPT_EVERY: u64 = 10_000;
     /// Tree updates per adaptation when a request leaves it unset: one, the thesis's
     /// schedule, because an agent acting through the set is what a session serves and
-    /// up to 10 made trained agents fall (root README, "When does adapting pay").
+    /// up to 10 made trained agents fall (docs/results.md, "When does adapting pay").
     /// Offline fitting (`adaspace adapt --iterations`) keeps its own default of 10.
     pub const DEFAULT_MAX_ITERATIONS: u32 = 1;
     /// Each iteration is a full feed + update + exact error pass; this caps one call.
