@@ -36,7 +36,16 @@ from .errors import (
 )
 from .routing import RoutedSession, RoutingClient
 from .server import LocalServer, find_binary
-from .types import ActionSet, AdaptReport, IterationReport, NearestResult, SessionInfo, SessionStats, SwapEvent
+from .types import (
+    ActionSet,
+    AdaptReport,
+    IterationReport,
+    NearestResult,
+    SessionInfo,
+    SessionProtocol,
+    SessionStats,
+    SwapEvent,
+)
 
 __version__ = "0.1.0"
 
@@ -45,6 +54,7 @@ __all__ = [
     "RoutingClient",
     "RoutedSession",
     "Session",
+    "SessionProtocol",
     "Watch",
     "Pinger",
     "LocalServer",
