@@ -29,7 +29,10 @@ pub fn code_of(e: &SessionError) -> Code {
             | SpaceError::HoldoutFraction { .. }
             | SpaceError::MinLevelSize { .. }
             | SpaceError::MinLevelDepth { .. }
-            | SpaceError::ExpansionName { .. } => Code::InvalidArgument,
+            | SpaceError::ExpansionName { .. }
+            | SpaceError::SplitDims { .. }
+            | SpaceError::SplitExpansion { .. }
+            | SpaceError::SplitName { .. } => Code::InvalidArgument,
             // Only snapshots on disk are checked this way, never a request.
             SpaceError::Snapshot { .. } => Code::DataLoss,
         },

@@ -37,6 +37,15 @@ pub enum SpaceError {
     MinLevelDepth { min_level: u32, max_depth: u32 },
     #[error("unknown expansion {got:?}: expected demand or thesis")]
     ExpansionName { got: String },
+    /// The split cannot serve this many dims (the 2^n split enumerates branches as
+    /// bit patterns of a `u32`).
+    #[error("split = {split} supports dims up to {max}, got dims = {dims}")]
+    SplitDims { split: &'static str, dims: usize, max: usize },
+    /// The thesis mode reproduces the thesis's 2^n tree and has no binary form.
+    #[error("split = {split} supports expansion = demand only, got expansion = {expansion}")]
+    SplitExpansion { split: &'static str, expansion: &'static str },
+    #[error("unknown split {got:?}: expected full or widest")]
+    SplitName { got: String },
     #[error("snapshot is inconsistent: {reason}")]
     Snapshot { reason: SnapshotReason },
 }
@@ -58,4 +67,8 @@ pub enum SnapshotReason {
     Orphan { node: usize },
     #[error("node {node} is a duplicate")]
     Duplicate { node: usize },
+    /// A binary-split node whose parent is split along another axis by a sibling, or
+    /// whose box has more than one possible parent.
+    #[error("node {node} does not halve its parent along the parent's one split axis")]
+    SplitAxis { node: usize },
 }

@@ -1,5 +1,5 @@
 //! The pure domain core of adaspace: the action box and its normalization, error
-//! functions, the adaptive 2^n-ary tree, the adaptation driver with held-out
+//! functions, the adaptive tree (2^n-ary, or binary k-d style in high dimensions), the adaptation driver with held-out
 //! validation and its swap rule, immutable point sets with exact K-NN, uniform
 //! baselines, the float32 check of an action box, and the strict CSV parser for sample
 //! files. `docs/ALGORITHM.md` states the algorithm.
@@ -15,6 +15,7 @@ mod buffer;
 mod error;
 mod error_fn;
 mod float32;
+mod knn;
 mod point_set;
 mod recent;
 pub mod samples;
@@ -32,20 +33,20 @@ pub use buffer::SampleBuffer;
 pub use error::{SnapshotReason, SpaceError};
 pub use error_fn::ErrorFn;
 pub use float32::{check_float32_box, echo_f64, BeyondFloat32};
-pub use point_set::{Neighbour, PointSet, Scratch};
+pub use point_set::{Coords, Neighbour, PointSet, Scratch};
 pub use recent::{DistanceMedians, RecentDistances};
 pub use swap::{best_mean_error, decide_swap, key_diff, SwapDecision};
 pub use tree::{
-    full_tree_size, initial_height, key_id, Expansion, FeedReport, NodeRef, Tree, TreeConfig,
-    TreeSnapshot, UpdateReport, UpdateRules, ROOT,
+    full_tree_size, initial_height, key_id, Expansion, FeedReport, NodeRef, Split, Tree,
+    TreeConfig, TreeSnapshot, UpdateReport, UpdateRules, ROOT,
 };
 
 /// Sizes the core accepts. Each is configuration (`adaspace serve` flags, whose
 /// defaults these are: `serve` starts from `Limits::default()`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Limits {
-    /// Dimensions of an action box, at most [`Limits::HARD_MAX_DIMS`]. 16 already means
-    /// 65 536 children per expansion.
+    /// Dimensions of an action box, at most [`Limits::HARD_MAX_DIMS`]. The 2^n split
+    /// ([`Split::Full`]) stops at [`Split::FULL_MAX_DIMS`]; the binary split goes on.
     pub max_dims: usize,
     /// Points (k) per tree.
     pub max_size: u64,
@@ -57,13 +58,15 @@ impl Limits {
     /// Lattice coordinates are `u32` and every point must be exact in `f64`.
     pub const HARD_MAX_DEPTH: u32 = 31;
     pub const DEFAULT_MAX_DEPTH: u32 = 24;
-    /// Branch indices are bit patterns of one `u32` half-key and the k-d index is
-    /// compiled for 2..=16 dims.
-    pub const HARD_MAX_DIMS: usize = 16;
+    /// Keys are hashed past 58 bits and the K-NN index is dimension-generic; 64 keeps a
+    /// point (8 B per axis) within a few cache lines.
+    pub const HARD_MAX_DIMS: usize = 64;
 }
 
 impl Default for Limits {
     /// The defaults of `adaspace serve`'s `--max-dims`, `--max-size` and `--max-depth`.
+    /// `max_dims` stays 16 here until the server, the store and the proto carry the
+    /// split; callers of the core alone may raise it to [`Limits::HARD_MAX_DIMS`].
     fn default() -> Self {
         Self { max_dims: 16, max_size: 1 << 20, max_depth: Self::DEFAULT_MAX_DEPTH }
     }

@@ -9,14 +9,23 @@
 //!
 //! The index is chosen by shape, from measurements (see README, `cargo bench --bench
 //! knn`): 1-D sets are a sorted line searched outward from a binary search; small sets
-//! are scanned; larger ones use kiddo's `ImmutableKdTree`, dispatched over dims 2..=16
-//! at compile time.
+//! are scanned; larger ones use kiddo's `ImmutableKdTree` up to
+//! [`KIDDO_MAX_DIMS`] dims and the blocked k-d index of [`crate::knn`] above, which
+//! holds the coordinates itself: such a set keeps no row-major copy unless
+//! [`PointSet::unit_points`] or [`PointSet::box_points`] asks for one.
 
-use std::num::NonZeroUsize;
+use std::{num::NonZeroUsize, ops::Deref, sync::OnceLock};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
-use crate::{key_id, Bounds, ErrorFn, Tree};
+use crate::{
+    knn::{BlockIndex, KnnScratch},
+    Bounds, ErrorFn, Limits, Tree,
+};
+
+/// Up to this many dims kiddo's tree is used (measured in `benches/knn`: above it the
+/// blocked index is faster).
+const KIDDO_MAX_DIMS: usize = 4;
 
 /// Below this many points a linear scan beats the k-d tree (measured in `benches/knn`).
 const SCAN_MAX_POINTS: usize = 48;
@@ -117,6 +126,7 @@ enum Index {
     Line,
     Scan,
     Kd(Box<dyn KdIndex>),
+    Blocks(BlockIndex),
 }
 
 /// Per-caller scratch space, so a stream of queries does not allocate per query.
@@ -124,6 +134,28 @@ enum Index {
 pub struct Scratch {
     candidates: Vec<u32>,
     neighbours: Vec<Neighbour>,
+    blocks: KnnScratch,
+}
+
+/// One point's coordinates, by value (a set indexed by blocks stores them axis-major).
+#[derive(Clone, Copy)]
+pub struct Coords {
+    values: [f64; Limits::HARD_MAX_DIMS],
+    len: usize,
+}
+
+impl Deref for Coords {
+    type Target = [f64];
+
+    fn deref(&self) -> &[f64] {
+        &self.values[..self.len]
+    }
+}
+
+impl std::fmt::Debug for Coords {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_list().entries(self.iter()).finish()
+    }
 }
 
 /// An immutable discrete action set: points in unit-cube and box coordinates, their
@@ -131,8 +163,10 @@ pub struct Scratch {
 pub struct PointSet {
     dims: usize,
     version: u64,
-    unit: Vec<f64>,
-    boxed: Vec<f64>,
+    bounds: Bounds,
+    /// Row-major unit-cube points: built eagerly unless the index holds them.
+    unit: OnceLock<Vec<f64>>,
+    boxed: OnceLock<Vec<f64>>,
     keys: Vec<u64>,
     levels: Vec<u8>,
     index: Index,
@@ -162,7 +196,7 @@ impl PointSet {
         let mut rows = unit.chunks_exact_mut(n);
         tree.for_each_node(|node| {
             node.write_point(rows.next().expect("one row per node"));
-            keys.push(key_id(node.level(), node.coords()));
+            keys.push(node.id());
             levels.push(node.level());
         });
         Self::from_parts(n, unit, keys, levels, bounds, version)
@@ -210,19 +244,60 @@ impl PointSet {
         let keys: Vec<u64> = order.iter().map(|&i| keys[i as usize]).collect();
         let levels: Vec<u8> = order.iter().map(|&i| levels[i as usize]).collect();
         let unit = sorted;
-        let mut boxed = vec![0.0; unit.len()];
-        for (u, b) in unit.chunks_exact(n).zip(boxed.chunks_exact_mut(n)) {
-            bounds.to_box(u, b);
-        }
         let len = keys.len();
         let index = if n == 1 {
             Index::Line
         } else if len <= SCAN_MAX_POINTS {
             Index::Scan
-        } else {
+        } else if n <= KIDDO_MAX_DIMS {
             Index::Kd(build_kd(n, &unit))
+        } else {
+            Index::Blocks(BlockIndex::new(n, &unit))
         };
-        Self { dims: n, version, unit, boxed, keys, levels, index }
+        let unit = match index {
+            Index::Blocks(_) => OnceLock::new(),
+            _ => OnceLock::from(unit),
+        };
+        Self {
+            dims: n,
+            version,
+            bounds: bounds.clone(),
+            unit,
+            boxed: OnceLock::new(),
+            keys,
+            levels,
+            index,
+        }
+    }
+
+    /// Writes point `i`'s unit-cube coordinates into `out`.
+    #[inline]
+    fn write_unit(&self, i: usize, out: &mut [f64]) {
+        match (&self.index, self.unit.get()) {
+            (_, Some(unit)) => out.copy_from_slice(&unit[i * self.dims..(i + 1) * self.dims]),
+            (Index::Blocks(b), None) => {
+                for (j, o) in out.iter_mut().enumerate() {
+                    *o = b.coord(i, j);
+                }
+            }
+            (_, None) => unreachable!("only a blocked set holds no row-major points"),
+        }
+    }
+
+    /// Heap bytes of the points, keys, levels and index (not of row-major copies made
+    /// on request), for the memory-per-point figure.
+    pub fn heap_bytes(&self) -> usize {
+        let index = match &self.index {
+            Index::Blocks(b) => b.heap_bytes(),
+            // kiddo's tree stores each point once more, plus its indices.
+            Index::Kd(_) => self.len() * (self.dims * 8 + 4),
+            Index::Line | Index::Scan => 0,
+        };
+        let own = match &self.index {
+            Index::Blocks(_) => 0,
+            _ => self.unit.get().map_or(0, |u| u.capacity() * 8),
+        };
+        index + own + self.keys.capacity() * 8 + self.levels.capacity()
     }
 
     pub fn dims(&self) -> usize {
@@ -241,22 +316,49 @@ impl PointSet {
         self.keys.is_empty()
     }
 
-    /// Unit-cube coordinates, packed row-major.
+    /// Unit-cube coordinates, packed row-major. A set indexed by blocks builds them on
+    /// the first call and keeps them.
     pub fn unit_points(&self) -> &[f64] {
-        &self.unit
+        self.unit.get_or_init(|| {
+            let mut unit = vec![0.0; self.len() * self.dims];
+            for (i, row) in unit.chunks_exact_mut(self.dims).enumerate() {
+                self.write_unit(i, row);
+            }
+            unit
+        })
     }
 
-    /// Box coordinates, packed row-major.
+    /// Box coordinates, packed row-major, built on the first call and kept.
     pub fn box_points(&self) -> &[f64] {
-        &self.boxed
+        self.boxed.get_or_init(|| {
+            let mut boxed = vec![0.0; self.len() * self.dims];
+            for (i, row) in boxed.chunks_exact_mut(self.dims).enumerate() {
+                row.copy_from_slice(&self.box_point(i));
+            }
+            boxed
+        })
     }
 
-    pub fn unit_point(&self, i: usize) -> &[f64] {
-        &self.unit[i * self.dims..(i + 1) * self.dims]
+    /// Point `i` in the unit cube.
+    pub fn unit_point(&self, i: usize) -> Coords {
+        let mut c = Coords { values: [0.0; Limits::HARD_MAX_DIMS], len: self.dims };
+        self.write_unit(i, &mut c.values[..self.dims]);
+        c
     }
 
-    pub fn box_point(&self, i: usize) -> &[f64] {
-        &self.boxed[i * self.dims..(i + 1) * self.dims]
+    /// Point `i` in the box: computed from its unit-cube point, as `box_points` holds it.
+    pub fn box_point(&self, i: usize) -> Coords {
+        let u = self.unit_point(i);
+        let mut c = Coords { values: [0.0; Limits::HARD_MAX_DIMS], len: self.dims };
+        self.bounds.to_box(&u, &mut c.values[..self.dims]);
+        c
+    }
+
+    /// Row `i` of the row-major points of a set that keeps them.
+    #[inline]
+    fn row(&self, i: usize) -> &[f64] {
+        let unit = self.unit.get().expect("kept by every index but the blocked one");
+        &unit[i * self.dims..(i + 1) * self.dims]
     }
 
     pub fn keys(&self) -> &[u64] {
@@ -282,10 +384,8 @@ impl PointSet {
             Index::Line => self.nearest_on_line(q[0], k, out),
             Index::Scan => {
                 out.extend(
-                    (0..self.len()).map(|i| Neighbour {
-                        index: i as u32,
-                        dist2: dist2(self.unit_point(i), q),
-                    }),
+                    (0..self.len())
+                        .map(|i| Neighbour { index: i as u32, dist2: dist2(self.row(i), q) }),
                 );
                 if k < out.len() {
                     out.select_nth_unstable_by(k - 1, by_distance_then_index);
@@ -299,10 +399,12 @@ impl PointSet {
                 // the boundary and every point at that distance must be considered.
                 let want = (k + 1).min(self.len());
                 kd.nearest_n(q, want, &mut scratch.candidates);
-                out.extend(scratch.candidates.iter().map(|&i| Neighbour {
-                    index: i,
-                    dist2: dist2(self.unit_point(i as usize), q),
-                }));
+                out.extend(
+                    scratch
+                        .candidates
+                        .iter()
+                        .map(|&i| Neighbour { index: i, dist2: dist2(self.row(i as usize), q) }),
+                );
                 out.sort_unstable_by(by_distance_then_index);
                 if out.len() > k && out[k].dist2 <= out[k - 1].dist2 {
                     let boundary = out[k - 1].dist2;
@@ -310,19 +412,20 @@ impl PointSet {
                     kd.within(q, boundary * (1.0 + 1e-9) + 1e-300, &mut scratch.candidates);
                     out.clear();
                     out.extend(scratch.candidates.iter().filter_map(|&i| {
-                        let d2 = dist2(self.unit_point(i as usize), q);
+                        let d2 = dist2(self.row(i as usize), q);
                         (d2 <= boundary).then_some(Neighbour { index: i, dist2: d2 })
                     }));
                     out.sort_unstable_by(by_distance_then_index);
                 }
                 out.truncate(k);
             }
+            Index::Blocks(b) => b.nearest(q, k, &mut scratch.blocks, out),
         }
         out
     }
 
     fn nearest_on_line(&self, x: f64, k: usize, out: &mut Vec<Neighbour>) {
-        let pts = &self.unit;
+        let pts = self.unit_points();
         // `right` is the first point >= x; walk outward, preferring the left (lower index)
         // on equal distance, which is the brute-force tie order.
         let mut right = pts.partition_point(|&p| p < x);
@@ -350,16 +453,26 @@ impl PointSet {
 
     /// Squared distance from `q` (unit-cube coordinates) to its exact nearest point.
     pub fn nearest_dist2(&self, q: &[f64]) -> f64 {
+        self.nearest_dist2_with(q, &mut Scratch::default())
+    }
+
+    /// [`PointSet::nearest_dist2`] reusing `scratch`, for a stream of queries.
+    pub fn nearest_dist2_with(&self, q: &[f64], scratch: &mut Scratch) -> f64 {
         match &self.index {
             Index::Kd(kd) => kd.nearest_dist2(q),
             Index::Scan => {
-                (0..self.len()).map(|i| dist2(self.unit_point(i), q)).fold(f64::INFINITY, f64::min)
+                (0..self.len()).map(|i| dist2(self.row(i), q)).fold(f64::INFINITY, f64::min)
             }
             Index::Line => {
-                let right = self.unit.partition_point(|&p| p < q[0]);
-                let d = |i: usize| (self.unit[i] - q[0]) * (self.unit[i] - q[0]);
+                let unit = self.unit_points();
+                let right = unit.partition_point(|&p| p < q[0]);
+                let d = |i: usize| (unit[i] - q[0]) * (unit[i] - q[0]);
                 let left = right.checked_sub(1).map_or(f64::INFINITY, d);
-                self.unit.get(right).map_or(left, |_| left.min(d(right)))
+                unit.get(right).map_or(left, |_| left.min(d(right)))
+            }
+            Index::Blocks(b) => {
+                b.nearest(q, 1, &mut scratch.blocks, &mut scratch.neighbours);
+                scratch.neighbours[0].dist2
             }
         }
     }
@@ -371,9 +484,10 @@ impl PointSet {
         if count == 0 {
             return 0.0;
         }
+        let mut scratch = Scratch::default();
         let total: f64 = samples
             .chunks_exact(self.dims)
-            .map(|x| error_fn.of_squared(self.nearest_dist2(x)))
+            .map(|x| error_fn.of_squared(self.nearest_dist2_with(x, &mut scratch)))
             .sum();
         total / count as f64
     }

@@ -1,13 +1,21 @@
 //! Property tests of the pure core against its invariants and a brute-force K-NN oracle:
-//! after any sequence of feeds and updates the tree stays a valid 2^n-ary tree of at
-//! most k distinct lattice nodes, and every K-NN answer equals sorting all points.
+//! after any sequence of feeds and updates the tree stays a valid tree of its split
+//! (2^n-ary or binary) of at most k distinct lattice nodes, and every K-NN answer
+//! equals sorting all points.
 
 use std::collections::HashSet;
 
 use adaspace_core::{
-    adapt_with, full_tree_size, testing::brute_force_nearest, AdaptOptions, Bounds, ErrorFn,
-    Expansion, Holdout, Limits, PointSet, Scratch, Tree, TreeConfig, UpdateRules,
+    adapt_with, testing::brute_force_nearest, AdaptOptions, Bounds, ErrorFn, Expansion, Holdout,
+    Limits, PointSet, Scratch, Split, Tree, TreeConfig, UpdateRules,
 };
+
+/// Largest dims the scenarios draw (the binary split's go past the 2^n tree's 4).
+const MAX_DIMS: usize = 8;
+
+fn limits() -> Limits {
+    Limits { max_dims: Limits::HARD_MAX_DIMS, ..Limits::default() }
+}
 use proptest::prelude::*;
 
 fn error_fn() -> impl Strategy<Value = ErrorFn> {
@@ -32,6 +40,7 @@ fn coord() -> impl Strategy<Value = f64> {
 #[derive(Debug, Clone)]
 struct Scenario {
     cfg: TreeConfig,
+    split: Split,
     rules: UpdateRules,
     /// Each step feeds one batch of samples and then updates.
     batches: Vec<Vec<f64>>,
@@ -39,24 +48,34 @@ struct Scenario {
 
 impl Scenario {
     fn tree(&self) -> Tree {
-        Tree::with_rules(self.cfg, self.rules, &Limits::default()).unwrap()
+        Tree::with_split(self.cfg, self.split, self.rules, &limits()).unwrap()
     }
 }
 
-fn scenario() -> impl Strategy<Value = Scenario> {
+/// The 2^n tree up to 4 dims in both modes, or the binary split up to 8 dims (demand
+/// mode only), half and half.
+fn shape() -> impl Strategy<Value = (usize, Split, Expansion)> {
     let expansion = prop_oneof![Just(Expansion::Demand), Just(Expansion::Thesis)];
-    (1usize..=4, 1usize..300, error_fn(), 2u32..12, 1usize..5, expansion, 0u32..3).prop_flat_map(
-        |(dims, size, error_fn, max_depth, steps, expansion, min_level)| {
+    prop_oneof![
+        (1usize..=4, expansion).prop_map(|(d, e)| (d, Split::Full, e)),
+        (1usize..=MAX_DIMS).prop_map(|d| (d, Split::Widest, Expansion::Demand)),
+    ]
+}
+
+fn scenario() -> impl Strategy<Value = Scenario> {
+    (shape(), 1usize..300, error_fn(), 2u32..12, 1usize..5, 0u32..3).prop_flat_map(
+        |((dims, split, expansion), size, error_fn, max_depth, steps, min_level)| {
             let cfg = TreeConfig { dims, size, error_fn, max_depth };
             // A floor that does not fit is refused (tested elsewhere): use none then.
             let mut rules = UpdateRules { expansion, min_level };
-            if rules.validate(&cfg).is_err() {
+            if rules.validate_for(&cfg, split).is_err() {
                 rules.min_level = 0;
             }
             let batch = prop::collection::vec(prop::collection::vec(coord(), dims), 0..120)
                 .prop_map(|rows| rows.concat());
             prop::collection::vec(batch, steps).prop_map(move |batches| Scenario {
                 cfg,
+                split,
                 rules,
                 batches,
             })
@@ -68,11 +87,29 @@ fn scenario() -> impl Strategy<Value = Scenario> {
 fn check_floor(tree: &Tree, min_level: u32) -> Result<(), TestCaseError> {
     let mut at_or_above = 0u64;
     tree.for_each_node(|n| at_or_above += u64::from(n.level() as u32 <= min_level));
-    prop_assert_eq!(at_or_above, full_tree_size(tree.dims(), min_level).unwrap());
+    prop_assert_eq!(at_or_above, tree.split().full_size(tree.dims(), min_level).unwrap());
     Ok(())
 }
 
+/// Level and lattice coordinate of one axis of a binary node's heap code.
+fn decode(code: u32) -> (u32, u32) {
+    let l = 31 - code.leading_zeros();
+    (l, code ^ (1 << l))
+}
+
+/// Nodes the depth limit lets a tree of this split hold at most.
+fn room(cfg: &TreeConfig, split: Split) -> u64 {
+    let height = match split {
+        Split::Full => cfg.max_depth,
+        Split::Widest => (cfg.dims as u32 * cfg.max_depth).min(255),
+    };
+    split.full_size(cfg.dims, height).unwrap_or(u64::MAX)
+}
+
 fn check_tree_invariants(tree: &Tree) -> Result<(), TestCaseError> {
+    if tree.split() == Split::Widest {
+        return check_binary_invariants(tree);
+    }
     let cfg = *tree.config();
     prop_assert!(tree.len() <= cfg.size, "size {} above k {}", tree.len(), cfg.size);
     let mut keys = HashSet::new();
@@ -116,18 +153,73 @@ fn check_tree_invariants(tree: &Tree) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// The binary split's form of [`check_tree_invariants`]: every node's heap codes name a
+/// box within the depth limit whose halvings add up to its level, and it halves its
+/// parent along exactly one axis, the same axis for both children.
+fn check_binary_invariants(tree: &Tree) -> Result<(), TestCaseError> {
+    let cfg = *tree.config();
+    prop_assert!(tree.len() <= cfg.size, "size {} above k {}", tree.len(), cfg.size);
+    let mut keys = std::collections::HashMap::new();
+    tree.for_each_node(|n| {
+        keys.insert(n.coords().to_vec(), n.level());
+    });
+    prop_assert_eq!(keys.len(), tree.len(), "two nodes share a box, so a point");
+    let mut points = HashSet::new();
+    let mut axis_of_parent = std::collections::HashMap::new();
+    let mut failure = None;
+    let mut roots = 0;
+    tree.for_each_node(|n| {
+        let levels: Vec<u32> = n.coords().iter().map(|&c| decode(c).0).collect();
+        if n.coords().contains(&0) || levels.iter().any(|&l| l > cfg.max_depth) {
+            failure = Some(format!("node {:?} is off the lattice", n.coords()));
+            return;
+        }
+        if levels.iter().sum::<u32>() != n.level() as u32 {
+            failure = Some(format!("node {:?} is not at level {}", n.coords(), n.level()));
+        }
+        let mut p = vec![0.0; cfg.dims];
+        n.write_point(&mut p);
+        if p.iter().any(|&x| !(0.0..=1.0).contains(&x)) {
+            failure = Some(format!("point {p:?} outside the unit cube"));
+        }
+        points.insert(p.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        match n.parent_coords() {
+            None => roots += 1,
+            Some((pl, pc)) => {
+                let differ: Vec<usize> =
+                    (0..cfg.dims).filter(|&j| pc[j] != n.coords()[j]).collect();
+                if pl + 1 != n.level()
+                    || differ.len() != 1
+                    || pc[differ[0]] != n.coords()[differ[0]] >> 1
+                {
+                    failure = Some("parent link does not halve the parent".into());
+                } else if !keys.contains_key(pc) {
+                    failure = Some(format!("parent of {:?} missing", n.coords()));
+                } else if *axis_of_parent.entry(pc.to_vec()).or_insert(differ[0]) != differ[0] {
+                    failure = Some(format!("parent {pc:?} split along two axes"));
+                }
+            }
+        }
+    });
+    prop_assert_eq!(roots, 1);
+    prop_assert_eq!(points.len(), tree.len(), "two nodes share a point");
+    if let Some(f) = failure {
+        return Err(TestCaseError::fail(f));
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
 
     #[test]
     fn feeds_and_updates_keep_the_tree_valid(s in scenario()) {
-        let limits = Limits::default();
+        let limits = limits();
         let mut tree = s.tree();
         check_tree_invariants(&tree)?;
         // Where the depth limit allows k points, the demand mode holds exactly k after
         // every update.
-        let room = full_tree_size(s.cfg.dims, s.cfg.max_depth).unwrap_or(u64::MAX);
-        let k = (s.cfg.size as u64).min(room) as usize;
+        let k = (s.cfg.size as u64).min(room(&s.cfg, s.split)) as usize;
         for batch in &s.batches {
             let before = tree.len();
             tree.feed(batch);
@@ -149,9 +241,9 @@ proptest! {
 
     #[test]
     fn the_trees_exact_search_equals_brute_force(
-        s in scenario(), queries in prop::collection::vec(prop::collection::vec(coord(), 4), 1..40)
+        s in scenario(), queries in prop::collection::vec(prop::collection::vec(coord(), MAX_DIMS), 1..40)
     ) {
-        let limits = Limits::default();
+        let limits = limits();
         let mut tree = s.tree();
         for batch in &s.batches {
             let set = PointSet::from_tree(&tree, &Bounds::unit(s.cfg.dims, &limits).unwrap(), 0);
@@ -173,10 +265,10 @@ proptest! {
 
     #[test]
     fn a_sample_is_counted_once_at_a_node_no_nearer_than_the_exact_nearest(
-        s in scenario(), x in prop::collection::vec(coord(), 4)
+        s in scenario(), x in prop::collection::vec(coord(), MAX_DIMS)
     ) {
-        let limits = Limits::default();
-        let mut tree = Tree::new(s.cfg, &limits).unwrap();
+        let limits = limits();
+        let mut tree = Tree::with_split(s.cfg, s.split, UpdateRules::default(), &limits).unwrap();
         for batch in &s.batches {
             tree.feed(batch);
             tree.update();
@@ -200,7 +292,7 @@ proptest! {
     fn the_driver_never_ends_worse_than_it_started(
         s in scenario(), iterations in 1u32..6, fraction in prop_oneof![Just(0.0), 0.05f64..0.9]
     ) {
-        let limits = Limits::default();
+        let limits = limits();
         let mut tree = s.tree();
         let start = tree.fingerprint();
         let samples = s.batches.concat();
@@ -228,10 +320,10 @@ proptest! {
 
     #[test]
     fn knn_equals_brute_force_on_adapted_sets(
-        s in scenario(), queries in prop::collection::vec(prop::collection::vec(coord(), 4), 1..20),
+        s in scenario(), queries in prop::collection::vec(prop::collection::vec(coord(), MAX_DIMS), 1..20),
         k in 1usize..40,
     ) {
-        let limits = Limits::default();
+        let limits = limits();
         let mut tree = s.tree();
         for batch in &s.batches {
             tree.feed(batch);
@@ -270,14 +362,44 @@ proptest! {
     }
 
     #[test]
+    fn knn_equals_brute_force_in_high_dims(
+        dims in 5usize..=24,
+        rows in 49usize..400,
+        seed in prop::collection::vec(coord(), 24 * 400),
+        queries in prop::collection::vec(coord(), 24 * 8),
+        k in prop_oneof![Just(1usize), 1usize..80],
+    ) {
+        // Clustered rows (a row's tail repeats its head), so boxes of blocks differ in
+        // size and lattice values tie.
+        let mut pts: Vec<Vec<f64>> = seed
+            .chunks_exact(24)
+            .take(rows)
+            .map(|c| (0..dims).map(|j| if j >= 3 && c[j] < 0.5 { c[j % 3] } else { c[j] }).collect())
+            .collect();
+        pts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        pts.dedup();
+        let unit = pts.concat();
+        let limits = limits();
+        let set = PointSet::from_unit_points(dims, &unit, &Bounds::unit(dims, &limits).unwrap(), 0);
+        let mut scratch = Scratch::default();
+        for q in queries.chunks_exact(24) {
+            let q = &q[..dims];
+            let got = set.nearest(q, k, &mut scratch).to_vec();
+            let want = brute_force_nearest(set.unit_points(), dims, q, k.min(set.len()));
+            prop_assert_eq!(got, want);
+            prop_assert_eq!(set.nearest_dist2(q), brute_force_nearest(set.unit_points(), dims, q, 1)[0].dist2);
+        }
+    }
+
+    #[test]
     fn normalization_round_trips(
-        dims in 1usize..=16,
-        seed in prop::collection::vec((-1e6f64..1e6, 1e-3f64..1e6, 0.0f64..=1.0), 16),
+        dims in 1usize..=64,
+        seed in prop::collection::vec((-1e6f64..1e6, 1e-3f64..1e6, 0.0f64..=1.0), 64),
     ) {
         let seed = &seed[..dims];
         let low: Vec<f64> = seed.iter().map(|s| s.0).collect();
         let high: Vec<f64> = seed.iter().map(|s| s.0 + s.1).collect();
-        let b = Bounds::new(low.clone(), high.clone(), &Limits::default()).unwrap();
+        let b = Bounds::new(low.clone(), high.clone(), &limits()).unwrap();
         let unit: Vec<f64> = seed.iter().map(|s| s.2).collect();
         let mut boxed = vec![0.0; dims];
         b.to_box(&unit, &mut boxed);

@@ -25,15 +25,15 @@ pub(super) struct SearchScratch {
 }
 
 /// The walk of one sample in the demand mode.
-struct Walk {
+pub(super) struct Walk {
     /// Where the walk stopped: the node whose child towards `x` is missing.
-    end: u32,
+    pub(super) end: u32,
     /// The missing branch of `end`.
-    missing: usize,
-    best: u32,
-    best_d2: f64,
+    pub(super) missing: usize,
+    pub(super) best: u32,
+    pub(super) best_d2: f64,
     /// Squared distance from `best`'s parent (NaN for the root).
-    best_parent_d2: f64,
+    pub(super) best_parent_d2: f64,
 }
 
 impl Tree {
@@ -42,6 +42,9 @@ impl Tree {
     /// `x` (distance to the cell's nearest face), in one pass over the axes.
     #[inline]
     pub(super) fn probe(&self, s: u32, x: &[f64]) -> (f64, usize, f64) {
+        if self.binary() {
+            return self.probe_binary(s, x);
+        }
         let n = x.len();
         let w = self.cell[self.level[s as usize] as usize];
         let coords = &self.coords[s as usize * n..(s as usize + 1) * n];
@@ -58,16 +61,38 @@ impl Tree {
         (d2, b, 0.5 * w - far)
     }
 
+    /// [`Tree::probe`] of a binary node, whose cell has a width per axis.
+    #[inline]
+    fn probe_binary(&self, s: u32, x: &[f64]) -> (f64, usize, f64) {
+        let n = x.len();
+        let coords = &self.coords[s as usize * n..(s as usize + 1) * n];
+        let (mut d2, mut clear) = (0.0, f64::INFINITY);
+        for (&code, &xj) in coords.iter().zip(x) {
+            let (l, c) = super::split::decode(code);
+            let w = self.cell[l as usize];
+            let d = xj - (c as f64 + 0.5) * w;
+            d2 += d * d;
+            clear = clear.min(0.5 * w - d.abs());
+        }
+        (d2, self.binary_branch(s, x), clear)
+    }
+
     /// The demand mode's walk; records the path in `path`.
     #[inline]
-    fn walk(&self, x: &[f64], path: &mut Vec<(u32, f64)>) -> Walk {
+    pub(super) fn walk(&self, x: &[f64], path: &mut Vec<(u32, f64)>) -> Walk {
         path.clear();
         let mut node = ROOT;
         let (mut node_d2, mut b, clear) = self.probe(ROOT, x);
         path.push((ROOT, clear));
         let (mut best, mut best_d2, mut best_parent_d2) = (ROOT, node_d2, f64::NAN);
         loop {
-            let child = self.children.get(self.fanout, node, b);
+            // A binary leaf has no axis to name a missing branch by: its samples are
+            // summed per axis instead (`record_leaf_sample`).
+            let child = if self.child_count[node as usize] == 0 {
+                NONE
+            } else {
+                self.children.get(self.fanout, node, b)
+            };
             if child == NONE {
                 return Walk { end: node, missing: b, best, best_d2, best_parent_d2 };
             }
@@ -95,7 +120,7 @@ impl Tree {
     /// the walk is shared, so this is cheaper than a feed and a separate exact pass.
     pub fn feed_exact(&mut self, samples: &[f64], errors: &mut Vec<f64>) -> FeedReport {
         errors.clear();
-        if self.fanout > super::children::DENSE_FANOUT_MAX {
+        if self.searches_by_point_set() {
             // Feeding does not change the set, so the exact pass may come first.
             self.exact_errors(samples, errors);
             return self.feed_inner(samples, None);
@@ -113,6 +138,9 @@ impl Tree {
         };
         self.fed += count;
         self.fed_walk_error += batch_error;
+        if self.binary() {
+            self.fed_samples.extend_from_slice(samples);
+        }
         FeedReport {
             samples: count,
             walk_mean_error: if count == 0 { 0.0 } else { batch_error / count as f64 },
@@ -136,7 +164,11 @@ impl Tree {
             let w = self.walk(x, &mut scratch.path);
             let e = ef.of_squared(w.best_d2);
             if self.can_grow(w.end) {
-                *self.demand.entry(Children::sparse_key(w.end, w.missing)).or_insert(0.0) += e;
+                if self.binary() && self.child_count[w.end as usize] == 0 {
+                    self.record_leaf_sample(w.end, x, e);
+                } else {
+                    *self.demand.entry(Children::sparse_key(w.end, w.missing)).or_insert(0.0) += e;
+                }
                 if w.end != w.best {
                     self.route[w.end as usize] += e;
                 }
@@ -269,19 +301,25 @@ impl Tree {
     }
 
     /// Each sample's exact error: `EF` of the distance to its exact nearest point, as
-    /// [`PointSet::mean_error`] would give it, into `errors` (one per sample). Up to 4
-    /// dims the tree searches itself (see the module docs); above, where a node can have
-    /// 2^16 branches, it builds a k-d tree over its points instead.
+    /// [`PointSet::mean_error`] would give it, into `errors` (one per sample). The 2^n
+    /// tree up to 4 dims searches itself (see the module docs); above, where a node can
+    /// have 2^16 branches, and under the binary split, whose levels are no grids, it
+    /// builds the point set's index over its points instead.
     pub fn exact_errors(&self, samples: &[f64], errors: &mut Vec<f64>) {
         let n = self.cfg.dims;
         assert_eq!(samples.len() % n, 0, "samples must be packed rows of dims values");
         let ef = self.cfg.error_fn;
         errors.clear();
-        if self.fanout > super::children::DENSE_FANOUT_MAX {
+        if self.searches_by_point_set() {
             let unit = crate::Bounds::unit(n, &crate::Limits { max_dims: n, ..Default::default() })
                 .expect("dims were validated by the tree");
             let set = PointSet::from_tree(self, &unit, 0);
-            errors.extend(samples.chunks_exact(n).map(|x| ef.of_squared(set.nearest_dist2(x))));
+            let mut scratch = crate::Scratch::default();
+            errors.extend(
+                samples
+                    .chunks_exact(n)
+                    .map(|x| ef.of_squared(set.nearest_dist2_with(x, &mut scratch))),
+            );
             return;
         }
         let mut scratch = SearchScratch::default();
@@ -289,6 +327,10 @@ impl Tree {
             let w = self.walk(x, &mut scratch.path);
             ef.of_squared(self.deep_search(x, w.end, w.best_d2, &mut scratch))
         }));
+    }
+
+    fn searches_by_point_set(&self) -> bool {
+        self.binary() || self.fanout > super::children::DENSE_FANOUT_MAX
     }
 
     /// Mean exact error over `samples` (0 for none): [`PointSet::mean_error`] without

@@ -33,6 +33,16 @@ pub fn key_id(level: u8, coords: &[u32]) -> u64 {
     }
 }
 
+/// The wire identity of a binary-split node from its heap codes (see [`super::Split`]):
+/// a 58-bit hash under the level marker 62, which no key of the 2^n tree carries.
+pub fn binary_key_id(codes: &[u32]) -> u64 {
+    let mut h = mix64(codes.len() as u64);
+    for &c in codes {
+        h = mix64(h ^ c as u64);
+    }
+    (62u64 << 58) | (h >> 6)
+}
+
 /// Number of nodes of a full tree of height `h` in `n` dimensions: `sum 2^(n l)`,
 /// or `None` if it overflows `u64`.
 pub fn full_tree_size(dims: usize, height: u32) -> Option<u64> {

@@ -29,6 +29,7 @@ mod children;
 mod feed;
 mod keys;
 mod snapshot;
+mod split;
 #[cfg(test)]
 mod tests;
 mod thesis;
@@ -44,6 +45,8 @@ use children::Children;
 use keys::mix64;
 pub use keys::{full_tree_size, initial_height, key_id};
 pub use snapshot::TreeSnapshot;
+pub use split::Split;
+use split::{LeafStats, NO_AXIS};
 
 /// Slot of the root; the root is never removed.
 pub const ROOT: u32 = 0;
@@ -135,15 +138,23 @@ pub struct UpdateRules {
 }
 
 impl UpdateRules {
-    /// The floor's full tree must fit in k and under the depth limit.
+    /// [`UpdateRules::validate_for`] under the split a tree of `cfg.dims` gets by
+    /// default ([`Split::default_for`]).
     pub fn validate(&self, cfg: &TreeConfig) -> Result<(), SpaceError> {
+        self.validate_for(cfg, Split::default_for(cfg.dims))
+    }
+
+    /// The split must serve the dims and the expansion mode, and the floor's full tree
+    /// (under that split) must fit in k and under the depth limit.
+    pub fn validate_for(&self, cfg: &TreeConfig, split: Split) -> Result<(), SpaceError> {
+        split.validate(cfg.dims, self.expansion)?;
         if self.min_level > cfg.max_depth {
             return Err(SpaceError::MinLevelDepth {
                 min_level: self.min_level,
                 max_depth: cfg.max_depth,
             });
         }
-        let floor_size = full_tree_size(cfg.dims, self.min_level).unwrap_or(u64::MAX);
+        let floor_size = split.full_size(cfg.dims, self.min_level).unwrap_or(u64::MAX);
         if floor_size > cfg.size as u64 {
             return Err(SpaceError::MinLevelSize {
                 min_level: self.min_level,
@@ -189,6 +200,7 @@ pub struct UpdateReport {
 pub struct Tree {
     cfg: TreeConfig,
     rules: UpdateRules,
+    split: Split,
     fanout: usize,
     /// `1 / 2^l` for every level up to the depth limit, exact in `f64`.
     cell: Vec<f64>,
@@ -208,6 +220,10 @@ pub struct Tree {
     /// Deepest level in each node's subtree, for the exact nearest-point search; kept
     /// current by every operation that changes the set of nodes.
     deepest: Vec<u8>,
+    /// Binary split: each node's split axis ([`NO_AXIS`] until it has one).
+    axis: Vec<u8>,
+    /// Binary split: what the samples that ended at a leaf say about its axes.
+    leaf_stats: LeafStats,
     free: Vec<u32>,
     children: Children,
     len: usize,
@@ -217,6 +233,9 @@ pub struct Tree {
     epoch: u32,
     fed: usize,
     fed_walk_error: f64,
+    /// Binary split: the samples fed since the last reset, which an update walks again
+    /// to grow a region by up to `dims` halvings (see `deepen`).
+    fed_samples: Vec<f64>,
     /// Demand for missing children: `(walk end, branch) -> error` of the samples whose
     /// walk stopped because that child was missing, i.e. that fall in its cell.
     demand: FxHashMap<u64, f64>,
@@ -227,6 +246,7 @@ impl fmt::Debug for Tree {
         f.debug_struct("Tree")
             .field("cfg", &self.cfg)
             .field("rules", &self.rules)
+            .field("split", &self.split)
             .field("len", &self.len)
             .field("fingerprint", &self.fingerprint)
             .finish_non_exhaustive()
@@ -234,12 +254,16 @@ impl fmt::Debug for Tree {
 }
 
 impl Tree {
-    fn empty(cfg: TreeConfig, rules: UpdateRules) -> Self {
-        let fanout = 1usize << cfg.dims;
+    fn empty(cfg: TreeConfig, split: Split, rules: UpdateRules) -> Self {
+        let fanout = match split {
+            Split::Full => 1usize << cfg.dims,
+            Split::Widest => 2,
+        };
         let cell = (0..=cfg.max_depth).map(|l| 0.5f64.powi(l as i32)).collect();
         Self {
             cfg,
             rules,
+            split,
             fanout,
             cell,
             level: Vec::new(),
@@ -253,6 +277,8 @@ impl Tree {
             born: Vec::new(),
             alive: Vec::new(),
             deepest: Vec::new(),
+            axis: Vec::new(),
+            leaf_stats: LeafStats::default(),
             free: Vec::new(),
             children: Children::new(fanout),
             len: 0,
@@ -260,6 +286,7 @@ impl Tree {
             epoch: 0,
             fed: 0,
             fed_walk_error: 0.0,
+            fed_samples: Vec::new(),
             demand: FxHashMap::default(),
         }
     }
@@ -270,18 +297,31 @@ impl Tree {
         Self::with_rules(cfg, UpdateRules::default(), limits)
     }
 
-    /// The initial tree (thesis 4.1.1). A valid floor is below the initial height, so
-    /// the initial tree holds it.
+    /// [`Tree::with_split`] under the split a tree of `cfg.dims` gets by default
+    /// ([`Split::default_for`]).
     pub fn with_rules(
         cfg: TreeConfig,
         rules: UpdateRules,
         limits: &Limits,
     ) -> Result<Self, SpaceError> {
+        Self::with_split(cfg, Split::default_for(cfg.dims), rules, limits)
+    }
+
+    /// The initial tree (thesis 4.1.1): full to the largest height whose size does not
+    /// exceed k, under `split` (a binary tree halves its axes in turn). A valid floor
+    /// is below the initial height, so the initial tree holds it.
+    pub fn with_split(
+        cfg: TreeConfig,
+        split: Split,
+        rules: UpdateRules,
+        limits: &Limits,
+    ) -> Result<Self, SpaceError> {
         cfg.validate(limits)?;
-        rules.validate(&cfg)?;
-        let mut t = Self::empty(cfg, rules);
-        t.insert(NONE, 0, 0, &vec![0; cfg.dims]);
-        let height = initial_height(cfg.dims, cfg.size, cfg.max_depth);
+        rules.validate_for(&cfg, split)?;
+        let mut t = Self::empty(cfg, split, rules);
+        let root_code = u32::from(split == Split::Widest);
+        t.insert(NONE, 0, 0, &vec![root_code; cfg.dims]);
+        let height = split.initial_height(cfg.dims, cfg.size, cfg.max_depth);
         let mut frontier = vec![ROOT];
         for _ in 0..height {
             let mut next = Vec::with_capacity(frontier.len() * t.fanout);
@@ -305,7 +345,7 @@ impl Tree {
     /// cut (the next update re-adapts). Forgets accumulated errors when it changes the
     /// tree. Nothing changes when the rules are refused.
     pub fn set_rules(&mut self, rules: UpdateRules) -> Result<(), SpaceError> {
-        rules.validate(&self.cfg)?;
+        rules.validate_for(&self.cfg, self.split)?;
         self.rules = rules;
         let floor = rules.min_level;
         let mut frontier = vec![ROOT];
@@ -355,6 +395,11 @@ impl Tree {
         &self.cfg
     }
 
+    /// How the tree's nodes expand.
+    pub fn split(&self) -> Split {
+        self.split
+    }
+
     pub fn dims(&self) -> usize {
         self.cfg.dims
     }
@@ -388,7 +433,10 @@ impl Tree {
             + vec(&self.born)
             + vec(&self.alive)
             + vec(&self.deepest)
+            + vec(&self.axis)
+            + self.leaf_stats.heap_bytes()
             + vec(&self.free)
+            + vec(&self.fed_samples)
             + self.children.heap_bytes()
             + demand
     }
@@ -438,7 +486,23 @@ impl Tree {
     #[inline]
     fn point_coord(&self, s: u32, j: usize) -> f64 {
         let n = self.cfg.dims;
-        (self.coords[s as usize * n + j] as f64 + 0.5) * self.cell[self.level[s as usize] as usize]
+        let code = self.coords[s as usize * n + j];
+        if self.binary() {
+            let (l, c) = split::decode(code);
+            (c as f64 + 0.5) * self.cell[l as usize]
+        } else {
+            (code as f64 + 0.5) * self.cell[self.level[s as usize] as usize]
+        }
+    }
+
+    /// The wire identity of a node key under this tree's split (see [`key_id`]).
+    #[inline]
+    fn key_of(&self, level: u8, coords: &[u32]) -> u64 {
+        if self.binary() {
+            keys::binary_key_id(coords)
+        } else {
+            key_id(level, coords)
+        }
     }
 
     /// Writes the unit-cube point of slot `s` into `out`.
@@ -460,7 +524,11 @@ impl Tree {
 
     #[inline]
     fn can_grow(&self, s: u32) -> bool {
-        (self.level[s as usize] as u32) < self.cfg.max_depth
+        if self.binary() {
+            self.grow_axis(s).is_some()
+        } else {
+            (self.level[s as usize] as u32) < self.cfg.max_depth
+        }
     }
 
     /// Whether a leaf may be cut: never the root, never the coverage floor.
@@ -485,6 +553,7 @@ impl Tree {
                 self.born[i] = self.epoch;
                 self.alive[i] = true;
                 self.deepest[i] = level;
+                self.axis[i] = NO_AXIS;
                 s
             }
             None => {
@@ -499,6 +568,7 @@ impl Tree {
                 self.born.push(self.epoch);
                 self.alive.push(true);
                 self.deepest.push(level);
+                self.axis.push(NO_AXIS);
                 self.children.grow_slot();
                 (self.alive.len() - 1) as u32
             }
@@ -508,16 +578,20 @@ impl Tree {
             self.child_count[parent as usize] += 1;
         }
         self.len += 1;
-        self.fingerprint = self.fingerprint.wrapping_add(mix64(key_id(level, coords)));
+        self.fingerprint = self.fingerprint.wrapping_add(mix64(self.key_of(level, coords)));
         s
     }
 
     fn grow_child(&mut self, parent: u32, branch: usize) -> u32 {
         let level = self.level[parent as usize] + 1;
-        let mut coords = [0u32; 16];
+        let mut coords = [0u32; Limits::HARD_MAX_DIMS];
         let n = self.cfg.dims;
-        for (j, c) in coords[..n].iter_mut().enumerate() {
-            *c = 2 * self.coords[parent as usize * n + j] + ((branch >> j) & 1) as u32;
+        if self.binary() {
+            self.binary_child_coords(parent, branch, &mut coords[..n]);
+        } else {
+            for (j, c) in coords[..n].iter_mut().enumerate() {
+                *c = 2 * self.coords[parent as usize * n + j] + ((branch >> j) & 1) as u32;
+            }
         }
         self.insert(parent, branch, level, &coords[..n])
     }
@@ -533,13 +607,14 @@ impl Tree {
         self.free.push(s);
         self.len -= 1;
         self.fingerprint =
-            self.fingerprint.wrapping_sub(mix64(key_id(self.level[i], self.coords_of(s))));
+            self.fingerprint.wrapping_sub(mix64(self.key_of(self.level[i], self.coords_of(s))));
     }
 
     /// Recomputes every node's deepest subtree level: children before parents, by
     /// descending level. O(k).
     fn refresh_deepest(&mut self) {
-        let max_level = self.cfg.max_depth as usize;
+        let max_level =
+            if self.binary() { split::BINARY_MAX_LEVEL } else { self.cfg.max_depth } as usize;
         let mut by_level: Vec<Vec<u32>> = vec![Vec::new(); max_level + 1];
         for s in 0..self.alive.len() {
             if self.alive[s] {
@@ -568,13 +643,15 @@ impl NodeRef<'_> {
         self.tree.level[self.slot as usize]
     }
 
+    /// Lattice coordinates; in a binary-split tree the heap codes `2^l_j + c_j` of each
+    /// axis (see [`Split`]).
     pub fn coords(&self) -> &[u32] {
         self.tree.coords_of(self.slot)
     }
 
     /// The wire identity of this node (see [`key_id`]).
     pub fn id(&self) -> u64 {
-        key_id(self.level(), self.coords())
+        self.tree.key_of(self.level(), self.coords())
     }
 
     pub fn write_point(&self, out: &mut [f64]) {

@@ -208,3 +208,98 @@ fn expansion_names_parse_and_print() {
         Err(SpaceError::ExpansionName { got: "greedy".into() })
     );
 }
+
+fn wide_limits() -> Limits {
+    Limits { max_dims: Limits::HARD_MAX_DIMS, ..Limits::default() }
+}
+
+#[test]
+fn dims_past_the_limit_and_splits_that_cannot_serve_them_are_refused_by_name() {
+    let l = wide_limits();
+    let msg = Tree::new(cfg(65, 100), &l).unwrap_err().to_string();
+    assert_eq!(msg, "dims must be in 1..=64, got 65");
+    let full = Tree::with_split(cfg(17, 100), Split::Full, UpdateRules::default(), &l);
+    assert_eq!(full.unwrap_err().to_string(), "split = full supports dims up to 16, got dims = 17");
+    let thesis = UpdateRules { expansion: Expansion::Thesis, min_level: 0 };
+    assert_eq!(
+        Tree::with_split(cfg(3, 100), Split::Widest, thesis, &l).unwrap_err(),
+        SpaceError::SplitExpansion { split: "widest", expansion: "thesis" }
+    );
+    // A binary floor of depth 7 is 255 nodes.
+    let floor = UpdateRules { min_level: 7, ..Default::default() };
+    assert_eq!(
+        Tree::with_split(cfg(17, 254), Split::Widest, floor, &l).unwrap_err(),
+        SpaceError::MinLevelSize { min_level: 7, floor_size: 255, size: 254 }
+    );
+    assert!(Tree::with_split(cfg(17, 255), Split::Widest, floor, &l).is_ok());
+    assert_eq!("widest".parse::<Split>().unwrap(), Split::Widest);
+    assert!(matches!("quad".parse::<Split>(), Err(SpaceError::SplitName { .. })));
+}
+
+#[test]
+fn a_binary_tree_in_64_dims_grows_one_point_at_a_time_towards_its_samples() {
+    let l = wide_limits();
+    let mut t = Tree::new(cfg(64, 40), &l).unwrap();
+    assert_eq!(t.split(), Split::Widest);
+    // Full to height 4: 31 nodes, the axes halved in turn.
+    assert_eq!(t.len(), 31);
+    let mut x = vec![0.5; 64];
+    x[63] = 0.9;
+    let before = t.mean_error(&x);
+    t.feed(&x.repeat(10));
+    let r = t.update();
+    // Exactly k: 64-D children come one at a time, where the 2^n split's would be 2^64.
+    assert_eq!((r.size, t.len()), (40, 40));
+    for _ in 0..3 {
+        t.feed(&x.repeat(10));
+        assert_eq!(t.update().size, 40);
+    }
+    assert!(t.mean_error(&x) < before, "adapting must bring a point nearer the sample");
+    let back = Tree::from_snapshot(&t.snapshot(), &l).unwrap();
+    assert_eq!(back.split(), Split::Widest);
+    assert_eq!(back.fingerprint(), t.fingerprint());
+    assert_eq!(points(&back), points(&t));
+}
+
+#[test]
+fn the_binary_split_halves_the_axis_along_which_the_samples_spread() {
+    let l = wide_limits();
+    let mut t = Tree::with_split(cfg(3, 3), Split::Widest, UpdateRules::default(), &l).unwrap();
+    assert_eq!(t.len(), 3, "root and its two halves along axis 0");
+    // Samples in the upper half of axis 0, spread along axis 2 only: the leaf they end
+    // at is halved along axis 2.
+    let samples: Vec<f64> =
+        (0..40).flat_map(|i| [0.75, 0.5, if i % 2 == 0 { 0.05 } else { 0.95 }]).collect();
+    t.cfg.size = 4;
+    t.feed(&samples);
+    t.update();
+    let pts = points(&t);
+    assert!(pts.iter().any(|p| p[..2] == [0.75, 0.5] && (p[2] == 0.25 || p[2] == 0.75)), "{pts:?}");
+}
+
+#[test]
+fn a_binary_snapshot_names_what_is_wrong() {
+    let l = wide_limits();
+    let t = Tree::with_split(cfg(2, 7), Split::Widest, UpdateRules::default(), &l).unwrap();
+    let mut snap = t.snapshot();
+    assert_eq!(snap.split(), Split::Widest);
+    snap.config.size += 2;
+    let err = |s: &TreeSnapshot| match Tree::from_snapshot(s, &l) {
+        Err(SpaceError::Snapshot { reason }) => reason,
+        other => panic!("expected a snapshot error, got {other:?}"),
+    };
+    // The root (codes 1, 1) was halved along axis 0 into (2, 1) and (3, 1): a child
+    // that halves it along axis 1 contradicts that.
+    let mut across = snap.clone();
+    across.levels.push(1);
+    across.coords.extend([1, 2]);
+    assert_eq!(err(&across), SnapshotReason::SplitAxis { node: 7 });
+    let mut wrong_level = snap.clone();
+    wrong_level.levels.push(2);
+    wrong_level.coords.extend([4, 2]);
+    assert_eq!(err(&wrong_level), SnapshotReason::OffLattice { node: 7, level: 2 });
+    let mut orphan = snap;
+    orphan.levels.push(5);
+    orphan.coords.extend([8, 4]);
+    assert_eq!(err(&orphan), SnapshotReason::Orphan { node: 7 });
+}

@@ -61,6 +61,8 @@ impl Tree {
         self.fed = 0;
         self.fed_walk_error = 0.0;
         self.demand.clear();
+        self.leaf_stats.clear();
+        self.fed_samples.clear();
     }
 
     /// The outer layer's leaves whose cut costs less than `mean`, cut. Returns, per cut
@@ -95,6 +97,9 @@ impl Tree {
 
     /// Returns the number of nodes pruned for good.
     fn update_demand(&mut self, mean: f64) -> usize {
+        if self.binary() {
+            self.resolve_leaf_axes();
+        }
         let cut = self.prune_outer_layer(mean);
 
         // Expand, hungriest node first.
@@ -110,6 +115,9 @@ impl Tree {
         // what is left on every suggestion.
         for demand_driven in [true, false] {
             self.expand_pass(&order, &wanted, demand_driven, &mut budget);
+            if demand_driven && self.binary() {
+                self.deepen(&mut budget);
+            }
         }
 
         // The cut leaves the growth did not need come back, costliest cut first (ties:
@@ -131,6 +139,52 @@ impl Tree {
             self.fill(&wanted, &mut budget);
         }
         back.len() - restored
+    }
+
+    /// The binary split's growth below the cells grown in this update. One level of the
+    /// 2^n tree halves every axis; a binary level halves one, so a region may gain up
+    /// to `dims` binary levels per update, the same refinement as one 2^n level. Each
+    /// round walks the update's samples again: the new leaves they end at choose their
+    /// axis and the demand of each half (as in `resolve_leaf_axes`), and the demanded
+    /// halves grow, hungriest first, while budget lasts.
+    fn deepen(&mut self, budget: &mut usize) {
+        let n = self.cfg.dims;
+        let samples = std::mem::take(&mut self.fed_samples);
+        let ef = self.cfg.error_fn;
+        let mut path = Vec::new();
+        let earlier = std::mem::take(&mut self.demand);
+        for _ in 1..n {
+            if *budget == 0 {
+                break;
+            }
+            for x in samples.chunks_exact(n) {
+                let w = self.walk(x, &mut path);
+                let i = w.end as usize;
+                if self.born[i] == self.epoch && self.child_count[i] == 0 && self.can_grow(w.end) {
+                    self.record_leaf_sample(w.end, x, ef.of_squared(w.best_d2));
+                }
+            }
+            self.resolve_leaf_axes();
+            let mut wanted: Vec<(f64, u64)> = self.demand.drain().map(|(k, e)| (e, k)).collect();
+            wanted.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let mut grown = 0;
+            for &(_, key) in &wanted {
+                if *budget == 0 {
+                    break;
+                }
+                let (s, b) = ((key >> 32) as u32, key as u32 as usize);
+                if self.children.get(self.fanout, s, b) == NONE {
+                    self.grow_child(s, b);
+                    *budget -= 1;
+                    grown += 1;
+                }
+            }
+            if grown == 0 {
+                break;
+            }
+        }
+        self.demand = earlier;
+        self.fed_samples = samples;
     }
 
     /// Spends budget a tree below k still has: cells samples fell in, by their error,
@@ -258,6 +312,12 @@ impl Tree {
     /// split plane of `s`, so the comparison is exact).
     #[inline]
     fn branch_towards_corner(&self, s: u32, target: &[f64]) -> usize {
+        if self.binary() {
+            // The parent's point lies on a face of a binary child's cell, and may lie
+            // on a descendant's split plane: the upper half then, as for samples.
+            let a = self.grow_axis(s).expect("outer_towards walks growable nodes");
+            return usize::from(target[a] >= self.point_coord(s, a));
+        }
         let mut b = 0;
         for (j, &t) in target.iter().enumerate() {
             if t > self.point_coord(s, j) {
