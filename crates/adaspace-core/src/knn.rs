@@ -1,4 +1,4 @@
-//! The exact K-NN index of point sets in 5 to 64 dims: a k-d tree over blocks of
+//! The exact K-NN index of point sets in 17 to 64 dims: a k-d tree over blocks of
 //! [`LANES`] points, each block stored axis-major, searched best-first with a bounded
 //! heap and a partial-distance exit.
 //!
@@ -21,13 +21,14 @@
 //! enters, and the heap orders by `(d², index)`: the result is the brute-force sort's.
 //!
 //! Memory: the coordinates (8 B per axis), the position of each point and back (8 B),
-//! and one `f32` box per node (rounded outwards, so still a lower bound): at n = 17
-//! about 136 + 8 + 9 B per point.
+//! and one `f32` box per node (rounded outwards, so still a lower bound): at n = 17,
+//! k = 10^6, 171 B per point with the set's keys and levels (`benches/high_dims`).
 
 use crate::point_set::Neighbour;
 
-/// Points per block: 16 `f64` are two AVX-512 or four AVX2 registers per axis.
-pub(crate) const LANES: usize = 16;
+/// Points per block (measured in `benches/high_dims`, 17-D: 8 lanes 467 µs, 16 lanes
+/// 335 µs, 32 lanes 322 µs per K = 64 query on a loaded machine).
+pub(crate) const LANES: usize = 32;
 const LEAF: u32 = u32::MAX;
 const PADDING: u32 = u32::MAX;
 

@@ -23,9 +23,10 @@ use crate::{
     Bounds, ErrorFn, Limits, Tree,
 };
 
-/// Up to this many dims kiddo's tree is used (measured in `benches/knn`: above it the
-/// blocked index is faster).
-const KIDDO_MAX_DIMS: usize = 4;
+/// Up to this many dims (all it is compiled for) kiddo's tree is used: at 6-D, K = 64
+/// of 4 161 points, it took 28 µs per query where the blocked index took 41-45 µs
+/// (`benches/high_dims`, same load).
+const KIDDO_MAX_DIMS: usize = 16;
 
 /// Below this many points a linear scan beats the k-d tree (measured in `benches/knn`).
 const SCAN_MAX_POINTS: usize = 48;

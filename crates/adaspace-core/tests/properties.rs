@@ -363,18 +363,22 @@ proptest! {
 
     #[test]
     fn knn_equals_brute_force_in_high_dims(
-        dims in 5usize..=24,
+        dims in 5usize..=40,
         rows in 49usize..400,
-        seed in prop::collection::vec(coord(), 24 * 400),
-        queries in prop::collection::vec(coord(), 24 * 8),
+        seed in prop::collection::vec(coord(), 40 * 400),
+        queries in prop::collection::vec(coord(), 40 * 8),
         k in prop_oneof![Just(1usize), 1usize..80],
+        coarse in any::<bool>(),
     ) {
         // Clustered rows (a row's tail repeats its head), so boxes of blocks differ in
-        // size and lattice values tie.
+        // size; on a coarse lattice, many distances tie exactly at the K-th.
+        let snap = |v: f64| if coarse { (v * 4.0).round() / 4.0 } else { v };
         let mut pts: Vec<Vec<f64>> = seed
-            .chunks_exact(24)
+            .chunks_exact(40)
             .take(rows)
-            .map(|c| (0..dims).map(|j| if j >= 3 && c[j] < 0.5 { c[j % 3] } else { c[j] }).collect())
+            .map(|c| {
+                (0..dims).map(|j| snap(if j >= 3 && c[j] < 0.5 { c[j % 3] } else { c[j] })).collect()
+            })
             .collect();
         pts.sort_by(|a, b| a.partial_cmp(b).unwrap());
         pts.dedup();
@@ -382,8 +386,9 @@ proptest! {
         let limits = limits();
         let set = PointSet::from_unit_points(dims, &unit, &Bounds::unit(dims, &limits).unwrap(), 0);
         let mut scratch = Scratch::default();
-        for q in queries.chunks_exact(24) {
-            let q = &q[..dims];
+        for q in queries.chunks_exact(40) {
+            let q: Vec<f64> = q[..dims].iter().map(|&v| snap(v)).collect();
+            let q = q.as_slice();
             let got = set.nearest(q, k, &mut scratch).to_vec();
             let want = brute_force_nearest(set.unit_points(), dims, q, k.min(set.len()));
             prop_assert_eq!(got, want);
