@@ -2,9 +2,9 @@
 //! [`LANES`] points, each block stored axis-major, searched best-first with a bounded
 //! heap and a partial-distance exit.
 //!
-//! Why this shape: past a handful of dims a k-d tree's plane bounds prune little and a
-//! scan wins (the anchors: scikit-learn's KDTree 7.8 ms against a numpy scan's
-//! 4.0 ms in 17-D), but adapted sets concentrate where the actor acts, so the tight
+//! Why this shape: past a handful of dims a k-d tree's plane bounds prune little (on
+//! 65 536 points drawn from a 17-D Gaussian, scikit-learn's KDTree is slower than a
+//! numpy scan), but adapted sets concentrate where the actor acts, so the tight
 //! bounding box of a few dozen nearby points is far from most queries. The index keeps
 //! both: the tree only orders and skips whole blocks by their boxes, and inside a block
 //! the distance of all its points is summed one axis at a time over [`LANES`]
