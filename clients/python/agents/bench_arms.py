@@ -7,7 +7,9 @@ steps' wall rate and CPU time per step are read from the agent's progress lines.
     python bench_arms.py --env-id Hopper-v5 --size 73 --learning-steps 2000
 
 CPU ms per step is what a step costs; steps/s also depends on what else the machine runs
-(printed: the load average before each arm).
+(printed: the load average before each arm). `--agents A.py B.py` runs every arm with each
+agent file in turn, interleaved (arm by arm), to compare two versions of the agent in one
+invocation; `--profile` adds the agent's per-part breakdown (`--profile` of the agent).
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Dict, List
 
 AGENT = Path(__file__).resolve().parent / "wolpertinger_td3.py"
 LINE = re.compile(r"step (\d+)/\d+ .* (\d+) steps/s ([\d.]+) ms CPU/step")
+PROFILE = re.compile(r"step (\d+) profile, CPU ms per step: (.*)")
 
 
 def main() -> int:
@@ -31,6 +35,8 @@ def main() -> int:
     p.add_argument("--random-steps", type=int, default=1000)
     p.add_argument("--learning-steps", type=int, default=2000)
     p.add_argument("--arms", nargs="+", default=["continuous", "uniform", "adaptive", "snap"])
+    p.add_argument("--agents", nargs="+", type=Path, default=[AGENT], help="agent files to run (default: the one beside this script)")
+    p.add_argument("--profile", action="store_true", help="print the agent's CPU breakdown of a learning step")
     a = p.parse_args()
     if a.learning_steps % a.random_steps:
         p.error("--learning-steps must be a multiple of --random-steps (the progress window)")
@@ -38,14 +44,16 @@ def main() -> int:
     total = a.random_steps + a.learning_steps + a.random_steps
     print(f"{a.env_id}, set of {a.size}, {a.learning_steps} learning steps per arm after {a.random_steps} random ones")
     with tempfile.TemporaryDirectory() as tmp:
-        for arm in a.arms:
+        for arm, agent in ((arm, agent) for arm in a.arms for agent in a.agents):
             load = os.getloadavg()[0]
             cmd = [
-                sys.executable, str(AGENT), "--env-id", a.env_id, "--arm", arm, "--size", str(a.size),
+                sys.executable, str(agent), "--env-id", a.env_id, "--arm", arm, "--size", str(a.size),
                 "--learning-starts", str(a.random_steps), "--total-steps", str(total), "--progress-every", str(a.random_steps),
                 "--eval-every", str(10 * total), "--eval-episodes", "1", "--adapt-every", str(max(1, a.learning_steps // 4)),
-                "--checkpoint-every", str(10 * total), "--no-plot", "--run-dir", str(Path(tmp) / arm),
+                "--checkpoint-every", str(10 * total), "--no-plot", "--run-dir", str(Path(tmp) / f"{arm}-{len(os.listdir(tmp))}"),
             ]
+            if a.profile and "--profile" in agent.read_text():  # an older agent has no --profile
+                cmd.append("--profile")
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 print(proc.stderr[-2000:], file=sys.stderr)
@@ -56,7 +64,16 @@ def main() -> int:
             rows = [r for r in rows if a.random_steps < r[0] <= a.random_steps + a.learning_steps]
             wall = sum(a.random_steps / max(r[1], 1) for r in rows)
             cpu = sum(r[2] for r in rows) / len(rows)
-            print(f"  {arm:10s} {a.learning_steps / wall:6.1f} steps/s  {cpu:6.2f} ms CPU/step   (load average {load:.1f} before)")
+            who = f" {agent.name:24s}" if len(a.agents) > 1 else ""
+            print(f"  {arm:10s}{who} {a.learning_steps / wall:6.1f} steps/s  {cpu:6.2f} ms CPU/step   (load average {load:.1f} before)", flush=True)
+            parts: Dict[str, List[float]] = {}
+            for m in filter(None, map(PROFILE.search, proc.stderr.splitlines())):
+                if a.random_steps < int(m.group(1)) <= a.random_steps + a.learning_steps:
+                    fields = m.group(2).split()
+                    for name, value in zip(fields[::2], fields[1::2]):
+                        parts.setdefault(name, []).append(float(value))
+            if parts:
+                print("      CPU ms per step: " + ", ".join(f"{k} {sum(v) / len(v):.3f}" for k, v in parts.items()), flush=True)
     return 0
 
 

@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
-"""Times one TD3 update (twin-critic step + actor step with soft target updates; batch
-256, two 256-unit hidden layers, Hopper-v5's sizes: 11 observations, 3 actions) with the
-agent's own jitted functions, continuous and Wolpertinger (K candidates per target).
+"""Times the learning of one env step (a twin-critic step, and every second step the actor
+step with the soft target updates; batch 256, two 256-unit hidden layers, Hopper-v5's
+sizes: 11 observations, 3 actions) with the agent's own jitted functions, continuous and
+Wolpertinger (K candidates per target; the K-nearest search itself is not included).
 
-Reports CPU time per update (process time: what the update costs, whatever else the
+Reports CPU time per learning step (process time: what it costs, whatever else the
 shared machine runs) and wall time (what a run sees under the current load).
 
-    python bench_update.py --updates 2000 --k 8
+    python bench_update.py --updates 1000 --k 8
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import time
 
 import wolpertinger_td3 as agent  # sets the one-thread XLA flags before jax loads
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -35,25 +35,26 @@ def main() -> None:
     fns = agent.make_functions(nets, args, opt)
     rng = np.random.default_rng(0)
     B = args.batch_size
-    batch = {
-        "obs": jnp.asarray(rng.normal(size=(B, a.obs_dim)), jnp.float32),
-        "next_obs": jnp.asarray(rng.normal(size=(B, a.obs_dim)), jnp.float32),
-        "actions": jnp.asarray(rng.uniform(-1, 1, (B, a.act_dim)), jnp.float32),
-        "rewards": jnp.asarray(rng.normal(size=B), jnp.float32),
-        "terminations": jnp.zeros(B, jnp.float32),
-    }
-    cands = jnp.asarray(rng.uniform(-1, 1, (B, a.k, a.act_dim)), jnp.float32)
-    key = jax.random.PRNGKey(0)
+    rb = agent.ReplayBuffer(B, a.obs_dim, a.act_dim)
+    for _ in range(B):
+        rb.add(rng.normal(size=a.obs_dim), rng.normal(size=a.obs_dim), rng.uniform(-1, 1, a.act_dim), float(rng.normal()), False)
+    batch = jax.device_put(rb.sample(rng, B))
+    cands = rng.uniform(-1, 1, (B, a.k, a.act_dim)).astype(np.float32)
     for name in ("continuous", "wolpertinger"):
         state = agent.initial_state(nets, opt, 0)
+        key = jax.random.PRNGKey(0)
 
         def one(state: dict) -> dict:
-            if name == "continuous":
-                state, _ = fns["critic_step_continuous"](state, batch, key)
-            else:
-                np.asarray(fns["target_proto"](state, batch["next_obs"], key))
-                state, _ = fns["critic_step_wolpertinger"](state, batch, cands)
-            state, _ = fns["actor_step"](state, batch)
+            # A critic step and an actor step: the learning of two env steps, of which
+            # one has the actor step (--policy-frequency 2), counted as one update.
+            nonlocal key
+            for with_actor in (False, True):
+                if name == "continuous":
+                    state, key, _ = fns["learn_continuous"](state, batch, key, with_actor)
+                else:
+                    tp, key = fns["target_proto"](state["actor_target"], batch, key)
+                    np.asarray(tp)  # to the host, where the K-nearest search runs
+                    state, _ = fns["learn_wolpertinger"](state, batch, cands, with_actor)
             return state
 
         state = one(state)
@@ -64,7 +65,8 @@ def main() -> None:
         jax.block_until_ready(state)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
         extra = f", K={a.k}" if name == "wolpertinger" else ""
-        print(f"jax {jax.__version__} {name}{extra}: {1e3 * cpu / a.updates:.2f} ms CPU, {1e3 * wall / a.updates:.2f} ms wall per critic+actor update")
+        n = 2 * a.updates
+        print(f"jax {jax.__version__} {name}{extra}: {1e3 * cpu / n:.2f} ms CPU, {1e3 * wall / n:.2f} ms wall per learning step (critic step + half an actor step)")
 
 
 if __name__ == "__main__":

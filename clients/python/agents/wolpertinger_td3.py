@@ -75,6 +75,7 @@ import math  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any, Dict, List, Optional, Tuple  # noqa: E402
 
@@ -86,7 +87,7 @@ import optax  # noqa: E402
 
 ARMS = ("continuous", "uniform", "adaptive", "snap")
 # Options that may differ between a run and its resumption (everything else must match).
-RESUMABLE_CHANGES = {"total_steps", "stop_after", "progress_every", "plot", "fresh", "server", "run_dir"}
+RESUMABLE_CHANGES = {"total_steps", "stop_after", "progress_every", "plot", "fresh", "server", "run_dir", "profile"}
 
 
 def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
@@ -121,6 +122,10 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     p.add_argument("--fresh", action="store_true", help="delete the run directory and start over")
     p.add_argument("--stop-after", type=int, default=None, help="exit after the first checkpoint at or past this step")
     p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True, help="write learning_curve.png")
+    p.add_argument(
+        "--profile", action="store_true",
+        help="print CPU ms per step of each part of a step at every progress line (waits for each jitted call, so a little slower)",
+    )
     args = p.parse_args(argv)
     if args.k is None:
         args.k = max(1, math.ceil(args.k_fraction * args.size))
@@ -201,6 +206,11 @@ def mlp(params: Any, x: jax.Array) -> jax.Array:
     return x @ w + b
 
 
+def critic_index(critics: Any, i: int) -> Any:
+    """Critic `i` of the twin critics (their parameters are stacked on a leading axis of 2)."""
+    return jax.tree_util.tree_map(lambda p: p[i], critics)
+
+
 class Nets:
     """Actor (tanh, scaled to the box) and twin critics (stacked on a leading axis of 2)."""
 
@@ -221,22 +231,87 @@ class Nets:
         return jnp.tanh(mlp(params, obs)) * self.scale + self.bias
 
     def q(self, critics: Any, obs: jax.Array, act: jax.Array) -> jax.Array:
-        """Both critics: (2, ...) for obs (..., obs_dim) and act (..., act_dim)."""
+        """Both critics: (2, ...) for obs (..., obs_dim) and act (..., act_dim). Each critic
+        is one plain 2-D MLP over the flattened leading axes: XLA's CPU matmuls run a
+        little faster that way than as one batched matmul over the stacked pair (same
+        products and sums)."""
         x = jnp.concatenate([obs, act], axis=-1)
-        return jax.vmap(mlp, in_axes=(0, None))(critics, x)[..., 0]
+        flat = x.reshape(-1, x.shape[-1])
+        return jnp.stack([mlp(critic_index(critics, i), flat)[:, 0].reshape(x.shape[:-1]) for i in range(2)])
 
     def q1(self, critics: Any, obs: jax.Array, act: jax.Array) -> jax.Array:
-        """The first critic alone (the actor's objective and the acting choice)."""
-        first = jax.tree_util.tree_map(lambda p: p[0], critics)
-        return mlp(first, jnp.concatenate([obs, act], axis=-1))[..., 0]
+        """The first critic alone (the actor's objective)."""
+        return mlp(critic_index(critics, 0), jnp.concatenate([obs, act], axis=-1))[..., 0]
+
+
+class HostNets:
+    """The acting half of the networks in numpy, on the host: the actor's forward pass and
+    Q1's choice among the K candidates for a handful of observations (one env step, or
+    the evaluation's batch of episodes). The same maths as `Nets.actor` and `Nets.q1`;
+    numpy's float32 matmuls sum in another order than XLA's, so outputs differ at float
+    rounding (about 1e-7 relative). XLA's CPU runtime spends about 0.1 ms of CPU per
+    jitted call on these tiny shapes (a 1 x 256 x 256 matmul) where numpy needs a few
+    microseconds, and acting is two such calls every env step."""
+
+    def __init__(self, nets: Nets):
+        self.scale, self.bias = np.asarray(nets.scale), np.asarray(nets.bias)
+
+    @staticmethod
+    def host_params(params: Any) -> Any:
+        # Zero-copy read-only views of the (CPU) device buffers: nothing is copied.
+        return jax.tree_util.tree_map(np.asarray, params)
+
+    @staticmethod
+    def mlp(params: Any, x: np.ndarray) -> np.ndarray:
+        for w, b in params[:-1]:
+            x = np.maximum(x @ w + b, np.float32(0.0))
+        w, b = params[-1]
+        return x @ w + b
+
+    def actor(self, actor: Any, obs: np.ndarray) -> np.ndarray:
+        """Proto-actions (B, n) for observations (B, obs_dim)."""
+        return np.tanh(self.mlp(actor, obs)) * self.scale + self.bias
+
+    def pick(self, critics: Any, obs: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Index of the best of each row's K candidates (B, K, n) by Q1 (the acting critic)."""
+        b, k = candidates.shape[:2]
+        first = [(w[0], bias[0]) for w, bias in critics]
+        x = np.concatenate([np.broadcast_to(obs[:, None, :], (b, k, obs.shape[1])), candidates], axis=-1).reshape(b * k, -1)
+        return self.mlp(first, x)[:, 0].reshape(b, k).argmax(axis=1)
+
+
+def batch_layout(obs_dim: int, act_dim: int) -> Dict[str, slice]:
+    """Columns of a replay row (one float32 row per transition, so a batch is one gather
+    on the host and one transfer to the device)."""
+    o, n = obs_dim, act_dim
+    return {
+        "obs": slice(0, o),
+        "next_obs": slice(o, 2 * o),
+        "actions": slice(2 * o, 2 * o + n),
+        "rewards": slice(2 * o + n, 2 * o + n + 1),
+        "terminations": slice(2 * o + n + 1, 2 * o + n + 2),
+    }
 
 
 def make_functions(nets: Nets, args: argparse.Namespace, opt: optax.GradientTransformation) -> Dict[str, Any]:
-    """The jitted steps. `state` is a dict of pytrees (see `initial_state`)."""
+    """The jitted steps. `state` is a dict of pytrees (see `initial_state`); a batch is
+    the replay buffer's packed rows (B, row width), unpacked inside the jitted code.
 
-    def smoothed_target_action(state: Dict[str, Any], next_obs: jax.Array, key: jax.Array) -> jax.Array:
+    One learning step is at most two jitted calls: `target_proto` (Wolpertinger only:
+    its output goes to the host for the K-nearest search) and `learn_*`, which runs the
+    critic step and, when `with_actor`, the actor step with the soft target updates
+    after it, in one call (the same sequence as two calls). The PRNG key is split inside
+    the jitted code (the same bits as `jax.random.split` outside it)."""
+    layout = batch_layout(nets.obs_dim, nets.act_dim)
+
+    def unpack(packed: jax.Array) -> Dict[str, jax.Array]:
+        b = {k: packed[:, s] for k, s in layout.items()}
+        b["rewards"], b["terminations"] = b["rewards"][:, 0], b["terminations"][:, 0]
+        return b
+
+    def smoothed_target_action(actor_target: Any, next_obs: jax.Array, key: jax.Array) -> jax.Array:
         noise = jnp.clip(jax.random.normal(key, (next_obs.shape[0], nets.act_dim)) * args.policy_noise, -args.noise_clip, args.noise_clip) * nets.scale
-        return jnp.clip(nets.actor(state["actor_target"], next_obs) + noise, nets.low, nets.high)
+        return jnp.clip(nets.actor(actor_target, next_obs) + noise, nets.low, nets.high)
 
     def critic_update(state: Dict[str, Any], batch: Dict[str, jax.Array], next_q: jax.Array) -> Tuple[Dict[str, Any], Dict[str, jax.Array]]:
         y = batch["rewards"] + args.gamma * (1.0 - batch["terminations"]) * next_q
@@ -251,21 +326,7 @@ def make_functions(nets: Nets, args: argparse.Namespace, opt: optax.GradientTran
         state = dict(state, critics=optax.apply_updates(state["critics"], updates), q_opt=q_opt)
         return state, {"q_loss": loss, "q_mean": qmean}
 
-    @jax.jit
-    def critic_step_continuous(state: Dict[str, Any], batch: Dict[str, jax.Array], key: jax.Array) -> Any:
-        a_next = smoothed_target_action(state, batch["next_obs"], key)
-        next_q = nets.q(state["critics_target"], batch["next_obs"], a_next).min(axis=0)
-        return critic_update(state, batch, next_q)
-
-    @jax.jit
-    def critic_step_wolpertinger(state: Dict[str, Any], batch: Dict[str, jax.Array], candidates: jax.Array) -> Any:
-        # candidates: (B, K, n), the K nearest set actions to each smoothed target proto-action.
-        obs = jnp.broadcast_to(batch["next_obs"][:, None, :], candidates.shape[:2] + batch["next_obs"].shape[1:])
-        next_q = nets.q(state["critics_target"], obs, candidates).min(axis=0).max(axis=1)
-        return critic_update(state, batch, next_q)
-
-    @jax.jit
-    def actor_step(state: Dict[str, Any], batch: Dict[str, jax.Array]) -> Any:
+    def actor_update(state: Dict[str, Any], batch: Dict[str, jax.Array]) -> Tuple[Dict[str, Any], Dict[str, jax.Array]]:
         def loss_fn(actor: Any) -> jax.Array:
             return -nets.q1(state["critics"], batch["obs"], nets.actor(actor, batch["obs"])).mean()
 
@@ -282,28 +343,41 @@ def make_functions(nets: Nets, args: argparse.Namespace, opt: optax.GradientTran
         )
         return state, {"actor_loss": loss}
 
-    @jax.jit
-    def target_proto(state: Dict[str, Any], next_obs: jax.Array, key: jax.Array) -> jax.Array:
-        return smoothed_target_action(state, next_obs, key)
+    def then_actor(state: Dict[str, Any], batch: Dict[str, jax.Array], metrics: Dict[str, jax.Array], with_actor: bool) -> Any:
+        if with_actor:
+            state, more = actor_update(state, batch)
+            metrics = dict(metrics, **more)
+        return state, metrics
+
+    @partial(jax.jit, static_argnums=3)
+    def learn_continuous(state: Dict[str, Any], packed: jax.Array, key: jax.Array, with_actor: bool) -> Any:
+        """TD3: critic step on the smoothed target action, then (with_actor) the actor step."""
+        batch = unpack(packed)
+        key, sub = jax.random.split(key)
+        a_next = smoothed_target_action(state["actor_target"], batch["next_obs"], sub)
+        next_q = nets.q(state["critics_target"], batch["next_obs"], a_next).min(axis=0)
+        state, metrics = critic_update(state, batch, next_q)
+        state, metrics = then_actor(state, batch, metrics, with_actor)
+        return state, key, metrics
 
     @jax.jit
-    def act(actor: Any, obs: jax.Array) -> jax.Array:
-        return nets.actor(actor, obs)
+    def target_proto(actor_target: Any, packed: jax.Array, key: jax.Array) -> Tuple[jax.Array, jax.Array]:
+        """The smoothed target proto-actions a^' of a batch, and the next key."""
+        key, sub = jax.random.split(key)
+        return smoothed_target_action(actor_target, unpack(packed)["next_obs"], sub), key
 
-    @jax.jit
-    def pick(critics: Any, obs: jax.Array, candidates: jax.Array) -> jax.Array:
-        """Index of the best of each row's K candidates by Q1 (the acting critic)."""
-        o = jnp.broadcast_to(obs[:, None, :], candidates.shape[:2] + obs.shape[1:])
-        return nets.q1(critics, o, candidates).argmax(axis=1)
+    @partial(jax.jit, static_argnums=3)
+    def learn_wolpertinger(state: Dict[str, Any], packed: jax.Array, candidates: jax.Array, with_actor: bool) -> Any:
+        """Wolpertinger critic step (candidates: (B, K, n), the K nearest set actions to
+        each smoothed target proto-action), then (with_actor) the actor step."""
+        batch = unpack(packed)
+        obs = jnp.broadcast_to(batch["next_obs"][:, None, :], candidates.shape[:2] + batch["next_obs"].shape[1:])
+        next_q = nets.q(state["critics_target"], obs, candidates).min(axis=0).max(axis=1)
+        state, metrics = critic_update(state, batch, next_q)
+        state, metrics = then_actor(state, batch, metrics, with_actor)
+        return state, metrics
 
-    return dict(
-        critic_step_continuous=critic_step_continuous,
-        critic_step_wolpertinger=critic_step_wolpertinger,
-        actor_step=actor_step,
-        target_proto=target_proto,
-        act=act,
-        pick=pick,
-    )
+    return dict(learn_continuous=learn_continuous, target_proto=target_proto, learn_wolpertinger=learn_wolpertinger, unpack=unpack)
 
 
 def initial_state(nets: Nets, opt: optax.GradientTransformation, seed: int) -> Dict[str, Any]:
@@ -323,15 +397,14 @@ def initial_state(nets: Nets, opt: optax.GradientTransformation, seed: int) -> D
 
 
 class ReplayBuffer:
+    """Transitions as packed float32 rows (`batch_layout`): a batch is one gather and one
+    transfer. `data` holds a column view per field; saved and loaded per field."""
+
     def __init__(self, capacity: int, obs_dim: int, act_dim: int):
         self.capacity, self.size, self.pos = capacity, 0, 0
-        self.data = {
-            "obs": np.zeros((capacity, obs_dim), np.float32),
-            "next_obs": np.zeros((capacity, obs_dim), np.float32),
-            "actions": np.zeros((capacity, act_dim), np.float32),
-            "rewards": np.zeros((capacity,), np.float32),
-            "terminations": np.zeros((capacity,), np.float32),
-        }
+        self.layout = batch_layout(obs_dim, act_dim)
+        self.rows = np.zeros((capacity, self.layout["terminations"].stop), np.float32)
+        self.data = {k: self.rows[:, s] if k not in ("rewards", "terminations") else self.rows[:, s.start] for k, s in self.layout.items()}
 
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: float, terminated: bool) -> None:
         i = self.pos
@@ -340,9 +413,10 @@ class ReplayBuffer:
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, rng: np.random.Generator, batch: int) -> Dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """(batch, row width) rows drawn uniformly with replacement."""
         idx = rng.integers(0, self.size, size=batch)
-        return {k: v[idx] for k, v in self.data.items()}
+        return self.rows[idx]
 
     def save(self, path: Path) -> None:
         np.savez(path, size=self.size, pos=self.pos, **{k: v[: self.size] for k, v in self.data.items()})
@@ -438,6 +512,27 @@ def write_plot(run_dir: Path, title: str) -> None:
     plt.close(fig)
 
 
+class Sections:
+    """`--profile`: CPU time of each part of the step. `mark(name, *arrays)` waits for
+    `arrays` (jitted calls return before they finish) and charges the CPU time since the
+    previous mark to `name`; off, it does nothing."""
+
+    def __init__(self, enabled: bool):
+        self.enabled, self.totals, self.last = enabled, {}, time.process_time()  # type: ignore[var-annotated]
+
+    def mark(self, name: str, *arrays: Any) -> None:
+        if self.enabled:
+            jax.block_until_ready(arrays)
+            now = time.process_time()
+            self.totals[name] = self.totals.get(name, 0.0) + now - self.last
+            self.last = now
+
+    def report(self, steps: int) -> str:
+        line = " ".join(f"{k} {1e3 * v / max(steps, 1):.3f}" for k, v in self.totals.items())
+        self.totals = {}
+        return line
+
+
 # ---------------------------------------------------------------------------------------
 # The run
 
@@ -490,6 +585,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     opt = optax.adam(args.lr)
     fns = make_functions(nets, args, opt)
     state = initial_state(nets, opt, args.seed)
+    host = HostNets(nets)
     rb = ReplayBuffer(min(args.buffer_size, args.total_steps), obs_dim, act_dim)
     rng = np.random.default_rng(args.seed)
     key = jax.random.PRNGKey(args.seed + 1_000_003)
@@ -506,6 +602,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         pending = list(extra["pending"].reshape(-1, act_dim)) if extra["pending"].size else []
         obs, _ = env.reset()  # checkpoints are taken at episode ends: the next episode starts here
         print(f"{tag} resumed at step {step} (episode {episode})", file=sys.stderr, flush=True)
+    host_params = HostNets.host_params({"actor": state["actor"], "critics": state["critics"]})
     meta.update(config=config, status="running", env_id=args.env_id, arm=args.arm, seed=args.seed)
     meta.setdefault("code_sha256", {})[str(step)] = __import__("hashlib").sha256(Path(__file__).read_bytes()).hexdigest()
     meta.setdefault("versions", {"jax": jax.__version__, "gymnasium": gym.__version__, "numpy": np.__version__, "python": sys.version.split()[0]})
@@ -532,11 +629,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         rets, lens = np.zeros(len(envs)), np.zeros(len(envs), int)
         while not done.all():
             live = np.flatnonzero(~done)
-            a = np.asarray(fns["act"](state["actor"], jnp.asarray(o[live])))
+            a = host.actor(host_params["actor"], o[live])
             if session is not None:
                 res = session.nearest(a, k=args.k if wolpertinger else 1, record=False)
                 cands = np.clip(res.actions, low, high).astype(np.float32)
-                a = cands[np.arange(len(live)), np.asarray(fns["pick"](state["critics"], jnp.asarray(o[live]), jnp.asarray(cands)))] if wolpertinger else cands[:, 0]
+                a = cands[np.arange(len(live)), host.pick(host_params["critics"], o[live], cands)] if wolpertinger else cands[:, 0]
             for j, i in enumerate(live):
                 o2, r, term, trunc, _ = envs[i].step(a[j])
                 o[i], rets[i], lens[i] = o2, rets[i] + r, lens[i] + 1
@@ -570,21 +667,27 @@ def main(argv: Optional[List[str]] = None) -> int:
     t_window, step_window, cpu_window = time.time(), step, time.process_time()
     next_ckpt = (step // args.checkpoint_every + 1) * args.checkpoint_every
     stopped = False
+    sec = Sections(args.profile)
     while step < args.total_steps:
+        sec.mark("other")  # evaluation, adaptation, logs and checkpoints of the last step
         # --- act
         if step < args.learning_starts:
             proto = rng.uniform(low, high).astype(np.float32)
         else:
-            proto = np.asarray(fns["act"](state["actor"], jnp.asarray(obs[None], dtype=jnp.float32)))[0]
+            proto = host.actor(host_params["actor"], np.asarray(obs, np.float32)[None])[0]
+            sec.mark("act")
         if step >= args.learning_starts:
             noisy = np.clip(proto + rng.normal(0.0, args.exploration_noise, act_dim) * (high - low) / 2.0, low, high).astype(np.float32)
         else:
             noisy = proto
         if wolpertinger:
             kq = args.k if step >= args.learning_starts else 1
+            sec.mark("noise")
             cands = np.clip(session.nearest(noisy, k=kq, record=False).actions[0], low, high).astype(np.float32)  # type: ignore[union-attr]
+            sec.mark("nearest_act")
             if step >= args.learning_starts:
-                action = cands[int(fns["pick"](state["critics"], jnp.asarray(obs[None], dtype=jnp.float32), jnp.asarray(cands[None]))[0])]
+                action = cands[int(host.pick(host_params["critics"], np.asarray(obs, np.float32)[None], cands[None])[0])]
+                sec.mark("pick")
                 pending.append(proto)  # the noise-free proto-action: what the set adapts to
             else:
                 action = cands[0]
@@ -592,7 +695,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             action = noisy
             if args.arm == "snap" and step >= args.learning_starts:
                 pending.append(noisy)
+        sec.mark("act_other")
         next_obs, reward, terminated, truncated, info = env.step(action)
+        sec.mark("env_step")
         executed = info["adaspace_action"] if args.arm == "snap" else action
         rb.add(obs, next_obs, executed, float(reward), bool(terminated))
         obs = next_obs
@@ -602,17 +707,29 @@ def main(argv: Optional[List[str]] = None) -> int:
 
         # --- learn
         if step > args.learning_starts:
-            batch_np = rb.sample(rng, args.batch_size)
-            batch = {k: jnp.asarray(v) for k, v in batch_np.items()}
-            key, sub = jax.random.split(key)
+            sec.mark("buffer_add")
+            batch = rb.sample(rng, args.batch_size)
+            sec.mark("sample")
+            batch = jax.device_put(batch)
+            sec.mark("to_device", batch)
+            with_actor = step % args.policy_frequency == 0
             if wolpertinger:
-                tp = np.asarray(fns["target_proto"](state, batch["next_obs"], sub))
+                tp, key = fns["target_proto"](state["actor_target"], batch, key)
+                tp = np.asarray(tp)
+                sec.mark("target_proto")
                 cands = np.clip(session.nearest(tp, k=args.k, record=False).actions, low, high).astype(np.float32)  # type: ignore[union-attr]
-                state, _ = fns["critic_step_wolpertinger"](state, batch, jnp.asarray(cands))
+                sec.mark("nearest_target")
+                state, _ = fns["learn_wolpertinger"](state, batch, cands, with_actor)
             else:
-                state, _ = fns["critic_step_continuous"](state, batch, sub)
-            if step % args.policy_frequency == 0:
-                state, _ = fns["actor_step"](state, batch)
+                state, key, _ = fns["learn_continuous"](state, batch, key, with_actor)
+            sec.mark("learn_with_actor" if with_actor else "learn_critic_only", state)
+            # Host views of what acting reads: the actor changes only with an actor step,
+            # and only Wolpertinger's pick reads the critic.
+            if with_actor:
+                host_params["actor"] = HostNets.host_params(state["actor"])
+            if wolpertinger:
+                host_params["critics"] = HostNets.host_params(state["critics"])
+            sec.mark("to_host")
 
         if adaptive and step % args.adapt_every == 0 and step > args.learning_starts:
             adapt_now()
@@ -649,6 +766,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             sps = (step - step_window) / max(now - t_window, 1e-9)
             # CPU time per step: what a step costs whatever else the machine runs.
             cpu_ms = 1e3 * (time.process_time() - cpu_window) / max(step - step_window, 1)
+            if args.profile:
+                print(f"{tag} step {step} profile, CPU ms per step: {sec.report(step - step_window)}", file=sys.stderr, flush=True)
             t_window, step_window, cpu_window = now, step, time.process_time()
             elapsed = wall_before + now - t_start
             eta = (args.total_steps - step) / max(sps, 1e-9)
