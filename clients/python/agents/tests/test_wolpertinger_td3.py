@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Dict, List
+from typing import Dict, Iterator, List
 
 import numpy as np
 import pytest
@@ -26,12 +27,34 @@ pytest.importorskip("adaspace_embedded")
 
 AGENT = Path(__file__).resolve().parents[1] / "wolpertinger_td3.py"
 # Small and fast: 32-unit layers, batch 32, learning from step 100, Pendulum-v1's
-# 200-step episodes, a checkpoint at every episode end, an adaptation every 100 steps.
+# 200-step episodes, a checkpoint at every episode end, an adaptation every 100 steps;
+# no figure unless a test asks for one.
 SMALL = [
     "--env-id", "Pendulum-v1", "--size", "15", "--hidden", "32", "--batch-size", "32",
     "--learning-starts", "100", "--eval-every", "250", "--eval-episodes", "2",
-    "--checkpoint-every", "200", "--adapt-every", "100", "--progress-every", "100", "--seed", "3",
+    "--checkpoint-every", "200", "--adapt-every", "100", "--progress-every", "100", "--seed", "3", "--no-plot",
 ]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def shared_compilation_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """JAX's persistent compilation cache in one directory for the whole session, so the
+    dozen short runs below compile each jitted function once instead of once per run
+    (most of a short run's CPU). A cached executable is the compiled program itself: a
+    run's numbers do not depend on whether it came from the cache."""
+    settings = {
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path_factory.mktemp("jax-cache")),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
+    before = {k: os.environ.get(k) for k in settings}
+    os.environ.update(settings)  # the agents' subprocesses inherit it
+    yield
+    for k, v in before.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 def run(run_dir: Path, arm: str, steps: int, *extra: str) -> subprocess.CompletedProcess:
@@ -49,7 +72,7 @@ def rows(path: Path) -> List[Dict[str, str]]:
 @pytest.mark.parametrize("arm", ["continuous", "uniform", "adaptive", "snap"])
 def test_each_arm_trains_and_logs(tmp_path: Path, arm: str) -> None:
     d = tmp_path / arm
-    proc = run(d, arm, 500)
+    proc = run(d, arm, 500, "--plot")
     assert "step 500/500" in proc.stderr and "finished" in proc.stderr
     episodes = rows(d / "episodes.csv")
     assert [int(r["global_step"]) for r in episodes] == [200, 400]
@@ -75,7 +98,7 @@ def test_each_arm_trains_and_logs(tmp_path: Path, arm: str) -> None:
     if arm == "uniform":
         assert {r["set_version"] for r in evals} == {"1"}  # adaptation off: never swapped
     # Rerunning a finished run does nothing.
-    again = run(d, arm, 500)
+    again = run(d, arm, 500, "--plot")
     assert "finished already" in again.stderr
     assert rows(d / "episodes.csv") == episodes
 

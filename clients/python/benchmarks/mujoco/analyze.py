@@ -45,8 +45,16 @@ def load_runs(results: Path) -> List[Dict[str, Any]]:
         curve = np.array([np.mean(evals[s]) for s in steps])
         cfg = meta["config"]
         finished = meta.get("status") == "finished" and bool(steps) and steps[-1] == cfg["total_steps"]
+        # Steps reached and wall time so far: the last logged training episode's.
+        with open(d / "episodes.csv", newline="") as f:
+            last_episode = None
+            for last_episode in csv.DictReader(f):
+                pass
         runs.append(
             dict(
+                steps_reached=int(last_episode["global_step"]) if last_episode else 0,
+                wall_so_far_s=float(last_episode["wall_time"]) if last_episode else 0.0,
+                code_versions=len(meta.get("code_sha256", {})),
                 env=cfg["env_id"], arm=cfg["arm"], size=cfg["size"], k=cfg["k"], seed=cfg["seed"], label=d.parent.name,
                 finished=finished, steps=steps, curve=curve, total_steps=cfg["total_steps"],
                 final=float(curve[-1]) if finished else None,
@@ -166,11 +174,18 @@ def main() -> int:
             lines.append(f"| {cell['env']} | {cell['size']} | {fmt(d['h1_ratio'], d['h1_ci'], 3)} | {d['h1']} | {fmt(d['h2_diff'], d['h2_ci'])} | {d['h2']} |")
     going = [r for r in runs if not r["finished"]]
     if going:
-        lines += ["", "Runs not finished (left out of the tables above; their curves are in the figures):", ""]
-        lines += ["| task | arm | seed | last evaluation at step | its mean return |", "| --- | --- | ---: | ---: | ---: |"]
+        lines += ["", "Runs not finished (interim, left out of the tables above; their curves are in the figures):", ""]
+        lines += [
+            "| task | arm | seed | steps reached / budget | last evaluation at step | its mean return (10 episodes) | mean of the last 5 evaluations | wall time so far |",
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        ]
         for r in going:
             last = (r["steps"][-1], f"{r['curve'][-1]:.0f}") if r["steps"] else ("-", "-")
-            lines.append(f"| {r['env']} | {r['label']} | {r['seed']} | {last[0]} | {last[1]} |")
+            last5 = f"{r['curve'][-5:].mean():.0f}" if len(r["curve"]) >= 5 else "-"
+            lines.append(
+                f"| {r['env']} | {r['label']} | {r['seed']} | {r['steps_reached']} / {r['total_steps']} | {last[0]} | {last[1]} | {last5} | "
+                f"{r['wall_so_far_s'] / 60:.0f} min |"
+            )
     text = "\n".join(lines) + "\n"
     (results / "summary.md").write_text(text)
     (results / "summary.json").write_text(json.dumps(cells, indent=1, default=float))
