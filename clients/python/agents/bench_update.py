@@ -7,7 +7,7 @@ Wolpertinger (K candidates per target; the K-nearest search itself is not includ
 Reports CPU time per learning step (process time: what it costs, whatever else the
 shared machine runs) and wall time (what a run sees under the current load).
 
-    python bench_update.py --updates 1000 --k 8
+    python bench_update.py --updates 1000 --k 8 59
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=2000)
     p.add_argument("--obs-dim", type=int, default=11)
     p.add_argument("--act-dim", type=int, default=3)
-    p.add_argument("--k", type=int, default=8)
+    p.add_argument("--k", type=int, nargs="+", default=[8], help="candidates per target (several: one Wolpertinger line each)")
     a = p.parse_args()
     args = agent.parse_args([])
     low, high = -np.ones(a.act_dim), np.ones(a.act_dim)
@@ -39,8 +39,8 @@ def main() -> None:
     for _ in range(B):
         rb.add(rng.normal(size=a.obs_dim), rng.normal(size=a.obs_dim), rng.uniform(-1, 1, a.act_dim), float(rng.normal()), False)
     batch = jax.device_put(rb.sample(rng, B))
-    cands = rng.uniform(-1, 1, (B, a.k, a.act_dim)).astype(np.float32)
-    for name in ("continuous", "wolpertinger"):
+    for name, k in [("continuous", 0)] + [("wolpertinger", k) for k in a.k]:
+        cands = rng.uniform(-1, 1, (B, max(k, 1), a.act_dim)).astype(np.float32)
         state = agent.initial_state(nets, opt, 0)
         key = jax.random.PRNGKey(0)
 
@@ -64,7 +64,7 @@ def main() -> None:
             state = one(state)
         jax.block_until_ready(state)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-        extra = f", K={a.k}" if name == "wolpertinger" else ""
+        extra = f", K={k}" if name == "wolpertinger" else ""
         n = 2 * a.updates
         print(f"jax {jax.__version__} {name}{extra}: {1e3 * cpu / n:.2f} ms CPU, {1e3 * wall / n:.2f} ms wall per learning step (critic step + half an actor step)")
 
