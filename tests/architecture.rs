@@ -116,3 +116,36 @@ fn the_session_file_crate_is_the_format_alone() {
         ],
     );
 }
+
+#[test]
+fn the_session_engine_has_no_runtime_transport_metrics_logging_or_cli() {
+    // The server's tokio worker and the embedded mode's plain thread both run it: what
+    // it links, every Python training loop links. Its direct dependencies are an
+    // allow-list; the runtime, the transport, the metrics, the log subscriber and the
+    // CLI stay with the hosts.
+    let direct = normal_dependencies("adaspace-session", &["--depth", "1"]);
+    let allowed =
+        ["adaspace-session", "adaspace-core", "adaspace-store", "arc-swap", "rand", "thiserror"];
+    let extra: Vec<&String> = direct.iter().filter(|d| !allowed.contains(&d.as_str())).collect();
+    assert!(extra.is_empty(), "adaspace-session may depend on {allowed:?} only, not {extra:?}");
+    assert_none_of(
+        "adaspace-session",
+        &[],
+        // `tracing` itself arrives through kiddo, as a facade; no subscriber does.
+        &[
+            "adaspace-proto",
+            "tokio",
+            "tonic",
+            "prost",
+            "hyper",
+            "metrics",
+            "clap",
+            "tracing-subscriber",
+        ],
+    );
+    // Both hosts run it (the check above would pass on a renamed package).
+    for host in ["adaspace", "adaspace-embedded"] {
+        let deps = normal_dependencies(host, &["--depth", "1"]);
+        assert!(deps.iter().any(|d| d == "adaspace-session"), "{host}: {deps:?}");
+    }
+}

@@ -25,8 +25,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
     session::{
-        check_policy, decode_export, encode_export, moves, NewSession, NodeId, RecentDistances,
-        Registry, Session, SessionError, SessionEvent,
+        check_policy, decode_export, encode_export, moves, NewSession, NodeId, Registry, Session,
+        SessionError, SessionEvent,
     },
     telemetry::metric,
 };
@@ -159,30 +159,8 @@ impl Answerer {
         }
         let set = session.current();
         let q = convert::query(req, session, &set, self.registry.limits(), &mut self.unit)?;
-        let n = set.dims();
-        let mut actions = Vec::with_capacity(q.rows * q.k * n);
-        let mut keys = Vec::with_capacity(q.rows * q.k);
-        let mut distances = Vec::with_capacity(q.rows * q.k);
-        let all_keys = set.keys();
-        let recent = session.recent_distances();
-        let stride = RecentDistances::stride(q.rows);
-        for (r, row) in self.unit.chunks_exact(n).enumerate() {
-            let first = distances.len();
-            for nb in set.nearest(row, q.k, &mut self.scratch) {
-                let i = nb.index as usize;
-                actions.extend(set.box_point(i).iter().map(|&v| v as f32));
-                keys.push(all_keys[i]);
-                distances.push(nb.dist2.sqrt() as f32);
-            }
-            if r % stride == 0 {
-                if let (Some(&near), Some(&far)) = (distances.get(first), distances.last()) {
-                    recent.record(near, far);
-                }
-            }
-        }
-        let version = set.version();
+        let answer = session.answer(&set, &self.unit, q.k, &mut self.scratch);
         drop(set);
-        session.count_queries(q.rows as u64);
         self.queries.increment(q.rows as u64);
         self.batch.record(q.rows as f64);
         if q.record {
@@ -192,12 +170,12 @@ impl Answerer {
         }
         Ok(pb::NearestActionsResponse {
             request_id: req.request_id,
-            version,
+            version: answer.version,
             k: q.k as u32,
             k_truncated: q.k_truncated,
-            actions,
-            keys,
-            distances,
+            actions: answer.actions,
+            keys: answer.keys,
+            distances: answer.distances,
             error: None,
         })
     }

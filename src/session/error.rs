@@ -125,6 +125,15 @@ pub fn echo(s: &str) -> String {
 /// The core's, shared with the embedded mode's messages.
 pub use adaspace_core::echo_f64;
 
+impl From<adaspace_session::AdaptError> for SessionError {
+    fn from(e: adaspace_session::AdaptError) -> Self {
+        match e {
+            adaspace_session::AdaptError::LastVersion { id, max } => Self::LastVersion { id, max },
+            adaspace_session::AdaptError::Space(e) => Self::Space(e),
+        }
+    }
+}
+
 impl From<adaspace_core::BeyondFloat32> for SessionError {
     fn from(e: adaspace_core::BeyondFloat32) -> Self {
         Self::BeyondFloat32 { field: e.field, axis: e.axis, got: e.got, why: e.why }

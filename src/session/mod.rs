@@ -1,8 +1,10 @@
-//! Sessions: one adaptive action space each. A [`Session`] is its immutable spec, the
-//! current [`PointSet`] behind an `ArcSwap` (readers never block; a swap is one pointer
-//! store), a bounded sample buffer the hot path records into without waiting, the
-//! adaptation policy, and counters. One background worker per session (`worker`) owns
-//! the tree, adapts it, persists, and swaps the next set in; the [`Registry`] holds the
+//! Sessions: one adaptive action space each. A [`Session`] is the `adaspace-session`
+//! crate's [`SessionState`] (its immutable spec, the current [`PointSet`] behind an
+//! `ArcSwap`, the sample buffer the hot path records into without waiting, the policy,
+//! the counters) plus what the server adds: the worker's wake-up and commands, the
+//! watchers, the file lock, the idle clock, the seal and the move bookkeeping. One
+//! background worker per session (`worker`) runs the session's `Adapter` (which owns
+//! the tree, adapts it, persists, and swaps the next set in); the [`Registry`] holds the
 //! live sessions.
 
 mod error;
@@ -14,35 +16,30 @@ mod registry;
 mod validate;
 mod worker;
 
-use std::{
-    sync::{
-        atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering},
-        Arc, Mutex,
-    },
-    time::{SystemTime, UNIX_EPOCH},
+use std::sync::{
+    atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering},
+    Arc, Mutex,
 };
 
-use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, oneshot, Notify};
 
-pub use adaspace_core::{DistanceMedians, RecentDistances, SampleBuffer};
 pub use error::{echo, echo_f64, SessionError, ECHO_CHARS};
-// The session's persisted types live with the file format, which the embedded mode
-// shares; they are re-exported so the rest of the server names them as its own.
-pub use adaspace_core::{decide_swap, SwapDecision};
+// The session's persisted types live with the file format, and its state and adapter in
+// the session crate, which the embedded mode shares; they are re-exported so the rest of
+// the server names them as its own.
+pub use adaspace_session::{
+    decide_swap, now_ms, AdaptReport, AdaptStop, DistanceMedians, RecentDistances, SessionState,
+    StatsView, SwapDecision,
+};
 pub use adaspace_store::{Counters, Policy, PolicyMode, SessionRecord, SessionSpec};
 pub use export::{decode_export, encode_export, Exported};
 pub use ids::{BadNodeId, NodeId, SessionId, MAX_NODE_ID_CHARS};
 pub use redirects::FILE as REDIRECTS_FILE;
 pub use registry::{NewSession, Registry};
 pub use validate::{check_imported, check_name, check_policy, check_spec, MAX_NAME_LEN};
-pub use worker::{AdaptReport, AdaptStop};
 
 use crate::store::Store;
 use adaspace_core::PointSet;
-
-/// The live counters (one implementation, with the file format).
-type Stats = adaspace_store::LiveCounters;
 
 /// One swap of a session's action set, as WatchActionSet reports it.
 #[derive(Debug, Clone)]
@@ -60,28 +57,10 @@ pub enum SessionEvent {
     Deleted,
 }
 
-/// What GetStats reports.
-#[derive(Debug, Clone, Copy)]
-pub struct StatsView {
-    pub counters: Counters,
-    pub buffer_fill: u64,
-    pub buffer_capacity: u64,
-    pub version: u64,
-    pub points: u64,
-    /// Failed writes of the session's file since this process started serving it.
-    pub persist_failures: u64,
-    /// Over recent queries: median distance to the nearest action and to the K-th.
-    pub distances: DistanceMedians,
-}
-
 /// Milliseconds on a monotonic clock that starts with the process: the idle clock.
 pub(crate) fn mono_ms() -> u64 {
     static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
     START.get_or_init(std::time::Instant::now).elapsed().as_millis() as u64
-}
-
-pub(crate) fn now_ms() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
 /// Work in progress on a session ([`Session::busy`]); its end is a use.
@@ -100,20 +79,10 @@ impl Drop for Busy<'_> {
 /// One live session. Shared by the registry, the streams using it and its worker.
 #[derive(Debug)]
 pub struct Session {
-    id: String,
-    created_at_ms: u64,
-    spec: SessionSpec,
-    policy: ArcSwap<Policy>,
-    set: ArcSwap<PointSet>,
-    buffer: SampleBuffer,
-    stats: Stats,
-    /// Recent (nearest, K-th) distances, for resolution and reach.
-    recent: RecentDistances,
-    /// Samples buffered since the last adaptation started (the auto trigger's count).
-    since_adapt: AtomicU64,
+    /// What the embedded mode's sessions are too: spec, set, policy, buffer, counters.
+    state: SessionState,
     /// Wakes the worker: auto threshold crossed or policy changed.
     trigger: Notify,
-    policy_dirty: AtomicBool,
     events: broadcast::Sender<SessionEvent>,
     commands: mpsc::Sender<worker::Command>,
     /// Held for every write of this session's file and for its deletion, so a write
@@ -156,33 +125,25 @@ impl Default for MoveTrack {
     }
 }
 
+impl std::ops::Deref for Session {
+    type Target = SessionState;
+
+    fn deref(&self) -> &SessionState {
+        &self.state
+    }
+}
+
 impl Session {
     pub fn id(&self) -> &str {
-        &self.id
+        &self.state.id
     }
 
     pub fn created_at_ms(&self) -> u64 {
-        self.created_at_ms
+        self.state.created_at_ms
     }
 
     pub fn spec(&self) -> &SessionSpec {
-        &self.spec
-    }
-
-    pub fn policy(&self) -> Policy {
-        **self.policy.load()
-    }
-
-    /// The current action set. The guard is a lock-free, clone-free borrow: hold it for
-    /// one request, never across an `.await`.
-    #[inline]
-    pub fn current(&self) -> arc_swap::Guard<Arc<PointSet>> {
-        self.set.load()
-    }
-
-    /// The current set as an owned `Arc`, for callers off the hot path.
-    pub fn current_arc(&self) -> Arc<PointSet> {
-        self.set.load_full()
+        &self.state.spec
     }
 
     /// Marks the session used now (its idle clock restarts).
@@ -301,17 +262,8 @@ impl Session {
         let record = rx.await.map_err(|_| SessionError::ShuttingDown)?;
         // A copy: the samples stay buffered here, for the adaptation the source runs if
         // the move does not complete.
-        let samples = if include_samples { self.buffer.snapshot() } else { Vec::new() };
+        let samples = if include_samples { self.state.buffered_samples() } else { Vec::new() };
         Ok((record, samples))
-    }
-
-    /// The version a swap after `version` gets; refused at the last one, which the
-    /// session then keeps serving (a version never wraps).
-    fn next_version(&self, version: u64) -> Result<u64, SessionError> {
-        SessionRecord::next_version(version).ok_or_else(|| SessionError::LastVersion {
-            id: self.id.clone(),
-            max: SessionRecord::MAX_VERSION,
-        })
     }
 
     pub fn is_deleted(&self) -> bool {
@@ -322,67 +274,23 @@ impl Session {
         self.events.subscribe()
     }
 
-    /// Where the hot path records each answered row's nearest and K-th distance.
-    #[inline]
-    pub fn recent_distances(&self) -> &RecentDistances {
-        &self.recent
-    }
-
-    /// Counts answered proto-actions.
-    #[inline]
-    pub fn count_queries(&self, n: u64) {
-        self.stats.queries.fetch_add(n, Ordering::Relaxed);
-    }
-
     /// Records proto-actions (unit-cube rows) for the next adaptation, on the hot path:
-    /// never waits. Warm-up rows are counted but not kept; in `off` mode nothing is kept.
-    /// Returns the rows kept.
+    /// never waits ([`SessionState::record`]), and wakes the worker when the `auto`
+    /// threshold is crossed. Returns the rows kept.
     #[inline]
     pub fn record(&self, unit_rows: &[f64], hint: usize) -> u64 {
-        let policy = self.policy.load();
-        if policy.mode == PolicyMode::Off {
-            return 0;
-        }
-        let n = self.spec.dims();
-        let rows = (unit_rows.len() / n) as u64;
-        let before = self.stats.recorded.fetch_add(rows, Ordering::Relaxed);
-        let skip = policy.warmup.saturating_sub(before).min(rows);
-        let kept = &unit_rows[skip as usize * n..];
-        if kept.is_empty() {
-            return 0;
-        }
-        // `adaspace_buffer_fill` is summed from the buffers at each scrape, so the hot
-        // path keeps no gauge in step.
-        if self.buffer.record(kept, hint).is_none() {
-            return 0;
-        }
-        let kept = rows - skip;
-        let since = self.since_adapt.fetch_add(kept, Ordering::Relaxed) + kept;
-        if policy.mode == PolicyMode::Auto && since >= policy.adapt_every {
+        let recorded = self.state.record(unit_rows, hint);
+        if recorded.wake {
             // A stored permit, not a wake-up per request: the worker coalesces.
             self.trigger.notify_one();
         }
-        kept
+        recorded.kept
     }
 
     /// Replaces the policy; the worker re-checks the auto trigger and persists it.
     pub fn set_policy(&self, policy: Policy) {
-        self.policy.store(Arc::new(policy));
-        self.policy_dirty.store(true, Ordering::Release);
+        self.state.set_policy(policy);
         self.trigger.notify_one();
-    }
-
-    pub fn stats(&self) -> StatsView {
-        let set = self.set.load();
-        StatsView {
-            counters: self.stats.counters(),
-            buffer_fill: self.buffer.fill(),
-            buffer_capacity: self.buffer.capacity() as u64,
-            version: set.version(),
-            points: set.len() as u64,
-            persist_failures: self.stats.persist_failures.load(Ordering::Relaxed),
-            distances: self.recent.medians(),
-        }
     }
 
     /// Runs an adaptation now (the worker does it between its other jobs) and waits for

@@ -10,15 +10,13 @@ use std::{
     },
 };
 
-use arc_swap::ArcSwap;
 use tokio::sync::{broadcast, mpsc, Notify};
 
 mod transfer;
 
 use super::{
     export::Exported, now_ms, redirects::Redirects, worker::Worker, Counters, NodeId, Policy,
-    RecentDistances, SampleBuffer, Session, SessionError, SessionId, SessionRecord, SessionSpec,
-    Stats,
+    Session, SessionError, SessionId, SessionRecord, SessionSpec, SessionState,
 };
 use crate::{
     limits::ServerLimits,
@@ -218,18 +216,18 @@ impl Registry {
     ) -> Arc<Session> {
         let (tx, rx) = mpsc::channel(16);
         let (events, _) = broadcast::channel(64);
-        let session = Arc::new(Session {
+        let state = SessionState::new(
             id,
             created_at_ms,
-            buffer: SampleBuffer::new(spec.dims(), self.limits.buffer_samples),
             spec,
-            policy: ArcSwap::from_pointee(policy),
-            set: ArcSwap::from_pointee(set),
-            stats: Stats::from_counters(counters),
-            recent: RecentDistances::default(),
-            since_adapt: AtomicU64::new(0),
+            policy,
+            set,
+            counters,
+            self.limits.buffer_samples,
+        );
+        let session = Arc::new(Session {
+            state,
             trigger: Notify::new(),
-            policy_dirty: AtomicBool::new(false),
             events,
             commands: tx,
             file_lock: Mutex::new(false),
@@ -463,7 +461,7 @@ impl Registry {
         let session =
             self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
         // Buffered before it is visible, over every shard: up to this node's capacity.
-        session.buffer.record_spread(&samples);
+        session.restore_samples(&samples);
         let mut inner = self.write();
         inner.reserved -= 1;
         inner.importing.remove(&session.id);
@@ -476,7 +474,7 @@ impl Registry {
         metrics::gauge!(metric::SESSIONS).set(inner.sessions.len() as f64);
         drop(inner);
         tracing::info!(id = %session.id, version = session.current().version(),
-            samples = session.buffer.fill(), "session imported");
+            samples = session.stats().buffer_fill, "session imported");
         Ok(session)
     }
 

@@ -8,9 +8,9 @@
 //! version number and a decoder in the record's [`Record::decode_body`]; an unknown
 //! version is never guessed at.
 //!
-//! Writes are atomic: a temp file in the same directory (`<id>.session.<pid>.<n>.tmp`,
-//! the store crate's unique name, so no other writer's rename takes it away), fsync,
-//! rename over the old file, fsync the directory. A reader therefore sees the old or the new file, never a
+//! Writes are atomic (the store crate's `write_atomic_with`): a temp file in the same
+//! directory (`<id>.session.<pid>.<n>.tmp`, a unique name, so no other writer's rename
+//! takes it away), fsync, rename over the old file, fsync the directory. A reader therefore sees the old or the new file, never a
 //! torn one, even across kill -9 or power loss. Files that fail to decode are moved
 //! aside (`*.corrupt-<unix secs>`) with a log line naming the reason; the rest load.
 //!
@@ -30,13 +30,15 @@ use std::{
     fs::{self, File, OpenOptions, TryLockError},
     io::{Read, Seek, Write},
     path::{Path, PathBuf},
-    sync::{Arc, Mutex},
+    sync::Arc,
     time::{SystemTime, UNIX_EPOCH},
 };
 
 /// The lock file in the data directory; it holds the pid of the process holding it.
 pub use adaspace_store::LOCK_FILE;
 pub use adaspace_store::{decode, encode, DecodeError, EncodeError, Record};
+/// The fault-injection seam of every write and removal ([`Store::with_faults`]).
+pub use adaspace_store::{StoreFaults, StoreOp};
 
 const EXT: &str = "session";
 
@@ -46,8 +48,20 @@ pub enum StoreError {
     Io { op: &'static str, path: PathBuf, cause: std::io::Error },
     #[error(transparent)]
     Encode(#[from] EncodeError),
+    /// The store crate's other file errors; its atomic write reports only `Io`.
+    #[error(transparent)]
+    File(adaspace_store::FileError),
     #[error("{dir} is in use by another adaspace process (pid {pid}, per {LOCK_FILE}); one data directory serves one server at a time (an embedded session with a file there holds it too)")]
     Locked { dir: PathBuf, pid: String },
+}
+
+impl From<adaspace_store::FileError> for StoreError {
+    fn from(e: adaspace_store::FileError) -> Self {
+        match e {
+            adaspace_store::FileError::Io { op, path, cause } => Self::Io { op, path, cause },
+            other => Self::File(other),
+        }
+    }
 }
 
 /// Why a stored file was moved aside instead of loaded.
@@ -61,99 +75,6 @@ pub enum LoadError {
     Decode(#[from] DecodeError),
     #[error("holds session {holds} under another file name")]
     WrongFile { holds: String },
-}
-
-/// The file operations a save or a removal is made of, in the order a save runs them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum StoreOp {
-    /// Creating the temp file (EACCES, EROFS, EMFILE happen here).
-    Create,
-    /// Writing the temp file (ENOSPC: the disk fills half-way through the write).
-    Write,
-    /// fsync of the temp file (EIO: the kernel lost the dirty pages).
-    Sync,
-    /// Renaming the temp file over the session's file.
-    Rename,
-    /// fsync of the directory, after the rename.
-    SyncDir,
-    /// Removing a deleted session's file.
-    Remove,
-}
-
-/// Injected failures: while an operation is armed, every attempt at it fails with its OS
-/// error number, as the kernel would report it; while it is held, every attempt waits
-/// (a disk that stalls) until it is released. Shared (an `Arc`) between the test that
-/// arms and clears it and the store under test.
-#[derive(Debug, Default)]
-pub struct StoreFaults {
-    armed: Mutex<Vec<(StoreOp, i32)>>,
-    injected: std::sync::atomic::AtomicU64,
-    held: Mutex<Vec<StoreOp>>,
-    released: std::sync::Condvar,
-    waiting: std::sync::atomic::AtomicU64,
-}
-
-impl StoreFaults {
-    /// ENOSPC, "No space left on device".
-    pub const DISK_FULL: i32 = 28;
-    /// EACCES, "Permission denied".
-    pub const PERMISSION_DENIED: i32 = 13;
-    /// EIO, "Input/output error": what a failed fsync reports.
-    pub const IO_ERROR: i32 = 5;
-
-    /// Makes every `op` fail with `errno` until [`StoreFaults::clear`].
-    pub fn arm(&self, op: StoreOp, errno: i32) {
-        let mut armed = self.armed.lock().unwrap_or_else(|p| p.into_inner());
-        armed.retain(|(o, _)| *o != op);
-        armed.push((op, errno));
-    }
-
-    /// The disk recovers: nothing fails any more.
-    pub fn clear(&self) {
-        self.armed.lock().unwrap_or_else(|p| p.into_inner()).clear();
-    }
-
-    /// How many operations failed because of an armed fault.
-    pub fn injected(&self) -> u64 {
-        self.injected.load(std::sync::atomic::Ordering::Relaxed)
-    }
-
-    /// Makes every later `op` wait (a stalled disk) until [`StoreFaults::release`].
-    pub fn hold(&self, op: StoreOp) {
-        self.held.lock().unwrap_or_else(|p| p.into_inner()).push(op);
-    }
-
-    /// The disk moves again: every held operation goes on.
-    pub fn release(&self) {
-        self.held.lock().unwrap_or_else(|p| p.into_inner()).clear();
-        self.released.notify_all();
-    }
-
-    /// How many operations are waiting on a hold now.
-    pub fn waiting(&self) -> u64 {
-        self.waiting.load(std::sync::atomic::Ordering::Acquire)
-    }
-
-    fn check(&self, op: StoreOp) -> std::io::Result<()> {
-        {
-            let mut held = self.held.lock().unwrap_or_else(|p| p.into_inner());
-            if held.contains(&op) {
-                self.waiting.fetch_add(1, std::sync::atomic::Ordering::AcqRel);
-                while held.contains(&op) {
-                    held = self.released.wait(held).unwrap_or_else(|p| p.into_inner());
-                }
-                self.waiting.fetch_sub(1, std::sync::atomic::Ordering::AcqRel);
-            }
-        }
-        let armed = self.armed.lock().unwrap_or_else(|p| p.into_inner());
-        match armed.iter().find(|(o, _)| *o == op) {
-            Some(&(_, errno)) => {
-                self.injected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                Err(std::io::Error::from_raw_os_error(errno))
-            }
-            None => Ok(()),
-        }
-    }
 }
 
 /// A data directory of session files.
@@ -234,8 +155,9 @@ impl Store {
         self.dir.join(format!("{id}.{EXT}"))
     }
 
-    /// Writes a session's record atomically (temp file, fsync, rename, fsync dir).
-    /// Callers serialise writes of one session; different sessions never share a path.
+    /// Writes a session's record atomically (temp file, fsync, rename, fsync dir: the
+    /// store crate's one atomic write, with this store's faults). Callers serialise
+    /// writes of one session; different sessions never share a path.
     ///
     /// On an error before the rename the session's file is untouched (the old snapshot
     /// stays what a restart loads) and the temp file is removed, so a full disk is not
@@ -244,37 +166,12 @@ impl Store {
     pub fn save<R: Record>(&self, rec: &R) -> Result<(), StoreError> {
         let bytes = encode(rec)?;
         let path = self.path_of(rec.id());
-        let tmp = adaspace_store::file::temp_path(&path);
-        let written = self.write_and_rename(&tmp, &path, &bytes);
-        if written.is_err() {
-            // Best effort: the error being reported is the write's, not this one's.
-            let _ = fs::remove_file(&tmp);
-        }
-        written?;
-        self.sync_dir()
-    }
-
-    /// Everything of [`Store::save`] up to and including the rename.
-    fn write_and_rename(&self, tmp: &Path, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
-        self.fault(StoreOp::Create).map_err(io("creating", tmp))?;
-        let mut f = File::create(tmp).map_err(io("creating", tmp))?;
-        if let Err(e) = self.fault(StoreOp::Write) {
-            // A disk that fills up does so part-way: leave a torn temp file behind, as
-            // the kernel would, for the cleanup to deal with.
-            let _ = f.write_all(&bytes[..bytes.len() / 2]);
-            return Err(StoreError::Io { op: "writing", path: tmp.to_owned(), cause: e });
-        }
-        f.write_all(bytes).map_err(io("writing", tmp))?;
-        self.fault(StoreOp::Sync).map_err(io("syncing", tmp))?;
-        f.sync_all().map_err(io("syncing", tmp))?;
-        drop(f);
-        self.fault(StoreOp::Rename).map_err(io("renaming", tmp))?;
-        fs::rename(tmp, path).map_err(io("renaming", tmp))
+        adaspace_store::write_atomic_with(&path, &bytes, self.faults.as_deref())
+            .map_err(StoreError::from)
     }
 
     fn sync_dir(&self) -> Result<(), StoreError> {
-        self.fault(StoreOp::SyncDir).map_err(io("syncing", &self.dir))?;
-        File::open(&self.dir).and_then(|d| d.sync_all()).map_err(io("syncing", &self.dir))
+        adaspace_store::sync_dir_with(&self.dir, self.faults.as_deref()).map_err(StoreError::from)
     }
 
     /// Deletes a session's file; a file already gone is fine.

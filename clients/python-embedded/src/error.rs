@@ -95,6 +95,15 @@ pub enum EmbedError {
     Unusable { cause: FileError },
 }
 
+impl From<adaspace_session::AdaptError> for EmbedError {
+    fn from(e: adaspace_session::AdaptError) -> Self {
+        match e {
+            adaspace_session::AdaptError::LastVersion { id, max } => Self::LastVersion { id, max },
+            adaspace_session::AdaptError::Space(e) => Self::Space(e),
+        }
+    }
+}
+
 impl EmbedError {
     pub fn code(&self) -> Code {
         match self {

@@ -326,19 +326,19 @@ impl Core {
             Ok(py.detach(|| shared.answer(unit, k as usize, record, can_record)))
         })?;
         let kk = answer.k;
-        let actions = Array3::from_shape_vec((rows, kk, n), answer.actions)
+        let actions = Array3::from_shape_vec((rows, kk, n), answer.found.actions)
             .expect("rows x K x n actions")
             .into_pyarray(py)
             .into_any();
-        let keys = Array2::from_shape_vec((rows, kk), answer.keys)
+        let keys = Array2::from_shape_vec((rows, kk), answer.found.keys)
             .expect("rows x K keys")
             .into_pyarray(py)
             .into_any();
-        let distances = Array2::from_shape_vec((rows, kk), answer.distances)
+        let distances = Array2::from_shape_vec((rows, kk), answer.found.distances)
             .expect("rows x K distances")
             .into_pyarray(py)
             .into_any();
-        Ok((actions, keys, distances, answer.version, kk, answer.k_truncated))
+        Ok((actions, keys, distances, answer.found.version, kk, answer.k_truncated))
     }
 
     /// Adapts now and waits for the report (a dict of `AdaptReport` fields), the GIL
@@ -374,7 +374,7 @@ impl Core {
         d.set_item("pruned", report.pruned)?;
         d.set_item("expanded", report.expanded)?;
         d.set_item("swapped", report.swapped)?;
-        d.set_item("stop_reason", report.stop_reason)?;
+        d.set_item("stop_reason", report.stop_reason.as_str())?;
         d.set_item("version_before", report.version_before)?;
         d.set_item("version_after", report.version_after)?;
         d.set_item("seconds", report.seconds)?;

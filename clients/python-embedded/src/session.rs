@@ -1,13 +1,11 @@
-//! The embedded session: the server's session (`src/session/`) without the transport.
-//! Queries read the current `PointSet` through an `ArcSwap` guard and record into the
-//! sharded sample buffer without waiting; one background thread per session owns the
-//! tree, adapts it, and publishes each new set with one pointer store. So, exactly as
-//! in the server, a query never waits on adaptation.
-//!
-//! The adaptation is the server worker's (`src/session/worker.rs`): take the buffer,
-//! run the core's driver, apply the core's swap rule, count the same counters. Given the
-//! same spec, policy and samples in the same order, the points, keys and versions are
-//! the server's.
+//! The embedded session: the `adaspace-session` crate's state and adapter, the same the
+//! server's sessions run, hosted on a plain thread instead of a tokio task. Queries read
+//! the current `PointSet` through an `ArcSwap` guard and record into the sharded sample
+//! buffer without waiting; one background thread per session runs the session's
+//! `Adapter` (which owns the tree, adapts it, and publishes each new set with one
+//! pointer store). So, exactly as in the server, a query never waits on adaptation, and
+//! given the same spec, policy and samples in the same order, the points, keys and
+//! versions are the server's.
 //!
 //! With a file (`path=`), the session is persisted as the server persists its own, in
 //! the same format (`adaspace_store`): at creation, on every swap and policy change,
@@ -17,74 +15,20 @@
 use std::{
     path::{Path, PathBuf},
     sync::{
-        atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering},
+        atomic::{AtomicBool, AtomicUsize, Ordering},
         mpsc, Arc,
     },
     thread::JoinHandle,
-    time::{Duration, Instant, SystemTime, UNIX_EPOCH},
+    time::Duration,
 };
 
-use adaspace_core::{
-    adapt_with, best_mean_error as best, decide_swap, key_diff, DistanceMedians, IterationReport,
-    PointSet, RecentDistances, SampleBuffer, SwapDecision, Tree,
-};
+use adaspace_core::{adapt_with, PointSet, Tree};
+use adaspace_session::{now_ms, AdaptReport, Adapter, Host, SessionState};
 use adaspace_store::{
     Counters, DirHold, FileError, Policy, PolicyMode, SessionRecord, SessionSpec,
 };
-use arc_swap::ArcSwap;
 
 use crate::{error::EmbedError, spec};
-
-pub fn now_ms() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
-}
-
-/// The version a swap after `version` gets; refused at the last one (never wraps).
-fn next_version(s: &Shared, version: u64) -> Result<u64, EmbedError> {
-    SessionRecord::next_version(version).ok_or_else(|| EmbedError::LastVersion {
-        id: s.id.clone(),
-        max: SessionRecord::MAX_VERSION,
-    })
-}
-
-/// The live counters (one implementation, with the file format).
-type Stats = adaspace_store::LiveCounters;
-
-/// What `stats()` reports.
-#[derive(Debug, Clone, Copy)]
-pub struct StatsView {
-    pub counters: Counters,
-    pub buffer_fill: u64,
-    pub buffer_capacity: u64,
-    pub dropped_samples: u64,
-    pub version: u64,
-    pub points: u64,
-    pub distances: DistanceMedians,
-    pub persist_failures: u64,
-}
-
-/// What one adaptation did (the server's `AdaptReport`, plus the held-out figures).
-#[derive(Debug, Clone)]
-pub struct AdaptReport {
-    pub samples: u64,
-    pub mean_error_before: f64,
-    pub mean_error_after: f64,
-    pub size_before: u64,
-    pub size_after: u64,
-    pub pruned: u64,
-    pub expanded: u64,
-    pub swapped: bool,
-    pub stop_reason: &'static str,
-    pub version_before: u64,
-    pub version_after: u64,
-    pub seconds: f64,
-    pub iterations: Vec<IterationReport>,
-    /// Held-out samples (0 without validation) and their mean error on the set serving
-    /// before and after.
-    pub holdout_samples: u64,
-    pub holdout_error_before: f64,
-    pub holdout_error_after: f64,
-}
 
 enum Command {
     Adapt {
@@ -96,22 +40,13 @@ enum Command {
     Stop,
 }
 
-/// What the query side and the worker share.
+/// What the query side and the worker share: the session crate's state, and the
+/// embedded mode's own parts.
 #[derive(Debug)]
 pub struct Shared {
-    pub id: String,
-    pub created_at_ms: u64,
-    pub spec: SessionSpec,
+    state: SessionState,
     /// The session's file, if it has one.
     pub path: Option<PathBuf>,
-    policy: ArcSwap<Policy>,
-    /// The policy changed since the worker last persisted it.
-    policy_dirty: AtomicBool,
-    set: ArcSwap<PointSet>,
-    buffer: SampleBuffer,
-    stats: Stats,
-    recent: RecentDistances,
-    since_adapt: AtomicU64,
     /// The buffer shard hint, rotated per recorded call as the server's stream does.
     hint: AtomicUsize,
     /// A `Wake` is queued and not yet handled: the hot path queues at most one.
@@ -119,13 +54,11 @@ pub struct Shared {
     commands: mpsc::Sender<CommandBox>,
 }
 
-/// One answered batch: row-major (B, K, n) actions and (B, K) keys and distances.
+/// One answered batch (row-major (B, K, n) actions and (B, K) keys and distances) and
+/// the K it was answered with: at most the set's size.
 #[derive(Debug)]
 pub struct Answer {
-    pub actions: Vec<f32>,
-    pub keys: Vec<u64>,
-    pub distances: Vec<f32>,
-    pub version: u64,
+    pub found: adaspace_session::Answer,
     pub k: usize,
     pub k_truncated: bool,
 }
@@ -135,15 +68,15 @@ thread_local! {
     static SCRATCH: std::cell::RefCell<adaspace_core::Scratch> = Default::default();
 }
 
+impl std::ops::Deref for Shared {
+    type Target = SessionState;
+
+    fn deref(&self) -> &SessionState {
+        &self.state
+    }
+}
+
 impl Shared {
-    pub fn policy(&self) -> Policy {
-        **self.policy.load()
-    }
-
-    pub fn current(&self) -> Arc<PointSet> {
-        self.set.load_full()
-    }
-
     /// Checks k against the session (the server's order: k = 0, then k above the size).
     pub fn check_k(&self, k: u64) -> Result<(), EmbedError> {
         if k == 0 {
@@ -155,87 +88,23 @@ impl Shared {
         Ok(())
     }
 
-    /// Answers unit-cube rows from one version, as the server's `Answerer` does, and
-    /// records them when `record` (and `can_record`: not a forked copy).
+    /// Answers unit-cube rows from one version, as the server's stream does, and records
+    /// them when `record` (and `can_record`: not a forked copy).
     pub fn answer(&self, unit: &[f64], k: usize, record: bool, can_record: bool) -> Answer {
-        let set = self.set.load();
-        let n = set.dims();
-        let rows = unit.len() / n;
+        let set = self.current();
         let kk = k.min(set.len());
-        let mut actions = Vec::with_capacity(rows * kk * n);
-        let mut keys = Vec::with_capacity(rows * kk);
-        let mut distances = Vec::with_capacity(rows * kk);
-        let all_keys = set.keys();
-        let stride = RecentDistances::stride(rows);
-        SCRATCH.with_borrow_mut(|scratch| {
-            for (r, row) in unit.chunks_exact(n).enumerate() {
-                let first = distances.len();
-                for nb in set.nearest(row, kk, scratch) {
-                    let i = nb.index as usize;
-                    actions.extend(set.box_point(i).iter().map(|&v| v as f32));
-                    keys.push(all_keys[i]);
-                    distances.push(nb.dist2.sqrt() as f32);
-                }
-                if r % stride == 0 {
-                    if let (Some(&near), Some(&far)) = (distances.get(first), distances.last()) {
-                        self.recent.record(near, far);
-                    }
-                }
-            }
-        });
-        let version = set.version();
+        let found = SCRATCH.with_borrow_mut(|scratch| self.state.answer(&set, unit, kk, scratch));
         drop(set);
-        self.stats.queries.fetch_add(rows as u64, Ordering::Relaxed);
         if record && can_record {
             let hint = self.hint.fetch_add(1, Ordering::Relaxed).wrapping_add(1);
-            self.record(unit, hint);
-        }
-        Answer { actions, keys, distances, version, k: kk, k_truncated: kk < k }
-    }
-
-    /// The server's `Session::record`: warm-up rows are counted, not kept; `off` keeps
-    /// nothing; crossing `adapt_every` in `auto` wakes the worker once.
-    fn record(&self, unit_rows: &[f64], hint: usize) -> u64 {
-        let policy = self.policy.load();
-        if policy.mode == PolicyMode::Off {
-            return 0;
-        }
-        let n = self.spec.dims();
-        let rows = (unit_rows.len() / n) as u64;
-        let before = self.stats.recorded.fetch_add(rows, Ordering::Relaxed);
-        let skip = policy.warmup.saturating_sub(before).min(rows);
-        let kept = &unit_rows[skip as usize * n..];
-        if kept.is_empty() {
-            return 0;
-        }
-        if self.buffer.record(kept, hint).is_none() {
-            return 0;
-        }
-        let kept = rows - skip;
-        let since = self.since_adapt.fetch_add(kept, Ordering::Relaxed) + kept;
-        if policy.mode == PolicyMode::Auto
-            && since >= policy.adapt_every
-            && !self.wake_pending.swap(true, Ordering::AcqRel)
-        {
+            let recorded = self.state.record(unit, hint);
             // The server's stored `Notify` permit: one wake-up however many batches
             // arrive while the worker is busy.
-            let _ = self.commands.send(CommandBox(Command::Wake));
+            if recorded.wake && !self.wake_pending.swap(true, Ordering::AcqRel) {
+                let _ = self.commands.send(CommandBox(Command::Wake));
+            }
         }
-        kept
-    }
-
-    pub fn stats(&self) -> StatsView {
-        let set = self.set.load();
-        StatsView {
-            counters: self.stats.counters(),
-            buffer_fill: self.buffer.fill(),
-            buffer_capacity: self.buffer.capacity() as u64,
-            dropped_samples: self.buffer.dropped(),
-            version: set.version(),
-            points: set.len() as u64,
-            distances: self.recent.medians(),
-            persist_failures: self.stats.persist_failures.load(Ordering::Relaxed),
-        }
+        Answer { found, k: kk, k_truncated: kk < k }
     }
 }
 
@@ -353,23 +222,23 @@ impl Session {
     ) -> Result<Self, EmbedError> {
         let (tx, rx) = mpsc::channel();
         let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
+        let state = SessionState::new(
+            rec.id,
+            rec.created_at_ms,
+            rec.spec,
+            rec.policy,
+            set,
+            &rec.counters,
+            buffer_samples,
+        );
         let shared = Arc::new(Shared {
-            id: rec.id,
-            created_at_ms: rec.created_at_ms,
-            buffer: SampleBuffer::new(rec.spec.dims(), buffer_samples),
-            spec: rec.spec,
+            state,
             path,
-            policy: ArcSwap::from_pointee(rec.policy),
-            policy_dirty: AtomicBool::new(false),
-            set: ArcSwap::from_pointee(set),
-            stats: Stats::from_counters(&rec.counters),
-            recent: RecentDistances::default(),
-            since_adapt: AtomicU64::new(0),
             hint: AtomicUsize::new(0),
             wake_pending: AtomicBool::new(false),
             commands: tx,
         });
-        let worker = Worker { shared: shared.clone(), tree, commands: rx };
+        let worker = Worker { shared: shared.clone(), adapter: Adapter::new(tree), commands: rx };
         let handle = std::thread::Builder::new()
             .name("adaspace-adapt".into())
             .spawn(move || worker.run())
@@ -390,8 +259,7 @@ impl Session {
 
     /// Replaces the policy; the worker re-checks the auto trigger and persists it.
     pub fn set_policy(&self, policy: Policy) {
-        self.shared.policy.store(Arc::new(policy));
-        self.shared.policy_dirty.store(true, Ordering::Release);
+        self.shared.state.set_policy(policy);
         let _ = self.send(Command::Wake);
     }
 
@@ -438,187 +306,54 @@ impl Drop for Session {
 
 struct Worker {
     shared: Arc<Shared>,
-    tree: Tree,
+    adapter: Adapter,
     commands: mpsc::Receiver<CommandBox>,
+}
+
+/// The embedded side of the adapter: writes the session's file, if it has one.
+struct FileHost<'a> {
+    shared: &'a Shared,
+}
+
+impl Host for FileHost<'_> {
+    type Error = EmbedError;
+
+    /// Every failed write is counted here, whichever job made it.
+    fn save(&mut self, rec: &SessionRecord) -> Result<(), EmbedError> {
+        let Some(path) = &self.shared.path else { return Ok(()) };
+        adaspace_store::save(path, rec).map_err(|cause| {
+            self.shared.count_persist_failure();
+            EmbedError::Persist { id: rec.id.clone(), cause }
+        })
+    }
 }
 
 impl Worker {
     fn run(mut self) {
+        let shared = self.shared.clone();
+        let mut host = FileHost { shared: &shared };
         while let Ok(CommandBox(cmd)) = self.commands.recv() {
             match cmd {
                 Command::Adapt { max_iterations, reply } => {
-                    let _ = reply.send(self.adapt(max_iterations));
+                    let _ = reply.send(self.adapter.adapt(&shared, max_iterations, &mut host));
                 }
                 Command::Wake => {
-                    self.shared.wake_pending.store(false, Ordering::Release);
-                    if self.shared.policy_dirty.swap(false, Ordering::AcqRel) {
+                    shared.wake_pending.store(false, Ordering::Release);
+                    if shared.take_policy_change() {
                         // Nobody waits for this job: a failed write is counted in
                         // `persist_failures`, and the next write carries the policy.
-                        let _ = match self.sync_rules() {
-                            Ok(true) => Ok(()),
-                            Ok(false) => self.persist(),
-                            Err(e) => Err(e),
-                        };
+                        let _ = self.adapter.policy_changed(&shared, &mut host);
                     }
-                    let p = self.shared.policy();
-                    if p.mode == PolicyMode::Auto
-                        && self.shared.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
-                    {
-                        let _ = self.adapt(None);
+                    if shared.adaptation_due() {
+                        let _ = self.adapter.adapt(&shared, None, &mut host);
                     }
                 }
                 Command::Stop => {
                     // The counters (queries, recorded samples) move on between swaps.
-                    let _ = self.persist();
+                    let _ = self.adapter.persist(&shared, &mut host);
                     return;
                 }
             }
         }
-    }
-
-    /// Writes the session with `tree` at `version` and `counters`, if it has a file.
-    /// Every failed write is counted here, whichever job made it.
-    fn save(&self, tree: &Tree, version: u64, counters: Counters) -> Result<(), EmbedError> {
-        let s = &self.shared;
-        let Some(path) = &s.path else { return Ok(()) };
-        let rec = SessionRecord {
-            id: s.id.clone(),
-            created_at_ms: s.created_at_ms,
-            spec: s.spec.clone(),
-            policy: s.policy(),
-            version,
-            tree: tree.snapshot(),
-            counters,
-        };
-        adaspace_store::save(path, &rec).map_err(|cause| {
-            s.stats.persist_failures.fetch_add(1, Ordering::Relaxed);
-            EmbedError::Persist { id: s.id.clone(), cause }
-        })
-    }
-
-    /// Writes the serving session as it is now.
-    fn persist(&self) -> Result<(), EmbedError> {
-        let s = &self.shared;
-        self.save(&self.tree, s.current().version(), s.stats.counters())
-    }
-
-    /// Brings the tree's update rules in line with the policy, as the server's worker
-    /// does on a policy change: a raised floor grows the levels it keeps at once, which
-    /// is a new set, persisted and then swapped in as the next version (not counted as
-    /// an adaptation's swap). Returns whether the session was persisted.
-    fn sync_rules(&mut self) -> Result<bool, EmbedError> {
-        let rules = self.shared.policy().rules;
-        if rules == self.tree.rules() {
-            return Ok(false);
-        }
-        let mut tree = self.tree.clone();
-        // `update_policy` validated the rules against this spec.
-        tree.set_rules(rules)?;
-        let s = self.shared.clone();
-        let current = s.current();
-        if tree.fingerprint() == self.tree.fingerprint() {
-            self.tree = tree;
-            self.persist()?;
-            return Ok(true);
-        }
-        let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version(&s, current.version())?);
-        let swapped_at_ms = now_ms();
-        let mut counters = s.stats.counters();
-        counters.last_swap_at_ms = swapped_at_ms;
-        // Durable before visible; on a failed write the old tree and set stay.
-        self.save(&tree, next.version(), counters)?;
-        self.tree = tree;
-        s.set.store(Arc::new(next));
-        s.stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
-        Ok(true)
-    }
-
-    /// The server worker's `adapt`, step for step (without metrics): see the module
-    /// docs.
-    fn adapt(&mut self, max_iterations: Option<u32>) -> Result<AdaptReport, EmbedError> {
-        // A manual adapt may overtake the policy change's wake-up.
-        self.sync_rules()?;
-        let started = Instant::now();
-        let s = self.shared.clone();
-        let policy = s.policy();
-        let current = s.current();
-        let version_before = current.version();
-        // Refused before the samples are taken: a session at the last version keeps them.
-        let next_version = next_version(&s, version_before)?;
-        s.since_adapt.store(0, Ordering::Relaxed);
-        let samples = s.buffer.take();
-        let mut tree = self.tree.clone();
-        let run = adapt_with(&mut tree, &samples, &spec::options(&policy, max_iterations));
-        let outcome = &run.outcome;
-        let decision = decide_swap(&run);
-        let stats = &s.stats;
-        if outcome.samples > 0 {
-            stats.adaptations.fetch_add(1, Ordering::Relaxed);
-        }
-        let mut report = AdaptReport {
-            samples: outcome.samples as u64,
-            mean_error_before: outcome.initial_mean_error,
-            mean_error_after: outcome.initial_mean_error,
-            size_before: current.len() as u64,
-            size_after: current.len() as u64,
-            pruned: 0,
-            expanded: 0,
-            swapped: false,
-            stop_reason: outcome.stop.as_str(),
-            version_before,
-            version_after: version_before,
-            seconds: 0.0,
-            iterations: outcome.iterations.clone(),
-            holdout_samples: run.holdout.samples as u64,
-            holdout_error_before: run.holdout.error_before,
-            holdout_error_after: run.holdout.error_before,
-        };
-        match decision {
-            SwapDecision::Swap => {
-                let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version);
-                let swapped_at_ms = now_ms();
-                let me = outcome.final_mean_error;
-                let mut counters = stats.counters();
-                counters.swaps += 1;
-                counters.last_mean_error = me;
-                counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
-                counters.last_swap_at_ms = swapped_at_ms;
-                // Durable before visible: a version anyone has seen is in the file.
-                self.save(&tree, next.version(), counters)?;
-                self.tree = tree;
-                let (pruned, expanded) = key_diff(&current, &next);
-                let next = Arc::new(next);
-                s.set.store(next.clone());
-                stats.swaps.fetch_add(1, Ordering::Relaxed);
-                stats.last_me.store(me.to_bits(), Ordering::Relaxed);
-                stats.best_me.store(counters.best_mean_error.to_bits(), Ordering::Relaxed);
-                stats.last_swap_ms.store(swapped_at_ms, Ordering::Relaxed);
-                report.mean_error_after = me;
-                report.size_after = next.len() as u64;
-                report.pruned = pruned;
-                report.expanded = expanded;
-                report.swapped = true;
-                report.version_after = next.version();
-                report.holdout_error_after = run.holdout.error_after;
-            }
-            SwapDecision::Refused => {
-                stats.refused.fetch_add(1, Ordering::Relaxed);
-                report.stop_reason = "not_better";
-                self.note_unswapped_error(outcome.initial_mean_error);
-            }
-            _ if outcome.samples > 0 => self.note_unswapped_error(outcome.initial_mean_error),
-            _ => {}
-        }
-        report.seconds = started.elapsed().as_secs_f64();
-        Ok(report)
-    }
-
-    fn note_unswapped_error(&self, me: f64) {
-        let stats = &self.shared.stats;
-        stats.last_me.store(me.to_bits(), Ordering::Relaxed);
-        let c = stats.counters();
-        stats
-            .best_me
-            .store(best(c.best_mean_error, c.adaptations, me).to_bits(), Ordering::Relaxed);
     }
 }

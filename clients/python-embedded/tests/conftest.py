@@ -1,5 +1,5 @@
-"""pytest fixtures: the REAL `adaspace serve` binary (for the equality and
-same-exception tests) and helpers. The binary is $ADASPACE_BIN, else
+"""pytest fixtures: the REAL `adaspace serve` binary (for the tests that compare the
+embedded session with the server's) and helpers. The binary is $ADASPACE_BIN, else
 <repo>/target/release/adaspace (scripts/test-all builds it first)."""
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def server_binary() -> str:
 @pytest.fixture
 def server(tmp_path):
     """A fresh server per test: the buffer's shard hint then starts where a fresh
-    embedded session's does (see test_equality.py)."""
+    embedded session's does."""
     try:
         srv = LocalServer(binary=server_binary(), data_dir=tmp_path / "data").start()
     except ServerStartError as exc:

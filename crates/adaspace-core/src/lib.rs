@@ -1,24 +1,23 @@
 //! The pure domain core of adaspace: the action box and its normalization, error
 //! functions, the adaptive 2^n-ary tree, the adaptation driver with held-out
-//! validation and its swap rule, immutable point sets with exact K-NN, uniform
+//! validation, immutable point sets with exact K-NN, uniform
 //! baselines, the float32 check of an action box, and the strict CSV parser for sample
 //! files. `docs/ALGORITHM.md` states the algorithm.
 //!
 //! This crate knows nothing of tokio, tonic, prost or the file system: its dependency
 //! list is the guard (kiddo, rustc-hash, serde, thiserror), so the compiler enforces it.
-//! Everything here is synchronous and deterministic.
+//! Everything here is synchronous and deterministic, and it is the algorithm only: what
+//! a live session keeps around it (the sample buffer, the recent distances, the swap
+//! rule) is `adaspace-session`'s.
 
 mod adapt;
 pub mod baseline;
 mod bounds;
-mod buffer;
 mod error;
 mod error_fn;
 mod float32;
 mod point_set;
-mod recent;
 pub mod samples;
-mod swap;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 mod tree;
@@ -28,13 +27,10 @@ pub use adapt::{
     Holdout, HoldoutReport, IterationReport, PairedComparison, StopReason, SWAP_Z,
 };
 pub use bounds::Bounds;
-pub use buffer::SampleBuffer;
 pub use error::{SnapshotReason, SpaceError};
 pub use error_fn::ErrorFn;
 pub use float32::{check_float32_box, echo_f64, BeyondFloat32};
 pub use point_set::{Neighbour, PointSet, Scratch};
-pub use recent::{DistanceMedians, RecentDistances};
-pub use swap::{best_mean_error, decide_swap, key_diff, SwapDecision};
 pub use tree::{
     full_tree_size, initial_height, key_id, Expansion, FeedReport, NodeRef, Tree, TreeConfig,
     TreeSnapshot, UpdateReport, UpdateRules, ROOT,

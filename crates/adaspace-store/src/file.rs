@@ -1,7 +1,8 @@
 //! One record in one file at a path the caller chose (the embedded mode's `path=`),
-//! written atomically and read back. The server's data directory does the same for each
-//! of its files with its own fault-injection seam (the root crate's `store`); the bytes
-//! are the same either way, so a file moves between the two by copying it.
+//! written atomically and read back. The server's data directory writes each of its
+//! files with the same [`write_atomic_with`] (passing its fault-injection seam,
+//! [`crate::StoreFaults`]), so the bytes are the same either way and a file moves between
+//! the two by copying it.
 //!
 //! A write goes to a temp file beside the target (`<name>.<pid>.<n>.tmp`: on the same
 //! file system, so the rename is atomic, and never another writer's), is fsynced,
@@ -25,7 +26,10 @@ use std::{
     sync::atomic::{AtomicU64, Ordering},
 };
 
-use crate::frame::{decode, encode, DecodeError, EncodeError, Record};
+use crate::{
+    faults::{StoreFaults, StoreOp},
+    frame::{decode, encode, DecodeError, EncodeError, Record},
+};
 
 /// Why a file could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -134,12 +138,32 @@ pub fn remove_stale_temps(path: &Path) {
 /// before the rename the old file is untouched and the temp file removed; an error of
 /// the directory's fsync leaves the new file in place, possibly not yet durable.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
+    write_atomic_with(path, bytes, None)
+}
+
+/// [`write_atomic`], with `faults` (if any) checked before each of its operations: the
+/// one atomic write of the server's data directory and of the embedded mode's file.
+pub fn write_atomic_with(
+    path: &Path,
+    bytes: &[u8],
+    faults: Option<&StoreFaults>,
+) -> Result<(), FileError> {
+    let fault = |op| faults.map_or(Ok(()), |f| f.check(op));
     let tmp = temp_path(path);
     let written = (|| {
+        fault(StoreOp::Create).map_err(io_err("creating", &tmp))?;
         let mut f = File::create(&tmp).map_err(io_err("creating", &tmp))?;
+        if let Err(e) = fault(StoreOp::Write) {
+            // A disk that fills up does so part-way: leave a torn temp file behind, as
+            // the kernel would, for the cleanup below to deal with.
+            let _ = f.write_all(&bytes[..bytes.len() / 2]);
+            return Err(io_err("writing", &tmp)(e));
+        }
         f.write_all(bytes).map_err(io_err("writing", &tmp))?;
+        fault(StoreOp::Sync).map_err(io_err("syncing", &tmp))?;
         f.sync_all().map_err(io_err("syncing", &tmp))?;
         drop(f);
+        fault(StoreOp::Rename).map_err(io_err("renaming", &tmp))?;
         fs::rename(&tmp, path).map_err(io_err("renaming", &tmp))
     })();
     if written.is_err() {
@@ -147,7 +171,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
         let _ = fs::remove_file(&tmp);
     }
     written?;
-    let dir = dir_of(path);
+    sync_dir_with(dir_of(path), faults)
+}
+
+/// fsyncs the directory `dir` (after a rename or a removal in it), with `faults`.
+pub fn sync_dir_with(dir: &Path, faults: Option<&StoreFaults>) -> Result<(), FileError> {
+    faults.map_or(Ok(()), |f| f.check(StoreOp::SyncDir)).map_err(io_err("syncing", dir))?;
     File::open(dir).and_then(|d| d.sync_all()).map_err(io_err("syncing", dir))
 }
 

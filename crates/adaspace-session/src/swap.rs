@@ -1,11 +1,10 @@
-//! The swap rule and its bookkeeping, shared by the server's session worker and the
-//! embedded mode's adaptation thread: whether a driver run replaces the serving set, the
-//! running best error, and how many points a swap pruned and added. Pure functions of the
-//! driver's report and two point sets, so both sides decide and count identically.
+//! The swap rule and its bookkeeping, which the [`crate::Adapter`] applies: whether a
+//! driver run replaces the serving set, the running best error, and how many points a
+//! swap pruned and added. Pure functions of the driver's report and two point sets.
 
 use std::collections::HashSet;
 
-use crate::{AdaptRun, PointSet, StopReason};
+use adaspace_core::{AdaptRun, PointSet, StopReason};
 
 /// Whether a driver run's result replaces the current set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,7 +59,7 @@ pub fn key_diff(old: &PointSet, new: &PointSet) -> (u64, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{
+    use adaspace_core::{
         compare_paired, AdaptOutcome, Bounds, ErrorFn, HoldoutReport, Limits, Tree, TreeConfig,
     };
 
@@ -128,8 +127,9 @@ mod tests {
         assert_eq!(key_diff(&before, &before), (0, 0));
         // Samples piled at one end move points there.
         let samples: Vec<f64> = (0..400).map(|i| 0.9 + 0.1 * (i as f64 / 400.0)).collect();
-        let options = crate::AdaptOptions { max_iterations: 3, holdout: crate::Holdout::OFF };
-        crate::adapt_with(&mut tree, &samples, &options);
+        let options =
+            adaspace_core::AdaptOptions { max_iterations: 3, holdout: adaspace_core::Holdout::OFF };
+        adaspace_core::adapt_with(&mut tree, &samples, &options);
         let after = PointSet::from_tree(&tree, &bounds, 2);
         let (pruned, expanded) = key_diff(&before, &after);
         assert!(pruned > 0 && expanded > 0, "{pruned} {expanded}");

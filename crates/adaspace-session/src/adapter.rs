@@ -1,0 +1,313 @@
+//! The session's adapter: the one owner of its tree, run synchronously by whoever hosts
+//! the session (the server's tokio worker, on a blocking thread; the embedded mode's
+//! plain thread). It wakes on the auto trigger, a manual adaptation or a policy change;
+//! takes the buffered samples; runs the core's adapt driver; swaps only a set that beat
+//! the serving one on the held-out samples by more than their noise (the driver's paired
+//! test, whose start is the serving set); persists through its [`Host`]; and only then
+//! publishes, so a version anyone has seen is on disk.
+
+use std::{
+    sync::{atomic::Ordering, Arc},
+    time::Instant,
+};
+
+use adaspace_core::{adapt_with, IterationReport, PointSet, SpaceError, StopReason, Tree};
+use adaspace_store::{Counters, SessionRecord};
+
+use crate::{best_mean_error as best, decide_swap, key_diff, now_ms, SessionState, SwapDecision};
+
+/// What the adapter itself can refuse; each host's error type takes these in.
+#[derive(Debug, thiserror::Error)]
+pub enum AdaptError {
+    /// Versions never wrap: at the last one a session serves on but cannot swap.
+    #[error(
+        "session {id} is at version {max}, the last one: it serves on but cannot adapt any more"
+    )]
+    LastVersion { id: String, max: u64 },
+    /// The core refused the policy's rules for this tree (validated before, so a bug).
+    #[error(transparent)]
+    Space(#[from] SpaceError),
+}
+
+/// What the adapter needs from the process that runs it: durable writes of the
+/// session's file, and to hear what happened (metrics, watchers, logs).
+pub trait Host {
+    type Error: From<AdaptError>;
+
+    /// Writes `rec` durably, or fails and changes nothing (a host without a file
+    /// succeeds). Called before anything it records is published.
+    fn save(&mut self, rec: &SessionRecord) -> Result<(), Self::Error>;
+
+    /// An adaptation with samples was counted.
+    fn counted_adaptation(&mut self) {}
+
+    /// The swap rule refused the driver's set.
+    fn refused_swap(&mut self) {}
+
+    /// A new set was persisted and published.
+    fn published(&mut self, _published: &Published) {}
+}
+
+/// Why a set was published.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SwapCause {
+    /// An adaptation's set passed the swap rule.
+    Adaptation,
+    /// A raised coverage floor grew the levels the tree keeps: the same points at more
+    /// depth, not counted as an adaptation's swap.
+    CoverageFloor,
+}
+
+/// A set just published: what the watchers of the session hear.
+#[derive(Debug, Clone)]
+pub struct Published {
+    pub set: Arc<PointSet>,
+    /// The error of the set it replaced.
+    pub mean_error_before: f64,
+    /// What the file now records (swaps, errors, the swap time).
+    pub counters: Counters,
+    pub cause: SwapCause,
+}
+
+/// What one adaptation did.
+#[derive(Debug, Clone)]
+pub struct AdaptReport {
+    pub samples: u64,
+    pub mean_error_before: f64,
+    /// The error of the set serving after the call (the old one when not swapped).
+    pub mean_error_after: f64,
+    pub size_before: u64,
+    pub size_after: u64,
+    /// Points of the old set missing from the new one, and the other way round.
+    pub pruned: u64,
+    pub expanded: u64,
+    pub swapped: bool,
+    pub stop_reason: AdaptStop,
+    pub version_before: u64,
+    pub version_after: u64,
+    pub seconds: f64,
+    pub iterations: Vec<IterationReport>,
+    /// Held-out samples (0 without validation) and their mean error on the set serving
+    /// before and after.
+    pub holdout_samples: u64,
+    pub holdout_error_before: f64,
+    pub holdout_error_after: f64,
+}
+
+/// Why an adaptation ended: the driver's own reason, or the swap rule's refusal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AdaptStop {
+    Driver(StopReason),
+    /// The driver's set was not better than the serving one, so nothing was swapped.
+    NotBetter,
+}
+
+impl AdaptStop {
+    /// The wire's `AdaptReport.stop_reason`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Driver(r) => r.as_str(),
+            Self::NotBetter => "not_better",
+        }
+    }
+}
+
+/// The owner of a session's tree. Only the adapter touches it, so adaptation needs no
+/// lock; its methods take the state they publish into and the host they persist with.
+#[derive(Debug)]
+pub struct Adapter {
+    tree: Tree,
+}
+
+impl Adapter {
+    /// The adapter of the session whose published set was built from `tree`.
+    pub fn new(tree: Tree) -> Self {
+        Self { tree }
+    }
+
+    /// The record of the session with `tree` at `version` with `counters`.
+    fn record_of(tree: &Tree, s: &SessionState, version: u64, counters: Counters) -> SessionRecord {
+        SessionRecord {
+            id: s.id.clone(),
+            created_at_ms: s.created_at_ms,
+            spec: s.spec.clone(),
+            policy: s.policy(),
+            version,
+            tree: tree.snapshot(),
+            counters,
+        }
+    }
+
+    /// The record the session's file would hold now: the serving version, the live
+    /// counters.
+    pub fn record_now(&self, s: &SessionState) -> SessionRecord {
+        Self::record_of(&self.tree, s, s.current_arc().version(), s.counters())
+    }
+
+    /// Writes the serving session as it is now (a policy change, the last write at a
+    /// stop: the counters move on between swaps).
+    pub fn persist<H: Host>(&self, s: &SessionState, host: &mut H) -> Result<(), H::Error> {
+        host.save(&self.record_now(s))
+    }
+
+    /// Handles a policy change: brings the rules in line ([`Self::sync_rules`]), or
+    /// else persists the new policy.
+    pub fn policy_changed<H: Host>(
+        &mut self,
+        s: &SessionState,
+        host: &mut H,
+    ) -> Result<(), H::Error> {
+        match self.sync_rules(s, host)? {
+            true => Ok(()),
+            false => self.persist(s, host),
+        }
+    }
+
+    /// Brings the tree's update rules in line with the policy. A raised floor grows the
+    /// levels it keeps at once, which is a new set: persisted, then published as the
+    /// next version ([`SwapCause::CoverageFloor`]). Returns whether the session was
+    /// persisted.
+    pub fn sync_rules<H: Host>(
+        &mut self,
+        s: &SessionState,
+        host: &mut H,
+    ) -> Result<bool, H::Error> {
+        let rules = s.policy().rules;
+        if rules == self.tree.rules() {
+            return Ok(false);
+        }
+        let mut tree = self.tree.clone();
+        // The policy was validated against this spec; a refusal here is a bug.
+        tree.set_rules(rules).map_err(AdaptError::from)?;
+        let current = s.current_arc();
+        if tree.fingerprint() == self.tree.fingerprint() {
+            self.tree = tree;
+            self.persist(s, host)?;
+            return Ok(true);
+        }
+        let next = PointSet::from_tree(&tree, &s.spec.bounds, s.next_version(current.version())?);
+        let mut counters = s.counters();
+        counters.last_swap_at_ms = now_ms();
+        // The same points at more depth: the error the session last measured stands.
+        let me = counters.last_mean_error;
+        self.publish(s, host, tree, next, counters, me, SwapCause::CoverageFloor)?;
+        Ok(true)
+    }
+
+    /// Makes `tree` (whose set is `next`) the session's: persisted with `counters`, then
+    /// published, then announced to the host. When the write fails nothing changes: the
+    /// old tree and set stay, and the host's error says why.
+    #[allow(clippy::too_many_arguments)]
+    fn publish<H: Host>(
+        &mut self,
+        s: &SessionState,
+        host: &mut H,
+        tree: Tree,
+        next: PointSet,
+        counters: Counters,
+        mean_error_before: f64,
+        cause: SwapCause,
+    ) -> Result<Arc<PointSet>, H::Error> {
+        host.save(&Self::record_of(&tree, s, next.version(), counters))?;
+        self.tree = tree;
+        let next = Arc::new(next);
+        s.set.store(next.clone());
+        // The adapter is the only writer of these: storing the recorded values is the
+        // in-memory side of the write that just succeeded.
+        let r = Ordering::Relaxed;
+        s.stats.swaps.store(counters.swaps, r);
+        s.stats.last_me.store(counters.last_mean_error.to_bits(), r);
+        s.stats.best_me.store(counters.best_mean_error.to_bits(), r);
+        s.stats.last_swap_ms.store(counters.last_swap_at_ms, r);
+        host.published(&Published { set: next.clone(), mean_error_before, counters, cause });
+        Ok(next)
+    }
+
+    /// One adaptation round over the buffered samples (`max_iterations`: the policy's
+    /// when `None`): the rules first (a manual adaptation may overtake a policy change's
+    /// wake-up), then the driver, the swap rule, the write and the swap.
+    pub fn adapt<H: Host>(
+        &mut self,
+        s: &SessionState,
+        max_iterations: Option<u32>,
+        host: &mut H,
+    ) -> Result<AdaptReport, H::Error> {
+        self.sync_rules(s, host)?;
+        let started = Instant::now();
+        let policy = s.policy();
+        let options = policy.adapt_options(max_iterations.unwrap_or(policy.max_iterations));
+        let current = s.current_arc();
+        let version_before = current.version();
+        // Refused before the samples are taken: a session at the last version keeps them.
+        let next_version = s.next_version(version_before)?;
+        s.since_adapt.store(0, Ordering::Relaxed);
+        let samples = s.buffer.take();
+        let mut tree = self.tree.clone();
+        let run = adapt_with(&mut tree, &samples, &options);
+        let decision = decide_swap(&run);
+        let outcome = &run.outcome;
+        let stats = &s.stats;
+        if outcome.samples > 0 {
+            stats.adaptations.fetch_add(1, Ordering::Relaxed);
+            host.counted_adaptation();
+        }
+        let mut report = AdaptReport {
+            samples: outcome.samples as u64,
+            mean_error_before: outcome.initial_mean_error,
+            mean_error_after: outcome.initial_mean_error,
+            size_before: current.len() as u64,
+            size_after: current.len() as u64,
+            pruned: 0,
+            expanded: 0,
+            swapped: false,
+            stop_reason: AdaptStop::Driver(outcome.stop),
+            version_before,
+            version_after: version_before,
+            seconds: 0.0,
+            iterations: outcome.iterations.clone(),
+            holdout_samples: run.holdout.samples as u64,
+            holdout_error_before: run.holdout.error_before,
+            holdout_error_after: run.holdout.error_before,
+        };
+        match decision {
+            SwapDecision::Swap => {
+                let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version);
+                let me = outcome.final_mean_error;
+                let mut counters = s.counters();
+                counters.swaps += 1;
+                counters.last_mean_error = me;
+                counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
+                counters.last_swap_at_ms = now_ms();
+                let (pruned, expanded) = key_diff(&current, &next);
+                let before = outcome.initial_mean_error;
+                let next =
+                    self.publish(s, host, tree, next, counters, before, SwapCause::Adaptation)?;
+                report.mean_error_after = me;
+                report.size_after = next.len() as u64;
+                report.pruned = pruned;
+                report.expanded = expanded;
+                report.swapped = true;
+                report.version_after = next.version();
+                report.holdout_error_after = run.holdout.error_after;
+            }
+            SwapDecision::Refused => {
+                stats.refused.fetch_add(1, Ordering::Relaxed);
+                host.refused_swap();
+                report.stop_reason = AdaptStop::NotBetter;
+                note_unswapped_error(s, outcome.initial_mean_error);
+            }
+            _ if outcome.samples > 0 => note_unswapped_error(s, outcome.initial_mean_error),
+            _ => {}
+        }
+        report.seconds = started.elapsed().as_secs_f64();
+        Ok(report)
+    }
+}
+
+/// An adaptation that swapped nothing still measured the serving set's error.
+fn note_unswapped_error(s: &SessionState, me: f64) {
+    let stats = &s.stats;
+    stats.last_me.store(me.to_bits(), Ordering::Relaxed);
+    let c = stats.counters();
+    stats.best_me.store(best(c.best_mean_error, c.adaptations, me).to_bits(), Ordering::Relaxed);
+}
