@@ -9,7 +9,9 @@
 //! - [`health`]: `adaspace health`, the gRPC health probe.
 //! - [`drain`]: `adaspace drain`, moving every session of a replica to another.
 //! - [`limits`]: `ServerLimits`, every size limit a request is checked against.
-//! - [`telemetry`]: tracing subscriber, metric names, the Prometheus endpoint.
+//! - [`metric`]: every metric name (a leaf module: it imports nothing).
+//! - [`telemetry`]: tracing subscriber, the Prometheus endpoint (per-session gauges
+//!   through [`telemetry::SessionList`], which the session registry implements).
 //! - [`session`]: sessions (spec, current point set behind arc-swap, sample buffer,
 //!   policy, counters), the registry, one adaptation worker per session.
 //! - [`store`]: the versioned snapshot format, atomic writes, restore, quarantine.
@@ -27,6 +29,7 @@ pub mod grpc;
 pub mod health;
 pub mod limits;
 pub mod loadtest;
+pub mod metric;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod server;

@@ -24,11 +24,11 @@ use tokio_stream::{wrappers::BroadcastStream, Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::{
+    metric,
     session::{
         check_policy, decode_export, encode_export, moves, NewSession, NodeId, Registry, Session,
         SessionError, SessionEvent,
     },
-    telemetry::metric,
 };
 use adaspace_core::Scratch;
 use adaspace_proto::v1::{self as pb, action_space_server::ActionSpace};

@@ -20,8 +20,8 @@ use super::{
 };
 use crate::{
     limits::ServerLimits,
+    metric,
     store::{Store, StoreError},
-    telemetry::metric,
 };
 use adaspace_core::{adapt_with, PointSet, Tree};
 
@@ -576,5 +576,27 @@ impl Registry {
             s.stop(true).await;
         }
         tracing::info!(sessions = all.len(), "sessions persisted");
+    }
+}
+
+/// What a scrape renders of each live session (telemetry reads the sessions through
+/// this, never the session module itself).
+impl crate::telemetry::MeteredSession for Session {
+    fn series_label(&self) -> &str {
+        if self.spec().name.is_empty() {
+            self.id()
+        } else {
+            &self.spec().name
+        }
+    }
+
+    fn series_stats(&self) -> super::StatsView {
+        self.stats()
+    }
+}
+
+impl crate::telemetry::SessionList for Registry {
+    fn metered(&self) -> Vec<Arc<dyn crate::telemetry::MeteredSession>> {
+        self.list().into_iter().map(|s| s as Arc<dyn crate::telemetry::MeteredSession>).collect()
     }
 }

@@ -14,7 +14,7 @@ use tracing::Instrument;
 
 use super::{AdaptReport, SessionRecord};
 use super::{Session, SessionError, SessionEvent, SwapEvent};
-use crate::telemetry::metric;
+use crate::metric;
 use adaspace_core::Tree;
 
 pub(crate) enum Command {

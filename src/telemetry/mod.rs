@@ -1,6 +1,6 @@
 //! Logs and metrics: the tracing subscriber (text or JSON lines on stderr, `RUST_LOG`
-//! filter, `info` by default), every metric name in one place, and the Prometheus
-//! endpoint on its own listener.
+//! filter, `info` by default) and the Prometheus endpoint on its own listener. The metric
+//! names are `crate::metric`'s, a leaf module everything that records a metric shares.
 //!
 //! What a scrape holds (README, "Metrics", lists every family):
 //! - the recorder's families: counters (all registered at 0 when the endpoint starts, so
@@ -9,7 +9,9 @@
 //!   limit); the per-RPC families come from the tower layer in [`rpc`];
 //! - `process_*` (CPU, RSS, virtual memory, open and max fds, threads, start time), from
 //!   the `metrics-process` collector, refreshed at each scrape;
-//! - the per-session gauges, rendered from the registry at each scrape ([`sessions`]).
+//! - the per-session gauges, rendered at each scrape from the live sessions, which it
+//!   reads through [`SessionList`] (the session registry implements it, so telemetry
+//!   never imports the session module that itself records metrics) ([`sessions`]).
 //!
 //! The endpoint is hyper's HTTP/1.1 server on a listener we bind ourselves (rather than
 //! the exporter's `http-listener`, which binds internally, so a port-0 address could not
@@ -45,7 +47,8 @@ use hyper_util::rt::{TokioIo, TokioTimer};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 use tokio::{net::TcpListener, sync::Semaphore};
 
-use crate::session::Registry;
+use crate::metric;
+pub use sessions::{MeteredSession, SessionList};
 
 /// Connections `/metrics` serves at once unless `--metrics-max-connections` says
 /// otherwise: a few scrapers and a person with curl, with room to spare.
@@ -65,65 +68,6 @@ pub const CONNECTION_TIMEOUT: Duration = Duration::from_secs(30);
 /// crept over a soak. At 100 ms it is ~10 000 samples (~200 KiB); the drain does the same
 /// work per sample either way, only in smaller pieces.
 const UPKEEP_EVERY: Duration = Duration::from_millis(100);
-
-/// Metric names. Latencies are seconds, as Prometheus convention has it.
-pub mod metric {
-    /// Counter: proto-actions answered by NearestActions.
-    pub const QUERIES: &str = "adaspace_queries_total";
-    /// Counter: NearestActions requests answered, by outcome (`ok`, `error`).
-    pub const REQUESTS: &str = "adaspace_requests_total";
-    /// Histogram: server time per NearestActions request, decode to encode excluded.
-    pub const REQUEST_SECONDS: &str = "adaspace_request_seconds";
-    /// Histogram: proto-actions per NearestActions request.
-    pub const BATCH_SIZE: &str = "adaspace_batch_size";
-    /// Counter: proto-actions kept in a sample buffer for adaptation.
-    pub const RECORDED_SAMPLES: &str = "adaspace_recorded_samples_total";
-    /// Gauge: samples waiting in all buffers.
-    pub const BUFFER_FILL: &str = "adaspace_buffer_fill";
-    /// Counter: adaptations run, by trigger (`auto`, `manual`).
-    pub const ADAPTATIONS: &str = "adaspace_adaptations_total";
-    /// Histogram: wall time of one adaptation, take to swap.
-    pub const ADAPTATION_SECONDS: &str = "adaspace_adaptation_seconds";
-    /// Counter: new action sets swapped in.
-    pub const SWAPS: &str = "adaspace_swaps_total";
-    /// Counter: new action sets refused as worse than the current one.
-    pub const REFUSED_SWAPS: &str = "adaspace_refused_swaps_total";
-    /// Counter: snapshot writes that failed (the swap was then not made).
-    pub const PERSIST_FAILURES: &str = "adaspace_persist_failures_total";
-    /// Gauge: live sessions.
-    pub const SESSIONS: &str = "adaspace_sessions";
-    /// Counter: sessions deleted by the server for being idle past their TTL.
-    pub const EXPIRED_SESSIONS: &str = "adaspace_expired_sessions_total";
-    /// Gauge: Unix time of the last swap of any session, seconds (0 = none since the
-    /// sessions were created; restored sessions' last swaps count).
-    pub const LAST_SWAP: &str = "adaspace_last_swap_timestamp_seconds";
-    /// Gauge: 1 while the server drains (SIGTERM/SIGINT received), else 0.
-    pub const DRAINING: &str = "adaspace_draining";
-    /// Gauge: always 1, labelled `version` and `git_sha` (`unknown` unless the build set
-    /// `ADASPACE_GIT_SHA`).
-    pub const BUILD_INFO: &str = "adaspace_build_info";
-    /// Counter: gRPC calls ended, by `service`, `method`, `type` and `code`.
-    pub const GRPC_REQUESTS: &str = "adaspace_grpc_requests_total";
-    /// Histogram: seconds from a call's arrival to its status, same labels (a stream's
-    /// lifetime, for the streaming methods).
-    pub const GRPC_SECONDS: &str = "adaspace_grpc_request_seconds";
-    /// Gauge: streaming calls open, by `service` and `method`.
-    pub const GRPC_OPEN_STREAMS: &str = "adaspace_grpc_open_streams";
-
-    // Per session (label `session`), rendered from the registry at scrape time.
-    pub const SESSION_SAMPLE_MEAN_ERROR: &str = "adaspace_session_sample_mean_error";
-    pub const SESSION_VERSION: &str = "adaspace_session_version";
-    pub const SESSION_POINTS: &str = "adaspace_session_points";
-    pub const SESSION_BUFFER_FILL: &str = "adaspace_session_buffer_fill";
-    pub const SESSION_BUFFER_CAPACITY: &str = "adaspace_session_buffer_capacity";
-    pub const SESSION_RESOLUTION_P50: &str = "adaspace_session_resolution_p50";
-    pub const SESSION_REACH_P50: &str = "adaspace_session_reach_p50";
-    pub const SESSION_LAST_SWAP: &str = "adaspace_session_last_swap_timestamp_seconds";
-    pub const SESSION_QUERIES: &str = "adaspace_session_queries_total";
-    pub const SESSION_SWAPS: &str = "adaspace_session_swaps_total";
-    /// Gauge: live sessions left without per-session series (`sessions::MAX_SESSION_SERIES`).
-    pub const SESSION_SERIES_OMITTED: &str = "adaspace_session_series_omitted";
-}
 
 /// Installs the global tracing subscriber; a second call is a no-op.
 /// How log lines on stderr are formatted.
@@ -178,7 +122,7 @@ struct Scrape {
     /// Weak: the endpoint's task lives as long as the runtime, and must not keep the
     /// registry (and with it the data directory's lock) alive after the server shut
     /// down. Dangling in the endpoint's own unit tests.
-    registry: Weak<Registry>,
+    registry: Weak<dyn SessionList>,
 }
 
 /// Installs the Prometheus recorder, registers every family, and binds the metrics
@@ -188,7 +132,7 @@ struct Scrape {
 /// served until the runtime ends.
 pub async fn serve_metrics(
     addr: SocketAddr,
-    registry: Arc<Registry>,
+    registry: Arc<dyn SessionList>,
     methods: &rpc::Methods,
     max_batch: usize,
     max_connections: usize,
@@ -205,7 +149,7 @@ pub async fn serve_metrics(
         .install_recorder()
         .map_err(recorder)?;
     describe();
-    register(&registry, methods);
+    register(&*registry, methods);
     let process = metrics_process::Collector::default();
     process.describe();
     let scrape =
@@ -225,7 +169,7 @@ pub async fn serve_metrics(
 
 /// Registers every family of the recorder with its starting value: counters at 0,
 /// gauges at what they are now, `build_info` at 1.
-fn register(registry: &Registry, methods: &rpc::Methods) {
+fn register(registry: &dyn SessionList, methods: &rpc::Methods) {
     use metrics::{counter, gauge};
     for name in [
         metric::QUERIES,
@@ -244,10 +188,11 @@ fn register(registry: &Registry, methods: &rpc::Methods) {
         counter!(metric::ADAPTATIONS, "trigger" => trigger).absolute(0);
     }
     methods.register_zeroes();
-    let sessions = registry.list();
+    let sessions = registry.metered();
     gauge!(metric::SESSIONS).set(sessions.len() as f64);
     sessions::set_totals(registry);
-    let last_swap = sessions.iter().map(|s| s.stats().counters.last_swap_at_ms).max().unwrap_or(0);
+    let last_swap =
+        sessions.iter().map(|s| s.series_stats().counters.last_swap_at_ms).max().unwrap_or(0);
     gauge!(metric::LAST_SWAP).set(last_swap as f64 / 1000.0);
     gauge!(metric::DRAINING).set(0.0);
     gauge!(metric::BUILD_INFO, "version" => env!("CARGO_PKG_VERSION"),
@@ -371,11 +316,11 @@ fn exposition(scrape: &Scrape) -> Response<String> {
     scrape.handle.run_upkeep();
     let registry = scrape.registry.upgrade();
     if let Some(registry) = &registry {
-        sessions::set_totals(registry);
+        sessions::set_totals(&**registry);
     }
     let mut text = scrape.handle.render();
     if let Some(registry) = &registry {
-        sessions::render(registry, &mut text);
+        sessions::render(&**registry, &mut text);
     }
     let mut response = Response::new(text);
     response
@@ -395,6 +340,15 @@ mod tests {
 
     use super::*;
 
+    /// A scrape's sessions where there are none.
+    struct NoSessions;
+
+    impl SessionList for NoSessions {
+        fn metered(&self) -> Vec<Arc<dyn MeteredSession>> {
+            Vec::new()
+        }
+    }
+
     const SHORT: Timeouts =
         Timeouts { header_read: Duration::from_millis(300), connection: Duration::from_secs(3) };
     /// Hang guard: fails a test instead of letting it hang.
@@ -411,7 +365,7 @@ mod tests {
         let handle = recorder.handle();
         metrics::with_local_recorder(&recorder, || metrics::counter!(metric::QUERIES).increment(1));
         let process = metrics_process::Collector::default();
-        let scrape = Arc::new(Scrape { handle, process, registry: Weak::new() });
+        let scrape = Arc::new(Scrape { handle, process, registry: Weak::<NoSessions>::new() });
         let addr = "127.0.0.1:0".parse().unwrap();
         serve_endpoint(addr, scrape, SHORT, max_connections).await.unwrap()
     }

@@ -27,7 +27,7 @@ use http::{HeaderMap, Request, Response};
 use http_body::{Body, Frame, SizeHint};
 use prost::Message as _;
 
-use super::metric;
+use crate::metric;
 
 /// How a method streams, as the `type` label says it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

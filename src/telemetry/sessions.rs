@@ -12,9 +12,26 @@
 //! another session's id (or a name already used as a label) is counted as omitted rather
 //! than exported twice under one label set.
 
-use std::{collections::HashSet, fmt::Write};
+use std::{collections::HashSet, fmt::Write, sync::Arc};
 
-use crate::session::{Registry, StatsView};
+use adaspace_session::StatsView;
+
+use crate::metric;
+
+/// One live session as its per-session series see it.
+pub trait MeteredSession: Send + Sync {
+    /// The `session` label: the session's name, or its id when it has none.
+    fn series_label(&self) -> &str;
+    fn series_stats(&self) -> StatsView;
+}
+
+/// The live sessions a scrape renders (the session registry implements it): through
+/// this, telemetry reads the sessions without depending on the session module, which
+/// itself names metrics.
+pub trait SessionList: Send + Sync {
+    /// Every live session, oldest first (so a session's series never move to another).
+    fn metered(&self) -> Vec<Arc<dyn MeteredSession>>;
+}
 
 /// Sessions that get per-session series at most (the default `--max-sessions` is 256).
 pub const MAX_SESSION_SERIES: usize = 64;
@@ -29,61 +46,61 @@ struct Family {
 
 const FAMILIES: &[Family] = &[
     Family {
-        name: super::metric::SESSION_SAMPLE_MEAN_ERROR,
+        name: metric::SESSION_SAMPLE_MEAN_ERROR,
         kind: "gauge",
         help: "sample mean error of the session's serving set at its last adaptation (0 before the first)",
         value: |s| s.counters.last_mean_error,
     },
     Family {
-        name: super::metric::SESSION_VERSION,
+        name: metric::SESSION_VERSION,
         kind: "gauge",
         help: "version of the session's serving action set",
         value: |s| s.version as f64,
     },
     Family {
-        name: super::metric::SESSION_POINTS,
+        name: metric::SESSION_POINTS,
         kind: "gauge",
         help: "discrete actions in the session's serving set",
         value: |s| s.points as f64,
     },
     Family {
-        name: super::metric::SESSION_BUFFER_FILL,
+        name: metric::SESSION_BUFFER_FILL,
         kind: "gauge",
         help: "samples waiting in the session's buffer for the next adaptation",
         value: |s| s.buffer_fill as f64,
     },
     Family {
-        name: super::metric::SESSION_BUFFER_CAPACITY,
+        name: metric::SESSION_BUFFER_CAPACITY,
         kind: "gauge",
         help: "capacity of the session's sample buffer",
         value: |s| s.buffer_capacity as f64,
     },
     Family {
-        name: super::metric::SESSION_RESOLUTION_P50,
+        name: metric::SESSION_RESOLUTION_P50,
         kind: "gauge",
         help: "median unit-cube distance from recent proto-actions to their nearest action (0 before the first query)",
         value: |s| s.distances.resolution,
     },
     Family {
-        name: super::metric::SESSION_REACH_P50,
+        name: metric::SESSION_REACH_P50,
         kind: "gauge",
         help: "median unit-cube distance from recent proto-actions to their K-th nearest action (0 before the first query)",
         value: |s| s.distances.reach,
     },
     Family {
-        name: super::metric::SESSION_LAST_SWAP,
+        name: metric::SESSION_LAST_SWAP,
         kind: "gauge",
         help: "Unix time of the session's last swap, in seconds (0 = never swapped)",
         value: |s| s.counters.last_swap_at_ms as f64 / 1000.0,
     },
     Family {
-        name: super::metric::SESSION_QUERIES,
+        name: metric::SESSION_QUERIES,
         kind: "counter",
         help: "proto-actions the session has answered (over its whole life, restarts included)",
         value: |s| s.counters.queries as f64,
     },
     Family {
-        name: super::metric::SESSION_SWAPS,
+        name: metric::SESSION_SWAPS,
         kind: "counter",
         help: "action sets swapped into the session (over its whole life)",
         value: |s| s.counters.swaps as f64,
@@ -95,23 +112,23 @@ const FAMILIES: &[Family] = &[
 /// in step by increments instead, it drifted from the buffers (an export's copy, an
 /// import's samples, a deletion each had to remember it), and a scrape is the only
 /// reader.
-pub fn set_totals(registry: &Registry) {
-    let buffered: u64 = registry.list().iter().map(|s| s.stats().buffer_fill).sum();
-    metrics::gauge!(super::metric::BUFFER_FILL).set(buffered as f64);
+pub fn set_totals(registry: &dyn SessionList) {
+    let buffered: u64 = registry.metered().iter().map(|s| s.series_stats().buffer_fill).sum();
+    metrics::gauge!(metric::BUFFER_FILL).set(buffered as f64);
 }
 
 /// Appends the per-session families, and the omitted count, to `out` (an exposition).
-pub fn render(registry: &Registry, out: &mut String) {
-    let all = registry.list();
+pub fn render(registry: &dyn SessionList, out: &mut String) {
+    let all = registry.metered();
     let mut taken = HashSet::new();
     let mut shown = Vec::with_capacity(all.len().min(MAX_SESSION_SERIES));
     for s in &all {
         if shown.len() == MAX_SESSION_SERIES {
             break;
         }
-        let label = if s.spec().name.is_empty() { s.id() } else { s.spec().name.as_str() };
+        let label = s.series_label();
         if taken.insert(label.to_owned()) {
-            shown.push((escape(label), s.stats()));
+            shown.push((escape(label), s.series_stats()));
         }
     }
     let omitted = all.len() - shown.len();
@@ -123,7 +140,7 @@ pub fn render(registry: &Registry, out: &mut String) {
         }
         out.push('\n');
     }
-    let name = super::metric::SESSION_SERIES_OMITTED;
+    let name = metric::SESSION_SERIES_OMITTED;
     let _ = writeln!(
         out,
         "# HELP {name} live sessions without per-session series (over the cap of \
