@@ -31,6 +31,13 @@ fn assert_none_of(package: &str, extra: &[&str], forbidden: &[&str]) {
     assert!(hits.is_empty(), "{package} {extra:?} must not depend on {hits:?}");
 }
 
+/// Refuses any direct dependency of `package` outside `allowed`.
+fn assert_direct_only(package: &str, allowed: &[&str]) {
+    let direct = normal_dependencies(package, &["--depth", "1"]);
+    let extra: Vec<&String> = direct.iter().filter(|d| !allowed.contains(&d.as_str())).collect();
+    assert!(extra.is_empty(), "{package} may depend on {allowed:?} only, not {extra:?}");
+}
+
 #[test]
 fn the_core_knows_nothing_of_runtime_transport_plotting_or_cli() {
     assert_none_of(
@@ -95,10 +102,10 @@ fn the_session_file_crate_is_the_format_alone() {
     // The server and the embedded mode both link it: a runtime, a transport or a log
     // framework here would reach every Python training loop. Its direct dependencies are
     // an allow-list, and its whole closure is checked like the core's.
-    let direct = normal_dependencies("adaspace-store", &["--depth", "1"]);
-    let allowed = ["adaspace-store", "adaspace-core", "postcard", "serde", "thiserror"];
-    let extra: Vec<&String> = direct.iter().filter(|d| !allowed.contains(&d.as_str())).collect();
-    assert!(extra.is_empty(), "adaspace-store may depend on {allowed:?} only, not {extra:?}");
+    assert_direct_only(
+        "adaspace-store",
+        &["adaspace-store", "adaspace-core", "postcard", "serde", "thiserror"],
+    );
     let deps = normal_dependencies("adaspace-store", &[]);
     assert!(!deps.iter().any(|d| d == "adaspace"), "adaspace-store must not depend on the server");
     assert_none_of(
@@ -123,11 +130,10 @@ fn the_session_engine_has_no_runtime_transport_metrics_logging_or_cli() {
     // it links, every Python training loop links. Its direct dependencies are an
     // allow-list; the runtime, the transport, the metrics, the log subscriber and the
     // CLI stay with the hosts.
-    let direct = normal_dependencies("adaspace-session", &["--depth", "1"]);
-    let allowed =
-        ["adaspace-session", "adaspace-core", "adaspace-store", "arc-swap", "rand", "thiserror"];
-    let extra: Vec<&String> = direct.iter().filter(|d| !allowed.contains(&d.as_str())).collect();
-    assert!(extra.is_empty(), "adaspace-session may depend on {allowed:?} only, not {extra:?}");
+    assert_direct_only(
+        "adaspace-session",
+        &["adaspace-session", "adaspace-core", "adaspace-store", "arc-swap", "rand", "thiserror"],
+    );
     assert_none_of(
         "adaspace-session",
         &[],
