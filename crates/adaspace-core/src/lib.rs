@@ -18,6 +18,7 @@ mod error_fn;
 mod float32;
 mod knn;
 mod point_set;
+pub mod refine;
 pub mod samples;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;

@@ -220,6 +220,31 @@ impl PointSet {
         set
     }
 
+    /// A set from unit-cube points that keep the keys and levels of the tree nodes they
+    /// came from (a refined set, [`crate::refine`]): the points may lie off the lattice,
+    /// the K-NN index is the same exact one.
+    ///
+    /// # Panics
+    /// If `unit` is empty or ragged, or `keys` and `levels` do not have one entry per
+    /// point.
+    pub fn from_keyed_points(
+        dims: usize,
+        unit: Vec<f64>,
+        keys: Vec<u64>,
+        levels: Vec<u8>,
+        bounds: &Bounds,
+        version: u64,
+    ) -> Self {
+        assert!(
+            !unit.is_empty() && unit.len().is_multiple_of(dims),
+            "points must be dims-packed rows"
+        );
+        assert_eq!(bounds.dims(), dims, "bounds and points dims differ");
+        let len = unit.len() / dims;
+        assert!(keys.len() == len && levels.len() == len, "one key and level per point");
+        Self::from_parts(dims, unit, keys, levels, bounds, version)
+    }
+
     fn from_parts(
         n: usize,
         unit: Vec<f64>,
