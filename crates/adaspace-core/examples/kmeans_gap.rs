@@ -3,11 +3,18 @@
 //!
 //! For each benchmark set of `benches/data` (trained on `train.csv`, measured on
 //! `test.csv`, direct error): the adapted tree (the driver, 10 iterations, default
-//! held-out fraction, as `scripts/quality-table`), the refined set on the same split,
-//! and Lloyd's k-means with k-means++ seeding, several seeded restarts, on all of
-//! `train.csv` (the reference's protocol), the best restart by training error. CPU time
-//! is the thread's own (`/proc/thread-self/schedstat`), the median of interleaved
-//! repetitions, so the ratios hold on a loaded machine.
+//! held-out fraction, as `scripts/quality-table`), the refined set on the same split
+//! ([`RefineOptions::default`]), and Lloyd's k-means with k-means++ seeding, several
+//! seeded restarts, on all of `train.csv` (the reference's protocol), the best restart
+//! by training error. A second arm runs a session's rhythm: adaptations of one driver
+//! update each (the policy's default), each followed by a short refinement started
+//! from the serving set ([`refine_from`]).
+//!
+//! CPU time is the thread's own (`/proc/thread-self/schedstat`), per call over calls
+//! filling a quarter second, the median of interleaved repetitions: the ratios, not the
+//! absolute times, are what holds on a loaded machine. `cost` is (driver + refinement)
+//! over the driver, the 10-iteration driver for the first arm and one update for the
+//! session's.
 //!
 //! `cargo run --release -p adaspace-core --example kmeans_gap -- [OUT.csv] [--steps N] [--write-sets]`
 //!
@@ -20,7 +27,7 @@ use std::{fmt::Write as _, fs, time::Instant};
 
 use adaspace_core::{
     adapt_with,
-    refine::{adapt_refined, refine, RefineOptions},
+    refine::{adapt_refined, refine, refine_from, RefineOptions},
     samples::{parse_csv, to_csv},
     AdaptOptions, Bounds, ErrorFn, Limits, PointSet, Scratch, Tree, TreeConfig,
 };
@@ -39,6 +46,9 @@ const SETS: [(&str, usize, usize); 5] = [
 ];
 
 const KMEANS_RESTARTS: u64 = 3;
+/// The session arm: adaptations of one update each, refinement steps per adaptation.
+const SESSION_ROUNDS: u32 = 10;
+const SESSION_STEPS: u32 = 2;
 const KMEANS_MAX_ITERATIONS: u32 = 100;
 
 fn normal(rng: &mut StdRng) -> f64 {
@@ -96,11 +106,20 @@ fn cpu_seconds(wall: Instant) -> f64 {
         .map_or_else(|| wall.elapsed().as_secs_f64(), |ns| ns as f64 * 1e-9)
 }
 
-fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+/// CPU seconds per call of `f`, over as many calls as fill a quarter second (the
+/// kernel's CPU clock may tick in milliseconds).
+fn timed(mut f: impl FnMut()) -> f64 {
     let wall = Instant::now();
     let start = cpu_seconds(wall);
-    let out = f();
-    (out, cpu_seconds(wall) - start)
+    let mut calls = 0u32;
+    loop {
+        f();
+        calls += 1;
+        let spent = cpu_seconds(wall) - start;
+        if spent >= 0.25 {
+            return spent / f64::from(calls);
+        }
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -204,13 +223,14 @@ fn main() {
     let mut csv = String::from(
         "set,dims,k,adapted_test_me,refined_test_me,kmeans_test_me,adapted_ratio,refined_ratio,\
          refine_steps,refine_best_step,points_moved,driver_cpu_s,refine_cpu_s,cost_ratio,\
-         driver1_cpu_s,cost_ratio_vs_one_update\n",
+         session_lattice_test_me,session_refined_test_me,session_refined_ratio,\
+         one_update_cpu_s,warm_refine_cpu_s,session_cost_ratio\n",
     );
     println!(
         "| set | dims | k | adapted | refined | k-means | adapted / k-means | refined / k-means | \
-         steps (kept) | update + refinement / update |"
+         steps (kept) | cost | session: lattice / refined / k-means | session cost |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (set, dims, k) in SETS {
         let read = |file: &str| {
             let text = fs::read_to_string(format!("{DATA}/{set}/{file}"))
@@ -219,7 +239,7 @@ fn main() {
         };
         let (train, test) = (read("train.csv"), read("test.csv"));
         let cfg = TreeConfig { dims, size: k, error_fn: ErrorFn::Direct, max_depth: 24 };
-        let fresh = || Tree::new(cfg.clone(), &limits).unwrap();
+        let fresh = || Tree::new(cfg, &limits).unwrap();
 
         let mut tree = fresh();
         let (_, refined) = adapt_refined(&mut tree, &train, &options, &refine_options);
@@ -236,42 +256,72 @@ fn main() {
             })
             .unwrap();
 
-        // Interleaved repetitions: the driver run from the initial tree (10 iterations,
-        // and 1 as an agent's session runs it), then the refinement of its result.
+        // A session's rhythm: one driver update per adaptation (the policy's default),
+        // then a refinement of `SESSION_STEPS` steps warm-started from the serving set.
         let (held_train, held) = options.holdout.split(&train, dims);
-        let reps = if k > 1000 { 3 } else { 5 };
-        let (mut driver, mut driver1, mut refinement) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..reps {
-            let mut t = fresh();
-            driver.push(timed(|| adapt_with(&mut t, &train, &options)).1);
-            refinement.push(timed(|| refine(&t, &held_train, &held, &refine_options)).1);
-            let mut t1 = fresh();
-            let one = AdaptOptions { max_iterations: 1, ..options };
-            driver1.push(timed(|| adapt_with(&mut t1, &train, &one)).1);
+        let one = AdaptOptions { max_iterations: 1, ..options };
+        let session_options = RefineOptions { max_steps: SESSION_STEPS, ..refine_options };
+        let mut session_tree = fresh();
+        let mut serving: Option<PointSet> = None;
+        for _ in 0..SESSION_ROUNDS {
+            adapt_with(&mut session_tree, &train, &one);
+            let r =
+                refine_from(&session_tree, serving.as_ref(), &held_train, &held, &session_options);
+            serving = Some(r.point_set(&unit(dims), 1));
         }
-        let (driver, driver1, refinement) = (median(driver), median(driver1), median(refinement));
+        let session_lattice_me = session_tree.mean_error(&test);
+        let session_me = serving.expect("rounds ran").mean_error(&test, ErrorFn::Direct);
+
+        // Interleaved repetitions of each timed part, from the same starting trees.
+        let reps = 3;
+        let start = fresh();
+        let mut warm_tree = session_tree.clone();
+        adapt_with(&mut warm_tree, &train, &one);
+        let warm_set = refined.point_set(&unit(dims), 1);
+        let (mut driver, mut driver1, mut refinement, mut warm) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..reps {
+            driver.push(timed(|| {
+                adapt_with(&mut start.clone(), &train, &options);
+            }));
+            refinement.push(timed(|| {
+                refine(&tree, &held_train, &held, &refine_options);
+            }));
+            driver1.push(timed(|| {
+                adapt_with(&mut session_tree.clone(), &train, &one);
+            }));
+            warm.push(timed(|| {
+                refine_from(&warm_tree, Some(&warm_set), &held_train, &held, &session_options);
+            }));
+        }
+        let (driver, driver1, refinement, warm) =
+            (median(driver), median(driver1), median(refinement), median(warm));
         let cost = (driver + refinement) / driver;
-        let cost1 = (driver1 + refinement) / driver1;
+        let cost1 = (driver1 + warm) / driver1;
         let r = &refined.report;
         eprintln!("{set}: {r:?}");
         writeln!(
             csv,
             "{set},{dims},{k},{adapted_me:.7},{refined_me:.7},{kmeans_me:.7},{:.4},{:.4},{},{},{},\
-             {driver:.4},{refinement:.4},{cost:.3},{driver1:.4},{cost1:.3}",
+             {driver:.5},{refinement:.5},{cost:.3},{session_lattice_me:.7},{session_me:.7},{:.4},\
+             {driver1:.5},{warm:.5},{cost1:.3}",
             adapted_me / kmeans_me,
             refined_me / kmeans_me,
             r.steps,
             r.best_step,
             r.moved,
+            session_me / kmeans_me,
         )
         .unwrap();
         println!(
             "| {set} | {dims} | {k} | {adapted_me:.7} | **{refined_me:.7}** | {kmeans_me:.7} | \
-             {:.3} | **{:.3}** | {} ({}) | {cost:.2}× |",
+             {:.3} | **{:.3}** | {} ({}) | {cost:.2}× | {:.3} / **{:.3}** | {cost1:.2}× |",
             adapted_me / kmeans_me,
             refined_me / kmeans_me,
             r.steps,
             r.best_step,
+            session_lattice_me / kmeans_me,
+            session_me / kmeans_me,
         );
     }
     match out {

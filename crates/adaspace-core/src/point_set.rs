@@ -59,6 +59,8 @@ trait KdIndex: Send + Sync {
     fn nearest_n(&self, q: &[f64], k: usize, out: &mut Vec<u32>);
     /// Squared distance to the nearest point (ties do not matter for a distance).
     fn nearest_dist2(&self, q: &[f64]) -> f64;
+    /// One nearest point (on a tie, whichever the tree finds first).
+    fn nearest_one(&self, q: &[f64]) -> u32;
     /// Every point with squared distance `<= radius2`.
     fn within(&self, q: &[f64], radius2: f64, out: &mut Vec<u32>);
 }
@@ -85,6 +87,11 @@ impl<const K: usize> KdIndex for Kd<K> {
     fn nearest_dist2(&self, q: &[f64]) -> f64 {
         let q: &[f64; K] = q.try_into().expect("query has the index's dims");
         self.0.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().distance
+    }
+
+    fn nearest_one(&self, q: &[f64]) -> u32 {
+        let q: &[f64; K] = q.try_into().expect("query has the index's dims");
+        self.0.query(q).nearest_one::<SquaredEuclidean<f64>>().execute().item
     }
 
     fn within(&self, q: &[f64], radius2: f64, out: &mut Vec<u32>) {
@@ -501,6 +508,18 @@ impl PointSet {
                 scratch.neighbours[0].dist2
             }
         }
+    }
+
+    /// One exact nearest point of `q`: its distance is the nearest distance, but on a
+    /// tie it may be any of the tied points (deterministically for a given set). For
+    /// passes that need the owner of each sample and not the tie order (the
+    /// refinement's assignments): cheaper than [`PointSet::nearest`] with `k = 1`.
+    pub fn nearest_one_with(&self, q: &[f64], scratch: &mut Scratch) -> Neighbour {
+        let index = match &self.index {
+            Index::Kd(kd) => kd.nearest_one(q),
+            _ => return self.nearest(q, 1, scratch)[0],
+        };
+        Neighbour { index, dist2: dist2(self.row(index as usize), q) }
     }
 
     /// Mean `EF(distance)` from each sample (unit-cube, packed rows) to its exact nearest

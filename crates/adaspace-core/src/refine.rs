@@ -38,12 +38,12 @@
 //!   ([`RefineOptions::max_steps`]) and stops early once the held-out error stops
 //!   falling.
 
-use rustc_hash::FxHashSet;
+use rustc_hash::{FxHashMap, FxHashSet};
 use serde::Serialize;
 
 use crate::{
-    adapt_with, compare_paired, AdaptOptions, AdaptRun, Bounds, ErrorFn, Limits,
-    PairedComparison, PointSet, Scratch, Tree,
+    adapt_with, compare_paired, AdaptOptions, AdaptRun, Bounds, ErrorFn, Limits, PairedComparison,
+    PointSet, Scratch, Tree,
 };
 
 /// How a refinement runs.
@@ -155,7 +155,7 @@ fn assign(
     out.dist2.clear();
     out.errors.clear();
     for x in samples.chunks_exact(n) {
-        let nearest = set.nearest(x, 1, scratch)[0];
+        let nearest = set.nearest_one_with(x, scratch);
         out.owner.push(set.keys()[nearest.index as usize] as u32);
         out.dist2.push(nearest.dist2);
         out.errors.push(error_fn.of_squared(nearest.dist2));
@@ -258,6 +258,15 @@ fn move_points(
     farthest
 }
 
+/// The step a refinement keeps, with its figures.
+struct Kept {
+    step: u32,
+    points: Vec<f64>,
+    train_error: f64,
+    held_errors: Vec<f64>,
+    test: PairedComparison,
+}
+
 fn mean(v: &[f64]) -> f64 {
     if v.is_empty() {
         0.0
@@ -305,15 +314,13 @@ pub fn refine_points(
     if train.is_empty() {
         return (current, report);
     }
-    let score = |t: &Assignment, h: &Assignment| {
-        if validate {
-            mean(&h.errors)
-        } else {
-            mean(&t.errors)
-        }
-    };
-    let mut best = (0u32, score(&train_fit, &held_fit), current.clone(), train_start);
-    let mut best_held = held_start.clone();
+    // Kept: the step with the lowest held-out error among those that pass the swap test
+    // against the start (the lowest training error without held-out samples). A lower
+    // mean can fail the test where an earlier step passed it (its differences scatter
+    // more), so every step is tested, not only the lowest.
+    let mut kept: Option<Kept> = None;
+    let mut lowest = (0u32, mean(&held_fit.errors), None::<PairedComparison>);
+    let mut lowest_train = train_start;
     for step in 1..=options.max_steps {
         let farthest = move_points(dims, &mut current, train, &train_fit, error_fn);
         report.steps = step;
@@ -323,28 +330,51 @@ pub fn refine_points(
         let set = indexed_set(dims, &current, &bounds);
         assign(&set, train, error_fn, &mut scratch, &mut train_fit);
         assign(&set, held, error_fn, &mut scratch, &mut held_fit);
-        let s = score(&train_fit, &held_fit);
-        if s < best.1 {
-            best = (step, s, current.clone(), mean(&train_fit.errors));
-            best_held.clone_from(&held_fit.errors);
-        } else if validate && step - best.0 >= options.patience {
-            break;
+        let train_error = mean(&train_fit.errors);
+        if validate {
+            let test = compare_paired(&held_start, &held_fit.errors);
+            let held_error = test.mean_after;
+            if test.better && kept.as_ref().is_none_or(|k| held_error < k.test.mean_after) {
+                kept = Some(Kept {
+                    step,
+                    points: current.clone(),
+                    train_error,
+                    held_errors: held_fit.errors.clone(),
+                    test,
+                });
+            }
+            if held_error < lowest.1 {
+                lowest = (step, held_error, Some(test));
+            } else if step - lowest.0 >= options.patience {
+                break;
+            }
+        } else if train_error < lowest_train {
+            lowest_train = train_error;
+            let none = compare_paired(&[], &[]);
+            kept = Some(Kept {
+                step,
+                points: current.clone(),
+                train_error,
+                held_errors: Vec::new(),
+                test: none,
+            });
         }
         if farthest <= options.tolerance {
             break;
         }
     }
-    let (best_step, _, best_points, best_train) = best;
-    let accepted = if validate && best_step > 0 {
-        let test = compare_paired(&held_start, &best_held);
-        report.comparison = Some(test);
-        test.better
-    } else {
-        best_step > 0
-    };
-    if !accepted {
+    let Some(Kept {
+        step: best_step,
+        points: best_points,
+        train_error: best_train,
+        held_errors: best_held,
+        test,
+    }) = kept
+    else {
+        report.comparison = lowest.2;
         return (points.to_vec(), report);
-    }
+    };
+    report.comparison = validate.then_some(test);
     report.best_step = best_step;
     report.moved = best_points
         .chunks_exact(dims)
@@ -360,6 +390,24 @@ pub fn refine_points(
 /// `held`, with the tree's error function. The tree is left as it is: it goes on
 /// adapting on the lattice, and the refined set is what a session would serve.
 pub fn refine(tree: &Tree, train: &[f64], held: &[f64], options: &RefineOptions) -> Refined {
+    refine_from(tree, None, train, held, options)
+}
+
+/// [`refine`], starting each node whose key `warm` holds (the serving set, refined in
+/// an earlier adaptation) at that point's coordinates instead of its cell's centre, so
+/// that steps accumulate over adaptations: a session can run few steps per adaptation
+/// and still converge. A warm point that is some node's centre or another warm point
+/// starts at its own centre instead, which keeps the start distinct.
+///
+/// # Panics
+/// If `warm` has other dims than the tree.
+pub fn refine_from(
+    tree: &Tree,
+    warm: Option<&PointSet>,
+    train: &[f64],
+    held: &[f64],
+    options: &RefineOptions,
+) -> Refined {
     let dims = tree.dims();
     let mut unit = vec![0.0; tree.len() * dims];
     let mut keys = Vec::with_capacity(tree.len());
@@ -370,8 +418,22 @@ pub fn refine(tree: &Tree, train: &[f64], held: &[f64], options: &RefineOptions)
         keys.push(node.id());
         levels.push(node.level());
     });
-    let (unit, report) =
-        refine_points(dims, &unit, train, held, tree.config().error_fn, options);
+    if let Some(warm) = warm {
+        assert_eq!(warm.dims(), dims, "the warm set has the tree's dims");
+        let bits = |p: &[f64]| p.iter().map(|v| v.to_bits()).collect::<Vec<u64>>();
+        let by_key: FxHashMap<u64, usize> =
+            warm.keys().iter().enumerate().map(|(i, &k)| (k, i)).collect();
+        let mut taken: FxHashSet<Vec<u64>> = unit.chunks_exact(dims).map(bits).collect();
+        for (row, key) in unit.chunks_exact_mut(dims).zip(&keys) {
+            if let Some(&i) = by_key.get(key) {
+                let p = warm.unit_point(i);
+                if p.iter().all(|v| (0.0..=1.0).contains(v)) && taken.insert(bits(&p)) {
+                    row.copy_from_slice(&p);
+                }
+            }
+        }
+    }
+    let (unit, report) = refine_points(dims, &unit, train, held, tree.config().error_fn, options);
     Refined { dims, unit, keys, levels, report }
 }
 

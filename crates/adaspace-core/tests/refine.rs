@@ -7,7 +7,7 @@ use std::collections::HashSet;
 
 use adaspace_core::{
     adapt_with,
-    refine::{adapt_refined, refine, refine_points, RefineOptions},
+    refine::{adapt_refined, refine, refine_from, refine_points, RefineOptions},
     testing::brute_force_nearest,
     AdaptOptions, Bounds, ErrorFn, Holdout, Limits, Scratch, Tree, TreeConfig,
 };
@@ -54,7 +54,7 @@ fn scenario() -> impl Strategy<Value = (usize, Vec<f64>, Vec<f64>, Vec<f64>)> {
         (
             Just(dims),
             prop::collection::vec(prop::collection::vec(coord(), dims), 1..60),
-            prop::collection::vec(coord(), dims * 1..=dims * 300),
+            prop::collection::vec(coord(), dims..=dims * 300),
             prop::collection::vec(coord(), 0..=dims * 60),
         )
             .prop_map(|(dims, points, train, held)| {
@@ -160,8 +160,65 @@ proptest! {
         for _ in 0..50 {
             let q: Vec<f64> = (0..dims).map(|_| next()).collect();
             let want = brute_force_nearest(set.unit_points(), dims, &q, k.min(set.len()));
-            prop_assert_eq!(set.nearest(&q, k, &mut scratch).to_vec(), want);
+            prop_assert_eq!(set.nearest(&q, k, &mut scratch).to_vec(), &want[..]);
+            // The refinement's own pass: a nearest point, whichever of a tie.
+            let one = set.nearest_one_with(&q, &mut scratch);
+            prop_assert_eq!(one.dist2, want[0].dist2);
         }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 100, ..ProptestConfig::default() })]
+
+    #[test]
+    fn a_warm_start_from_any_serving_set_gives_a_valid_refined_set(
+        dims in 1usize..=3,
+        size in 5usize..120,
+        seed in 0u64..1000,
+        warm_points in prop::collection::vec(coord(), 3..=150),
+        on_centres in prop::collection::vec(any::<bool>(), 50),
+    ) {
+        let cfg = TreeConfig { dims, size, error_fn: ErrorFn::Square, max_depth: 12 };
+        let tree = Tree::new(cfg, &limits()).unwrap();
+        let bounds = Bounds::unit(dims, &limits()).unwrap();
+        let lattice = adaspace_core::PointSet::from_tree(&tree, &bounds, 1);
+        // A serving set keyed like the tree: some of its points arbitrary, some on a
+        // lattice centre (its own node's or another's), some keys the tree lacks.
+        let mut unit = Vec::new();
+        let mut keys = Vec::new();
+        let mut seen = HashSet::new();
+        for (i, p) in warm_points.chunks_exact(dims).enumerate() {
+            let j = (i * 7 + seed as usize) % lattice.len();
+            let p: Vec<f64> = if on_centres[i % on_centres.len()] {
+                lattice.unit_point((j + i) % lattice.len()).to_vec()
+            } else {
+                p.to_vec()
+            };
+            let key = if i % 5 == 4 { u64::MAX - i as u64 } else { lattice.keys()[j] };
+            if seen.insert(p.iter().map(|v| v.to_bits()).collect::<Vec<_>>()) && !keys.contains(&key) {
+                unit.extend_from_slice(&p);
+                keys.push(key);
+            }
+        }
+        let levels = vec![0; keys.len()];
+        let warm = adaspace_core::PointSet::from_keyed_points(dims, unit, keys, levels, &bounds, 1);
+        let mut state = seed;
+        let samples: Vec<f64> = (0..300 * dims)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            })
+            .collect();
+        let refined = refine_from(&tree, Some(&warm), &samples, &[], &RefineOptions::default());
+        assert_valid_points(lattice.unit_points(), refined.unit_points(), dims);
+        let mut got = refined.keys().to_vec();
+        got.sort_unstable();
+        let mut want = lattice.keys().to_vec();
+        want.sort_unstable();
+        prop_assert_eq!(got, want);
+        let r = refined.report;
+        prop_assert!(r.train_error_after <= r.train_error_before, "{r:?}");
     }
 }
 
