@@ -34,9 +34,24 @@
 //!   and refined sets are point sets: it applies unchanged, and it must measure them
 //!   through [`PointSet`] (the tree's own exact search knows only lattice points).
 //! - **Cost.** Each step is one pass of exact nearest-point queries over the training
-//!   and held-out samples plus one index build; the step count is bounded
-//!   ([`RefineOptions::max_steps`]) and stops early once the held-out error stops
-//!   falling.
+//!   and held-out samples plus one index build, about one driver iteration; the step
+//!   count is bounded ([`RefineOptions::max_steps`]) and stops early once the held-out
+//!   error stops falling. Measured (`examples/kmeans_gap.rs`,
+//!   `docs/measurements/kmeans-gap.md`): 8 steps after the 10-iteration driver cost
+//!   1.2-1.9× the driver alone; 2 steps warm-started from the serving set
+//!   ([`refine_from`]) after a single update cost 1.6-2.6× that update, and over 10
+//!   adaptations reach the same distance to k-means.
+//!
+//! # What a session needs to serve refined sets
+//!
+//! Not done here, since it belongs to the session and its store: after the driver, call
+//! [`refine_from`] with the serving set as the warm start, on the same split of the
+//! buffered samples ([`crate::Holdout::split`]); build the candidate with
+//! [`Refined::point_set`]; apply the swap rule to that point set's held-out errors
+//! against the serving set's; persist the refined coordinates (one `f64` row per node,
+//! by key) in the session record beside the tree snapshot and restore them with it
+//! (falling back to the lattice centres for a record without them); and expose the
+//! refinement as a policy field (its step count, 0 for off) validated like the others.
 
 use rustc_hash::{FxHashMap, FxHashSet};
 use serde::Serialize;
