@@ -262,7 +262,9 @@ fn move_points(
             .iter()
             .map(|&i| error_fn.of_squared(crate::point_set::dist2(row(i), &candidate)))
             .sum();
-        if after >= before || occupied.contains(&bits(&candidate)) {
+        // Written so that a NaN (from a non-finite sample) refuses the move.
+        let lowers = after < before;
+        if !lowers || occupied.contains(&bits(&candidate)) {
             continue;
         }
         farthest = farthest.max(crate::point_set::dist2(current, &candidate).sqrt());

@@ -276,3 +276,20 @@ fn on_clustered_samples_refinement_beats_the_adapted_tree_on_fresh_samples() {
     adapt_with(&mut again, &train, &AdaptOptions::default());
     assert_eq!(again.fingerprint(), tree.fingerprint());
 }
+
+#[test]
+fn a_non_finite_sample_moves_no_point_off_the_box() {
+    // The session refuses such samples; the refinement must not turn one into a NaN
+    // point either (a move is kept only if its error is lower, and NaN is not lower).
+    for dims in [1usize, 2, 3] {
+        let points: Vec<f64> = (0..5 * dims).map(|i| ((i * 7) % 11) as f64 / 11.0).collect();
+        let mut train: Vec<f64> = (0..40 * dims).map(|i| ((i * 13) % 17) as f64 / 17.0).collect();
+        train[dims] = f64::NAN;
+        let held: Vec<f64> = (0..40 * dims).map(|i| ((i * 5) % 19) as f64 / 19.0).collect();
+        for held in [&held[..], &[]] {
+            let options = RefineOptions::default();
+            let (after, _) = refine_points(dims, &points, &train, held, ErrorFn::Direct, &options);
+            assert!(after.iter().all(|v| (0.0..=1.0).contains(v)), "dims {dims}: {after:?}");
+        }
+    }
+}
