@@ -2,13 +2,13 @@
 //! points and move them off the lattice, towards the samples they serve.
 //!
 //! The tree's points are cell centres, so an adapted set can only approximate the
-//! optimum its lattice allows; on the benchmark sets that left it 1-8% above k-means's
+//! optimum its lattice allows; on the benchmark sets that left it 1-10% above k-means's
 //! mean error at equal k. A refinement step assigns every training sample to its exact
 //! nearest point, then moves each point to the minimiser of its own samples' error, one
 //! majorise-minimise step at a time: for `EF(d) = d^p` with `p <= 2` the weighted mean
 //! with weights `d_i^(p-2)` (Weiszfeld's step for the direct error, the centroid for the
-//! square). A move is kept only if it lowers its samples' error, so the training error
-//! never rises. The held-out samples pick the step to keep, and the refined set replaces
+//! square; for `p > 2` the centroid, kept only where it helps). A move is kept only if
+//! it lowers its samples' error, so the training error never rises. The held-out samples pick the step to keep, and the refined set replaces
 //! the tree's only if it beats it on them by more than their noise ([`compare_paired`]).
 //!
 //! # Why refinement and not lookahead or a freer lattice
