@@ -8,7 +8,7 @@ use clap::{Args, ValueEnum};
 
 use adaspace_core::Limits;
 
-use crate::{
+use adaspace_server::{
     limits::ServerLimits,
     server::{ListenAddr, ServerConfig, TlsFiles},
     session::{NodeId, MAX_NODE_ID_CHARS},
@@ -71,7 +71,7 @@ pub struct ServeArgs {
     /// Connections the /metrics port serves at once; one more is answered 503 and closed.
     /// Lowered to 1/8 of the file descriptor limit when that is smaller, so the port
     /// cannot starve the gRPC listeners.
-    #[arg(long, env = "ADASPACE_METRICS_MAX_CONNECTIONS", default_value_t = crate::telemetry::DEFAULT_METRICS_MAX_CONNECTIONS)]
+    #[arg(long, env = "ADASPACE_METRICS_MAX_CONNECTIONS", default_value_t = adaspace_server::telemetry::DEFAULT_METRICS_MAX_CONNECTIONS)]
     pub metrics_max_connections: usize,
     /// A plaintext TCP listener serving grpc.health.v1 only (no API, no reflection), for
     /// probes that can speak neither TLS nor a token, such as kubelet's `grpc` probe; or

@@ -56,9 +56,9 @@ pub enum DialError {
     Read { flag: &'static str, path: PathBuf, cause: std::io::Error },
     #[error("--auth-token-file {}: {why}", path.display())]
     BadToken { path: PathBuf, why: &'static str },
-    #[error("--tls-ca / --tls-server-name: {}", crate::error_chain(cause))]
+    #[error("--tls-ca / --tls-server-name: {}", adaspace_server::error_chain(cause))]
     Tls { cause: tonic::transport::Error },
-    #[error("{target}: cannot connect: {}", crate::error_chain(cause))]
+    #[error("{target}: cannot connect: {}", adaspace_server::error_chain(cause))]
     Connect { target: String, cause: tonic::transport::Error },
 }
 

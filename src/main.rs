@@ -70,13 +70,13 @@ fn loadtest(args: &adaspace::loadtest::LoadtestArgs) -> anyhow::Result<()> {
 
 fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
     let cfg = args.to_config()?;
-    adaspace::telemetry::init_tracing(args.log_format.into());
+    adaspace_server::telemetry::init_tracing(args.log_format.into());
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     // The signal handlers go in before `serve` prints its listening line (see
     // `shutdown_signal`), inside the runtime they need.
     runtime.block_on(async {
-        let shutdown = adaspace::server::shutdown_signal();
-        adaspace::server::serve(cfg, shutdown).await
+        let shutdown = adaspace_server::server::shutdown_signal();
+        adaspace_server::server::serve(cfg, shutdown).await
     })?;
     Ok(())
 }

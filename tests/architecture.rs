@@ -87,7 +87,7 @@ fn the_embedded_python_mode_links_the_core_not_the_server() {
     // a gRPC stack into every Python training loop.
     let deps = normal_dependencies("adaspace-embedded", &[]);
     assert!(
-        !deps.iter().any(|d| d == "adaspace"),
+        !deps.iter().any(|d| d == "adaspace" || d == "adaspace-server"),
         "adaspace-embedded must not depend on the server crate"
     );
     assert_none_of(
@@ -150,7 +150,7 @@ fn the_session_engine_has_no_runtime_transport_metrics_logging_or_cli() {
         ],
     );
     // Both hosts run it (the check above would pass on a renamed package).
-    for host in ["adaspace", "adaspace-embedded"] {
+    for host in ["adaspace-server", "adaspace-embedded"] {
         let deps = normal_dependencies(host, &["--depth", "1"]);
         assert!(deps.iter().any(|d| d == "adaspace-session"), "{host}: {deps:?}");
     }

@@ -18,11 +18,11 @@
 
 use std::time::Duration;
 
-use adaspace::{
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use adaspace_server::{
     limits::ServerLimits,
     server::{Server as InProcess, ServerConfig},
 };
-use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use tokio_stream::StreamExt;
 use tonic::{transport::Channel, Code};
@@ -261,7 +261,7 @@ async fn vanishing_clients_and_deletes_leave_no_trace() {
     drop((bystander, c));
     running.shutdown().await.unwrap();
     until("the in-process server's store lock", async || {
-        adaspace::store::Store::open(dir.path()).is_ok()
+        adaspace_server::store::Store::open(dir.path()).is_ok()
     })
     .await;
 

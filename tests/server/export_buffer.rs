@@ -44,7 +44,7 @@ async fn an_export_copies_the_whole_buffer_and_the_import_keeps_what_fits() {
     let req =
         pb::ExportSessionRequest { session_id: id.clone(), include_samples: true, seal_seconds: 0 };
     let ex = c1.export_session(req).await.unwrap().into_inner();
-    let carried = adaspace::session::decode_export(&ex.data).unwrap().samples;
+    let carried = adaspace_server::session::decode_export(&ex.data).unwrap().samples;
     assert_eq!(carried.len(), BUFFERED * 2, "every buffered sample travels");
     assert_eq!(
         fill(&mut c1, m1, &id).await,

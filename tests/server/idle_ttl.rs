@@ -19,11 +19,11 @@ use std::{
     time::Duration,
 };
 
-use adaspace::{
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use adaspace_server::{
     server::{Server as InProcess, ServerConfig},
     store::{Store, StoreFaults, StoreOp},
 };
-use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 use rand::{rngs::StdRng, SeedableRng};
 use tonic::{transport::Channel, Code};
 

@@ -10,8 +10,8 @@
 //! record changed, and encoded again with the server's own `encode_export`, so only the
 //! import's checks stand between them and a live session.
 
-use adaspace::session::{decode_export, encode_export, SessionRecord};
 use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use adaspace_server::session::{decode_export, encode_export, SessionRecord};
 use rand::{rngs::StdRng, SeedableRng};
 use tonic::{transport::Channel, Code};
 

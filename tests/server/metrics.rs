@@ -19,7 +19,7 @@ use tokio::{
     net::TcpStream,
 };
 
-use adaspace::telemetry::{CONNECTION_TIMEOUT, HEADER_READ_TIMEOUT};
+use adaspace_server::telemetry::{CONNECTION_TIMEOUT, HEADER_READ_TIMEOUT};
 
 use crate::harness::*;
 
@@ -479,7 +479,7 @@ async fn rpcs_are_counted_by_method_and_code_and_sessions_get_their_own_series()
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn per_session_series_are_capped_and_never_duplicated() {
-    use adaspace::telemetry::sessions::MAX_SESSION_SERIES;
+    use adaspace_server::telemetry::sessions::MAX_SESSION_SERIES;
     let dir = temp_dir();
     let server = Server::start(dir.path(), &[]);
     let mut c = server.client().await;

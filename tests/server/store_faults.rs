@@ -1,5 +1,5 @@
 //! A failing disk under the real server: disk full, permission denied and fsync errors
-//! are injected at the store's file operations (`adaspace::store::StoreFaults`, the one
+//! are injected at the store's file operations (`adaspace_server::store::StoreFaults`, the one
 //! seam; everything above it is the real server on loopback TCP, in this process so the
 //! test can arm and clear the faults). While the disk fails, a swap is refused and the
 //! old set keeps serving, exactly as it was; each failed write is counted in the
@@ -14,12 +14,12 @@ use std::{
     sync::{Arc, Mutex, OnceLock},
 };
 
-use adaspace::{
+use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
+use adaspace_server::{
     server::{Server as InProcess, ServerConfig},
     session::SessionRecord,
     store::{self, Store, StoreFaults, StoreOp},
 };
-use adaspace_proto::v1::{self as pb, action_space_client::ActionSpaceClient};
 use rand::{rngs::StdRng, SeedableRng};
 use tonic::{transport::Channel, Code};
 

@@ -1,7 +1,8 @@
 //! The one error type of the embedded session. Each variant names the field or the limit
 //! and says which of the gRPC client's exceptions it raises ([`Code`]), so a program sees
 //! the same exception class whichever kind of session it uses. The messages are the
-//! server's where the same check fails there (`src/session/error.rs`).
+//! server's where the same check fails there
+//! (`crates/adaspace-server/src/session/error.rs`).
 
 use std::path::PathBuf;
 

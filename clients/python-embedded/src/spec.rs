@@ -1,6 +1,7 @@
 //! What an embedded session is and how it adapts, validated as the server validates a
-//! CreateSession or UpdateSession request (`src/grpc/convert.rs`), so a spec the server
-//! refuses is refused here with the same exception, and one it accepts behaves the same.
+//! CreateSession or UpdateSession request (`crates/adaspace-server/src/grpc/convert.rs`),
+//! so a spec the server refuses is refused here with the same exception, and one it
+//! accepts behaves the same.
 //! The types are the server's own (`adaspace_store`: the session file holds them), so a
 //! session written here is a server session and the other way round.
 

@@ -10,7 +10,7 @@
 //!
 //! Without a server URL, `GrpcActionSpace::embedded` (the `embedded` feature, on by
 //! default) starts the adaspace server in-process on an ephemeral loopback port, through
-//! the same `adaspace::server::Server::bind` that `adaspace serve` runs, and still talks
+//! the same `adaspace_server::server::Server::bind` that `adaspace serve` runs, and still talks
 //! gRPC to it: the agent exercises exactly the path a remote agent would. Without the
 //! feature the agent does not link the server at all, and a URL is required.
 
@@ -506,7 +506,7 @@ mod tests {
 /// library started in this process on a socket only (no TCP listener).
 #[cfg(all(test, feature = "embedded"))]
 mod unix_socket_tests {
-    use adaspace::server::{ListenAddr, Server, ServerConfig};
+    use adaspace_server::server::{ListenAddr, Server, ServerConfig};
 
     use super::*;
 
@@ -537,8 +537,8 @@ mod unix_socket_tests {
 mod embedded {
     use std::net::SocketAddr;
 
-    use adaspace::limits::ServerLimits;
-    use adaspace::server::{Running, Server, ServerConfig};
+    use adaspace_server::limits::ServerLimits;
+    use adaspace_server::server::{Running, Server, ServerConfig};
 
     use super::MAX_MESSAGE_BYTES;
     use crate::action_space::ActionSpaceError;
