@@ -73,9 +73,7 @@ async fn served_by_one(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_drains_at_once_move_every_session_once() {
-    let (da, db) = (temp_dir(), temp_dir());
-    let a = Server::start(da.path(), &["--node-id", "a"]);
-    let b = Server::start(db.path(), &["--node-id", "b"]);
+    let TwoNodes { dirs: [da, _db], one: a, two: b } = two_nodes_with(["a", "b"], [&[]; 2]);
     let (mut ca, mut cb) = (a.client().await, b.client().await);
     let mut rng = StdRng::seed_from_u64(21);
     let ids = sessions(&mut ca, 30, &mut rng).await;
@@ -98,9 +96,7 @@ async fn two_drains_at_once_move_every_session_once() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_rerun_completes_replaces_or_reports_what_an_interrupted_drain_left() {
-    let (da, db) = (temp_dir(), temp_dir());
-    let a = Server::start(da.path(), &["--node-id", "a"]);
-    let b = Server::start(db.path(), &["--node-id", "b"]);
+    let TwoNodes { dirs: _dirs, one: a, two: b } = two_nodes_with(["a", "b"], [&[]; 2]);
     let (mut ca, mut cb) = (a.client().await, b.client().await);
     let mut rng = StdRng::seed_from_u64(22);
     let ids = sessions(&mut ca, 3, &mut rng).await;
@@ -131,9 +127,7 @@ async fn a_rerun_completes_replaces_or_reports_what_an_interrupted_drain_left() 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_rerun_gives_a_lost_redirect_back() {
-    let (da, db) = (temp_dir(), temp_dir());
-    let a = Server::start(da.path(), &["--node-id", "a"]);
-    let b = Server::start(db.path(), &["--node-id", "b"]);
+    let TwoNodes { dirs: _dirs, one: a, two: b } = two_nodes_with(["a", "b"], [&[]; 2]);
     let (mut ca, mut cb) = (a.client().await, b.client().await);
     let mut rng = StdRng::seed_from_u64(23);
     let ids = sessions(&mut ca, 2, &mut rng).await;
@@ -194,9 +188,7 @@ async fn gated_proxy(to: std::net::SocketAddr, big: usize) -> (String, Arc<Notif
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_destination_slower_than_the_seal_loses_no_version() {
-    let (da, db) = (temp_dir(), temp_dir());
-    let a = Server::start(da.path(), &["--node-id", "a"]);
-    let b = Server::start(db.path(), &["--node-id", "b"]);
+    let TwoNodes { dirs: _dirs, one: a, two: b } = two_nodes_with(["a", "b"], [&[]; 2]);
     let (mut ca, mut cb) = (a.client().await, b.client().await);
     let mut rng = StdRng::seed_from_u64(24);
     let id = ca.create_session(spec(vec![0.0], vec![1.0], 400, MANUAL, 0)).await.unwrap();
@@ -243,10 +235,9 @@ async fn a_destination_slower_than_the_seal_loses_no_version() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn what_a_drain_does_not_move_is_unsealed_and_says_where_it_is() {
-    let (da, db) = (temp_dir(), temp_dir());
-    let a = Server::start(da.path(), &["--node-id", "a"]);
-    // Room for one session only.
-    let b = Server::start(db.path(), &["--node-id", "b", "--max-sessions", "1"]);
+    // Room for one session only on b.
+    let nodes = two_nodes_with(["a", "b"], [&[], &["--max-sessions", "1"]]);
+    let TwoNodes { dirs: _dirs, one: a, two: b } = nodes;
     let (mut ca, mut cb) = (a.client().await, b.client().await);
     let mut rng = StdRng::seed_from_u64(25);
     let ids = sessions(&mut ca, 3, &mut rng).await;
@@ -264,9 +255,7 @@ async fn what_a_drain_does_not_move_is_unsealed_and_says_where_it_is() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dry_run_moves_nothing_and_unseal_lifts_every_seal() {
-    let (da, db) = (temp_dir(), temp_dir());
-    let a = Server::start(da.path(), &["--node-id", "a"]);
-    let b = Server::start(db.path(), &["--node-id", "b"]);
+    let TwoNodes { dirs: _dirs, one: a, two: b } = two_nodes_with(["a", "b"], [&[]; 2]);
     let (mut ca, mut cb) = (a.client().await, b.client().await);
     let mut rng = StdRng::seed_from_u64(26);
     let ids = sessions(&mut ca, 3, &mut rng).await;

@@ -177,6 +177,46 @@ impl Drop for Server {
     }
 }
 
+/// Two replicas on loopback, each over its own data directory: the source and the
+/// destination of a move. The servers are declared first so they are killed before
+/// their directories go; a test restarting a node starts it again over `dirs[i]`.
+pub struct TwoNodes {
+    pub one: Server,
+    pub two: Server,
+    pub dirs: [tempfile::TempDir; 2],
+}
+
+/// Two replicas with node ids 1 and 2 and no other flags.
+pub fn two_nodes() -> TwoNodes {
+    two_nodes_with(["1", "2"], [&[]; 2])
+}
+
+/// Two replicas with node ids `ids`, each started with its own `extra` flags.
+pub fn two_nodes_with(ids: [&str; 2], extra: [&[&str]; 2]) -> TwoNodes {
+    let dirs = [temp_dir(), temp_dir()];
+    let start = |i: usize| {
+        let mut flags = vec!["--node-id", ids[i]];
+        flags.extend_from_slice(extra[i]);
+        Server::start(dirs[i].path(), &flags)
+    };
+    let (one, two) = (start(0), start(1));
+    TwoNodes { one, two, dirs }
+}
+
+/// A manual one-dimensional session of `size` points created on `c`, and its export
+/// without samples, sealed for `seal_seconds` (0: not sealed).
+pub async fn created_and_exported(
+    c: &mut ActionSpaceClient<Channel>,
+    size: u64,
+    seal_seconds: u32,
+) -> (String, pb::SessionExport) {
+    let created = c.create_session(spec(vec![0.0], vec![1.0], size, MANUAL, 0)).await.unwrap();
+    let id = created.into_inner().id;
+    let req =
+        pb::ExportSessionRequest { session_id: id.clone(), include_samples: false, seal_seconds };
+    (id, c.export_session(req).await.unwrap().into_inner())
+}
+
 /// The `*.session` files in a data directory.
 pub fn session_files(dir: &Path) -> usize {
     std::fs::read_dir(dir)

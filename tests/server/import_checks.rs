@@ -42,14 +42,9 @@ async fn create_error(c: &mut ActionSpaceClient<Channel>, req: pb::CreateSession
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_import_runs_the_checks_of_create_session() {
-    let (d1, d2) = (temp_dir(), temp_dir());
-    let one = Server::start(d1.path(), &["--node-id", "1"]);
-    let two = Server::start(d2.path(), &["--node-id", "2"]);
+    let TwoNodes { dirs: [_d1, d2], one, two } = two_nodes();
     let (mut c1, mut c2) = (one.client().await, two.client().await);
-    let id = c1.create_session(spec(vec![0.0], vec![1.0], 15, MANUAL, 0)).await.unwrap();
-    let id = id.into_inner().id;
-    let req = pb::ExportSessionRequest { session_id: id, include_samples: false, seal_seconds: 0 };
-    let base = c1.export_session(req).await.unwrap().into_inner().data;
+    let base = created_and_exported(&mut c1, 15, 0).await.1.data;
 
     let long = "x".repeat(100_000);
     let on_create = |f: fn(&mut pb::CreateSessionRequest)| {
@@ -142,19 +137,11 @@ async fn an_import_runs_the_checks_of_create_session() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_version_stops_at_the_last_one_and_survives_a_restart() {
-    let (d1, d2) = (temp_dir(), temp_dir());
-    let one = Server::start(d1.path(), &["--node-id", "1"]);
-    let two = Server::start(d2.path(), &["--node-id", "2"]);
+    let TwoNodes { dirs: [_d1, d2], one, two } = two_nodes();
     let (mut c1, mut c2) = (one.client().await, two.client().await);
     let mut rng = StdRng::seed_from_u64(7);
-    let id = c1.create_session(spec(vec![0.0], vec![1.0], 31, MANUAL, 0)).await.unwrap();
-    let id = id.into_inner().id;
-    let req = pb::ExportSessionRequest {
-        session_id: id.clone(),
-        include_samples: false,
-        seal_seconds: 0,
-    };
-    let base = c1.export_session(req).await.unwrap().into_inner().data;
+    let (id, ex) = created_and_exported(&mut c1, 31, 0).await;
+    let base = ex.data;
     let last = SessionRecord::MAX_VERSION;
     let s = import(&mut c2, forged(&base, |r| r.version = last - 1)).await.unwrap();
     assert_eq!(s.version, last - 1);

@@ -18,18 +18,9 @@ fn reworded(s: Status) -> Status {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_moved_session_is_followed_whatever_its_message_says() {
-    let (d1, d2) = (temp_dir(), temp_dir());
-    let one = Server::start(d1.path(), &["--node-id", "1"]);
-    let two = Server::start(d2.path(), &["--node-id", "2"]);
+    let TwoNodes { dirs: _dirs, one, two } = two_nodes();
     let (mut c1, mut c2) = (one.client().await, two.client().await);
-    let id = c1.create_session(spec(vec![0.0], vec![1.0], 15, MANUAL, 0)).await.unwrap();
-    let id = id.into_inner().id;
-    let export = pb::ExportSessionRequest {
-        session_id: id.clone(),
-        include_samples: false,
-        seal_seconds: 30,
-    };
-    let ex = c1.export_session(export).await.unwrap().into_inner();
+    let (id, ex) = created_and_exported(&mut c1, 15, 30).await;
     let imported = c2.import_session(pb::ImportSessionRequest { data: ex.data }).await;
     let imported = imported.unwrap().into_inner();
     c1.complete_move(pb::CompleteMoveRequest {
