@@ -1,5 +1,6 @@
 //! The `adaspace` command: a thin clap front over the library.
 
+use adaspace_server::{server::ServerError, telemetry::TelemetryError};
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
@@ -74,11 +75,35 @@ fn serve(args: &adaspace::config::ServeArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     // The signal handlers go in before `serve` prints its listening line (see
     // `shutdown_signal`), inside the runtime they need.
-    runtime.block_on(async {
-        let shutdown = adaspace_server::server::shutdown_signal();
-        adaspace_server::server::serve(cfg, shutdown).await
-    })?;
-    Ok(())
+    runtime
+        .block_on(async {
+            let shutdown = adaspace_server::server::shutdown_signal();
+            adaspace_server::server::serve(cfg, shutdown).await
+        })
+        .map_err(|e| match serve_flag(&e) {
+            Some(flag) => anyhow::Error::from(e).context(flag),
+            None => e.into(),
+        })
+}
+
+/// The `serve` flag a server error is about: the library names the setting (the gRPC
+/// listener, the TLS certificate and key), the command line names what the user typed.
+/// Exhaustive, so a new error decides whether it has one.
+fn serve_flag(e: &ServerError) -> Option<&'static str> {
+    match e {
+        ServerError::NoListener
+        | ServerError::Bind { .. }
+        | ServerError::NotASocket { .. }
+        | ServerError::SocketInUse { .. } => Some("--listen"),
+        ServerError::HealthBind { .. } => Some("--health-listen"),
+        ServerError::Telemetry(TelemetryError::Bind { .. }) => Some("--metrics-listen"),
+        ServerError::Tls(_) => Some("--tls-cert/--tls-key"),
+        ServerError::Store(_)
+        | ServerError::Telemetry(TelemetryError::Recorder(_))
+        | ServerError::Reflection(_)
+        | ServerError::Transport(_)
+        | ServerError::Task(_) => None,
+    }
 }
 
 #[cfg(test)]

@@ -3,9 +3,13 @@
 //! compiler cannot see is someone adding such a dependency to a manifest; this test asks
 //! cargo for each guarded crate's normal dependency closure and refuses the crates that
 //! would break the layering (and, for the session-file crate, anything beyond its
-//! allow-list).
+//! allow-list). The command line's seam is checked on `cargo metadata`'s resolved graph
+//! with every feature on: no clap in the server library, and no package linking the CLI.
 
-use std::process::Command;
+use std::{
+    collections::{BTreeMap, BTreeSet},
+    process::Command,
+};
 
 /// The names in `cargo tree -p PACKAGE -e normal` (with `extra` arguments).
 fn normal_dependencies(package: &str, extra: &[&str]) -> Vec<String> {
@@ -154,4 +158,93 @@ fn the_session_engine_has_no_runtime_transport_metrics_logging_or_cli() {
         let deps = normal_dependencies(host, &["--depth", "1"]);
         assert!(deps.iter().any(|d| d == "adaspace-session"), "{host}: {deps:?}");
     }
+}
+
+/// The workspace's resolved crate graph with every feature of every member on (the
+/// widest graph any build of it can have): `cargo metadata`'s packages and resolve.
+fn crate_graph() -> serde_json::Value {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["metadata", "--offline", "--locked", "--format-version", "1", "--all-features"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo metadata runs");
+    assert!(
+        out.status.success(),
+        "cargo metadata failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("cargo metadata prints JSON")
+}
+
+/// Each package's normal (not dev, not build) dependencies, by package name: the edges
+/// of the graph a library's users link.
+fn normal_edges(graph: &serde_json::Value) -> BTreeMap<String, BTreeSet<String>> {
+    let names: BTreeMap<&str, &str> = graph["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["id"].as_str().unwrap(), p["name"].as_str().unwrap()))
+        .collect();
+    let mut edges = BTreeMap::new();
+    for node in graph["resolve"]["nodes"].as_array().unwrap() {
+        let deps: BTreeSet<String> = node["deps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| d["dep_kinds"].as_array().unwrap().iter().any(|k| k["kind"].is_null()))
+            .map(|d| names[d["pkg"].as_str().unwrap()].to_owned())
+            .collect();
+        // Two versions of one crate are one name: their edges are merged.
+        edges
+            .entry(names[node["id"].as_str().unwrap()].to_owned())
+            .or_insert_with(BTreeSet::new)
+            .extend(deps);
+    }
+    edges
+}
+
+/// Every package `from` reaches through normal dependencies, `from` included.
+fn closure(edges: &BTreeMap<String, BTreeSet<String>>, from: &str) -> BTreeSet<String> {
+    let mut seen = BTreeSet::from([from.to_owned()]);
+    let mut todo = vec![from.to_owned()];
+    while let Some(p) = todo.pop() {
+        for d in &edges[&p] {
+            if seen.insert(d.clone()) {
+                todo.push(d.clone());
+            }
+        }
+    }
+    seen
+}
+
+/// The command-line parser and its parts. (`anyhow` is no CLI crate here: prost-derive
+/// links it at build time; that the library's errors are no `anyhow` is a rule of the
+/// code, not of the graph.)
+const CLI_CRATES: &[&str] = &["clap", "clap_builder", "clap_derive", "clap_lex"];
+
+#[test]
+fn the_command_line_never_reaches_the_server_library() {
+    let edges = normal_edges(&crate_graph());
+    // The server library links no CLI crate and not the `adaspace` package (the CLI).
+    let server = closure(&edges, "adaspace-server");
+    let cli: Vec<&String> =
+        server.iter().filter(|p| CLI_CRATES.contains(&p.as_str()) || *p == "adaspace").collect();
+    assert!(cli.is_empty(), "adaspace-server links {cli:?}");
+    // Nothing links the CLI package as a library: the agent's and the lab's embedded
+    // server is adaspace-server.
+    let users: Vec<&String> =
+        edges.iter().filter(|(_, d)| d.contains("adaspace")).map(|(p, _)| p).collect();
+    assert!(users.is_empty(), "{users:?} depend on the adaspace command-line package");
+    assert!(edges["adaspace-agent"].contains("adaspace-server"), "{:?}", edges["adaspace-agent"]);
+    assert!(edges["adaspace"].contains("adaspace-server"), "{:?}", edges["adaspace"]);
+    // clap reaches the agent only through its own command line: none of what it links
+    // for the embedded server (or anything else) brings it.
+    for dep in edges["adaspace-agent"].iter().filter(|d| !CLI_CRATES.contains(&d.as_str())) {
+        let through = closure(&edges, dep);
+        assert!(!through.contains("clap"), "adaspace-agent's dependency {dep} links clap");
+    }
+    // The graph is the one cargo resolved (the checks above would pass on an empty one).
+    assert!(closure(&edges, "adaspace").contains("clap"));
+    assert!(server.contains("tonic") && server.contains("adaspace-session"), "{server:?}");
 }

@@ -170,7 +170,7 @@ async fn a_lower_limit_on_restart_keeps_every_stored_session() {
         let named = if flags[0] == "--max-sessions" {
             "sessions limit reached: at most 2 live sessions".to_owned()
         } else {
-            "memory budget reached: --max-total-points 100, 121 points in use by 3 sessions, \
+            "memory budget reached: max_total_points 100, 121 points in use by 3 sessions, \
              this session asks for 7"
                 .to_owned()
         };

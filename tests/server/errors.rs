@@ -389,7 +389,7 @@ async fn bad_stream_messages_get_in_band_statuses_and_the_stream_stays_open() {
             "response over message limit",
             query(&s.id, vec![0.1; 128], 21),
             Code::InvalidArgument,
-            "the response would take up to 26944 bytes, above the message limit of 16384 bytes (--max-message-bytes): send fewer proto-actions or a smaller k".into(),
+            "the response would take up to 26944 bytes, above the message limit of 16384 bytes (max_message_bytes): send fewer proto-actions or a smaller k".into(),
         ),
         (
             "unknown session",
@@ -512,7 +512,7 @@ async fn the_memory_budget_refuses_a_creation_beyond_it() {
     assert_eq!(err.code(), Code::ResourceExhausted);
     assert_eq!(
         err.message(),
-        "memory budget reached: --max-total-points 100, 60 points in use by 1 sessions, this \
+        "memory budget reached: max_total_points 100, 60 points in use by 1 sessions, this \
          session asks for 41"
     );
     c.create_session(spec(vec![0.0], vec![1.0], 40, MANUAL, 0)).await.unwrap();

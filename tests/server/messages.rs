@@ -23,8 +23,8 @@ async fn a_node_less_server_says_it_has_no_node_id() {
     assert_eq!(
         err.message(),
         format!(
-            "session {id} is owned by node 7, and this server has no node id (--node-id; it \
-             is a single-node server): send the call to node 7"
+            "session {id} is owned by node 7, and this server has no node id (it is a \
+             single-node server): send the call to node 7"
         )
     );
 }
@@ -46,14 +46,18 @@ fn serve_fails(args: &[&str]) -> (bool, String) {
 fn a_port_in_use_is_reported_once() {
     let taken = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
-    for (flag, other) in [("--listen", "--metrics-listen"), ("--metrics-listen", "--listen")] {
+    for (flag, other, listener) in
+        [("--listen", "--metrics-listen", "gRPC"), ("--metrics-listen", "--listen", "metrics")]
+    {
         let (ok, stderr) = serve_fails(&[flag, &addr, other, "127.0.0.1:0"]);
         assert!(!ok, "{stderr}");
         let error = stderr.lines().find(|l| l.starts_with("error: ")).unwrap_or_else(|| {
             panic!("{flag}: no error line in {stderr}");
         });
         assert_eq!(error.matches("Address already in use").count(), 1, "{flag}: {error}");
-        assert!(error.contains(&format!("binding {flag} {addr}: ")), "{flag}: {error}");
+        // The library names the listener; the command line adds the flag the user typed.
+        let said = format!("error: {flag}: binding the {listener} listener {addr}: ");
+        assert!(error.starts_with(&said), "{flag}: {error}");
     }
 }
 

@@ -247,7 +247,7 @@ async fn bad_imports_get_exact_statuses_and_change_nothing() {
     import(&mut c2, ex.data.clone()).await.unwrap();
     let e = import(&mut c2, ex_big.data.clone()).await.unwrap_err();
     assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
-    assert!(e.message().starts_with("memory budget reached: --max-total-points 60"), "{e:?}");
+    assert!(e.message().starts_with("memory budget reached: max_total_points 60"), "{e:?}");
     c2.create_session(spec(vec![0.0], vec![1.0], 15, OFF, 0)).await.unwrap();
     c2.delete_session(pb::DeleteSessionRequest { session_id: small.get_ref().id.clone() })
         .await

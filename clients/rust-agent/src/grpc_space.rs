@@ -10,8 +10,8 @@
 //!
 //! Without a server URL, `GrpcActionSpace::embedded` (the `embedded` feature, on by
 //! default) starts the adaspace server in-process on an ephemeral loopback port, through
-//! the same `adaspace_server::server::Server::bind` that `adaspace serve` runs, and still talks
-//! gRPC to it: the agent exercises exactly the path a remote agent would. Without the
+//! the same `adaspace_server::server::Server::bind` that `adaspace serve` runs, and still
+//! talks gRPC to it: the agent exercises exactly the path a remote agent would. Without the
 //! feature the agent does not link the server at all, and a URL is required.
 
 use std::time::Duration;

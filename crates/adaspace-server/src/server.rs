@@ -223,17 +223,17 @@ pub enum ServerError {
     Store(StoreError),
     #[error(transparent)]
     Telemetry(#[from] TelemetryError),
-    #[error("--listen: no listener given")]
+    #[error("listen: no listener given")]
     NoListener,
-    #[error("binding --listen {addr}: {cause}")]
+    #[error("binding the gRPC listener {addr}: {cause}")]
     Bind { addr: ListenAddr, cause: std::io::Error },
-    #[error("binding --health-listen {addr}: {cause}")]
+    #[error("binding the health listener {addr}: {cause}")]
     HealthBind { addr: SocketAddr, cause: std::io::Error },
-    #[error("--listen unix:{}: the path exists and is not a socket; not removing it", path.display())]
+    #[error("gRPC listener unix:{}: the path exists and is not a socket; not removing it", path.display())]
     NotASocket { path: PathBuf },
-    #[error("--listen unix:{}: another process is listening on this socket", path.display())]
+    #[error("gRPC listener unix:{}: another process is listening on this socket", path.display())]
     SocketInUse { path: PathBuf },
-    #[error("TLS (--tls-cert/--tls-key): {}", crate::error_chain(.0))]
+    #[error("TLS (the certificate chain and key): {}", crate::error_chain(.0))]
     Tls(tonic::transport::Error),
     #[error("reflection descriptor set: {0}")]
     Reflection(tonic_reflection::server::Error),
@@ -386,7 +386,7 @@ impl Server {
             tracing::warn!(
                 asked = cfg.metrics_max_connections,
                 max = fds.metrics_max_connections,
-                "--metrics-max-connections lowered to 1/{METRICS_FD_SHARE} of the descriptor limit"
+                "metrics_max_connections lowered to 1/{METRICS_FD_SHARE} of the descriptor limit"
             );
         }
         let metrics_addr = match cfg.metrics_listen {

@@ -55,13 +55,13 @@ pub enum SessionError {
     NameTaken { name: String, id: String },
     #[error("sessions limit reached: at most {max} live sessions")]
     TooManySessions { max: usize },
-    #[error("memory budget reached: --max-total-points {budget}, {used} points in use by {sessions} sessions, this session asks for {asked}")]
+    #[error("memory budget reached: max_total_points {budget}, {used} points in use by {sessions} sessions, this session asks for {asked}")]
     OverBudget { budget: u64, used: u64, sessions: usize, asked: u64 },
     #[error("{field} must be in {min}..={max}, got {got}")]
     OutOfRange { field: &'static str, got: u64, min: u64, max: u64 },
     #[error("k = {k} is above the session size {size}")]
     KAboveSize { k: u32, size: usize },
-    #[error("the response would take up to {bytes} bytes, above the message limit of {max} bytes (--max-message-bytes): send fewer proto-actions or a smaller k")]
+    #[error("the response would take up to {bytes} bytes, above the message limit of {max} bytes (max_message_bytes): send fewer proto-actions or a smaller k")]
     ResponseTooLarge { bytes: u64, max: usize },
     #[error("proto_actions is empty: send at least one proto-action of {dims} values")]
     EmptyBatch { dims: usize },
@@ -101,7 +101,7 @@ impl From<super::BadNodeId> for SessionError {
 fn this_node(here: Option<&str>) -> String {
     match here {
         Some(node) => format!("not this node ({node})"),
-        None => "and this server has no node id (--node-id; it is a single-node server)".into(),
+        None => "and this server has no node id (it is a single-node server)".into(),
     }
 }
 

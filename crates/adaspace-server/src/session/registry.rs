@@ -154,7 +154,7 @@ impl Registry {
             tracing::warn!(
                 points,
                 max_total_points = limits.max_total_points,
-                "restored sessions hold more points than --max-total-points allows; no new \
+                "restored sessions hold more points than the max_total_points limit allows; no new \
                  session can be created until some are deleted"
             );
         }
@@ -164,7 +164,7 @@ impl Registry {
             tracing::warn!(
                 sessions = n,
                 max_sessions = limits.max_sessions,
-                "restored more sessions than --max-sessions allows; no new session can be \
+                "restored more sessions than the max_sessions limit allows; no new session can be \
                  created until some are deleted"
             );
         }

@@ -95,7 +95,7 @@ pub fn init_tracing(format: LogFormat) {
 pub enum TelemetryError {
     #[error("metrics recorder: {0}")]
     Recorder(String),
-    #[error("binding --metrics-listen {addr}: {cause}")]
+    #[error("binding the metrics listener {addr}: {cause}")]
     Bind { addr: SocketAddr, cause: std::io::Error },
 }
 
