@@ -18,7 +18,7 @@ use adaspace_core::baseline::UniformGrid;
 use adaspace_core::samples::{self, SamplesError};
 use adaspace_core::{
     self as space, AdaptOptions, Bounds, ErrorFn, Expansion, Holdout, Limits, PointSet, SpaceError,
-    Tree, TreeConfig, UpdateRules,
+    Split, Tree, TreeConfig, UpdateRules,
 };
 
 fn parse_holdout(s: &str) -> Result<Holdout, SpaceError> {
@@ -57,6 +57,11 @@ pub struct AdaptArgs {
     /// exactly, as its reference implementation runs it).
     #[arg(long, default_value = "demand")]
     pub expansion: Expansion,
+    /// How a node expands: full (along every axis, 2^n children; up to 16 dims) or
+    /// widest (along one axis: a binary tree whose size moves one point at a time, any
+    /// dims, demand only). Unset: full up to 16 dims, widest above.
+    #[arg(long)]
+    pub split: Option<Split>,
     /// Lower corner of the box the samples are in (comma-separated).
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true, requires = "high")]
     pub low: Option<Vec<f64>>,
@@ -141,6 +146,7 @@ struct Summary {
     stop: space::StopReason,
     best_iteration: u32,
     expansion: Expansion,
+    split: Split,
     min_level: u32,
     size: usize,
     initial_size: usize,
@@ -193,8 +199,9 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
         max_depth: args.max_depth,
     };
     let rules = UpdateRules { expansion: args.expansion, min_level: args.min_level };
+    let split = Split::resolve(args.split, args.dims, None)?;
     // Refuse a bad tree before reading any file.
-    let mut tree = Tree::with_rules(cfg, rules, &limits)?;
+    let mut tree = Tree::with_split(cfg, split, rules, &limits)?;
     let grid = UniformGrid::new(args.dims, args.size, &limits)?;
     let train = load(&args.samples, args.dims, &bounds)?;
     let test = args.test.as_ref().map(|p| load(p, args.dims, &bounds)).transpose()?;
@@ -237,6 +244,7 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
         stop: outcome.stop,
         best_iteration: outcome.best_iteration,
         expansion: args.expansion,
+        split,
         min_level: args.min_level,
         size: args.size,
         initial_size: outcome.initial_size,

@@ -102,7 +102,8 @@ pub struct ServeArgs {
     /// Live sessions at most.
     #[arg(long, env = "ADASPACE_MAX_SESSIONS", default_value_t = 256)]
     pub max_sessions: usize,
-    /// Dimensions of an action box at most.
+    /// Dimensions of an action box at most (up to 64; above 16 a session's tree uses
+    /// the binary split).
     #[arg(long, env = "ADASPACE_MAX_DIMS", default_value_t = Limits::default().max_dims)]
     pub max_dims: usize,
     /// Discrete actions (size k) per session at most.
@@ -209,7 +210,7 @@ impl ServeArgs {
     pub fn to_config(&self) -> Result<ServerConfig, ConfigError> {
         let args = self;
         let space = Limits {
-            max_dims: at_least("max-dims", args.max_dims, 1, Some(Limits::default().max_dims))?,
+            max_dims: at_least("max-dims", args.max_dims, 1, Some(Limits::HARD_MAX_DIMS))?,
             max_size: at_least("max-size", args.max_size, 1, Some(u32::MAX as u64))?,
             max_depth: at_least("max-depth", args.max_depth, 1, Some(Limits::HARD_MAX_DEPTH))?,
         };

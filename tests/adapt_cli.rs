@@ -117,3 +117,48 @@ fn a_figure_without_a_file_name_goes_under_runs_named_after_the_samples() {
         assert!(stderr.contains("built without the `plot` feature"), "{stderr}");
     }
 }
+
+/// The summary's last JSON line of a successful run.
+fn summary_of(out: &std::process::Output) -> serde_json::Value {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let last = out.stdout.split(|&b| b == b'\n').filter(|l| !l.is_empty()).last().unwrap();
+    serde_json::from_slice(last).unwrap()
+}
+
+#[test]
+fn the_split_is_chosen_by_flag_or_by_the_dims_and_one_the_dims_cannot_use_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let widest = ["--iterations", "1", "--json", "--split", "widest"];
+    let s = summary_of(&adaspace().args(LOBE).args(widest).output().unwrap());
+    assert_eq!((s["split"].as_str(), s["final_size"].as_u64()), (Some("widest"), Some(341)));
+    let s =
+        summary_of(&adaspace().args(LOBE).args(["--iterations", "1", "--json"]).output().unwrap());
+    assert_eq!(s["split"], "full");
+
+    // 17 dims: 200 points spread around the cube's centre, deterministic.
+    let csv = dir.path().join("17d.csv");
+    let rows: Vec<String> = (0..200)
+        .map(|i| {
+            let row: Vec<String> = (0..17)
+                .map(|j| format!("{:.4}", 0.3 + 0.4 * (((i * 7 + j * 13) % 29) as f64 / 29.0)))
+                .collect();
+            row.join(",")
+        })
+        .collect();
+    std::fs::write(&csv, rows.join("\n") + "\n").unwrap();
+    let base = ["adapt", "--dims", "17", "--size", "100", "--iterations", "2", "--json"];
+    let s = summary_of(&adaspace().args(base).arg("--samples").arg(&csv).output().unwrap());
+    assert_eq!((s["split"].as_str(), s["final_size"].as_u64()), (Some("widest"), Some(100)));
+
+    let full = adaspace().args(base).arg("--samples").arg(&csv).args(["--split", "full"]).output();
+    let full = full.unwrap();
+    assert!(!full.status.success());
+    let stderr = String::from_utf8_lossy(&full.stderr);
+    assert_eq!(stderr, "error: split = full supports dims up to 16, got dims = 17\n");
+    // The floor is counted under the split in force: a binary floor of level 7 is 255
+    // points.
+    let floor =
+        adaspace().args(base).arg("--samples").arg(&csv).args(["--min-level", "7"]).output();
+    let stderr = String::from_utf8(floor.unwrap().stderr).unwrap();
+    assert!(stderr.contains("min_level = 7 keeps the full tree of levels 0..=7, 255 points, which does not fit in size = 100"), "{stderr}");
+}

@@ -69,6 +69,8 @@ async fn restart_keeps_ids_versions_points_and_shutdown_persists() {
         holdout_fraction: Some(0.3),
         min_level: 1,
         expansion: pb::adaptation_policy::Expansion::Thesis as i32,
+        // The resolved split, as the session reports it back.
+        split: pb::adaptation_policy::Split::Full as i32,
     };
     c.update_session(pb::UpdateSessionRequest { session_id: b.id.clone(), policy: Some(manual) })
         .await

@@ -71,13 +71,13 @@ async fn bad_creates_get_exact_statuses_and_create_nothing() {
             "no dims",
             |r| (r.low, r.high) = (vec![], vec![]),
             Code::InvalidArgument,
-            "dims must be in 1..=16, got 0",
+            "dims must be in 1..=64, got 0",
         ),
         (
-            "17 dims",
-            |r| (r.low, r.high) = (vec![0.0; 17], vec![1.0; 17]),
+            "65 dims",
+            |r| (r.low, r.high) = (vec![0.0; 65], vec![1.0; 65]),
             Code::InvalidArgument,
-            "dims must be in 1..=16, got 17",
+            "dims must be in 1..=64, got 65",
         ),
         (
             "ragged box",

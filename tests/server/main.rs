@@ -15,6 +15,7 @@ mod durability;
 mod errors;
 mod export_buffer;
 mod faults;
+mod high_dims;
 mod idle_ttl;
 mod import_checks;
 mod lifecycle;

@@ -177,8 +177,18 @@ fn policy_args(
     holdout_fraction: Option<f64>,
     min_level: u32,
     expansion: String,
+    split: Option<String>,
 ) -> PolicyArgs {
-    PolicyArgs { mode, adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion }
+    PolicyArgs {
+        mode,
+        adapt_every,
+        warmup,
+        max_iterations,
+        holdout_fraction,
+        min_level,
+        expansion,
+        split,
+    }
 }
 
 #[pymethods]
@@ -194,7 +204,7 @@ impl Core {
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (id, low, high, size, error_fn_kind, power, max_depth, name, mode,
         adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion,
-        preset, buffer_samples, path=None))]
+        preset, buffer_samples, path=None, split=None))]
     fn new(
         py: Python<'_>,
         id: String,
@@ -215,6 +225,7 @@ impl Core {
         preset: Option<&Bound<'_, PyArrayDyn<f32>>>,
         buffer_samples: usize,
         path: Option<PathBuf>,
+        split: Option<String>,
     ) -> PyResult<Self> {
         let ef = error_fn(error_fn_kind, power)?;
         let spec = spec::new_spec(low, high, size, ef, max_depth, name).map_err(Failed)?;
@@ -226,8 +237,9 @@ impl Core {
             holdout_fraction,
             min_level,
             expansion,
+            split,
         )
-        .resolve(&spec)
+        .resolve(&spec, None)
         .map_err(Failed)?;
         if let Some(p) = &path {
             let opened = py.detach(|| Session::open(p, Some(&spec), buffer_samples));
@@ -475,13 +487,17 @@ impl Core {
         d.set_item("holdout_fraction", p.holdout.fraction())?;
         d.set_item("min_level", p.rules.min_level)?;
         d.set_item("expansion", p.rules.expansion.as_str())?;
+        d.set_item("split", p.split.as_str())?;
         d.set_item("path", shared.path.as_ref().map(|p| p.to_string_lossy().into_owned()))?;
         Ok(d)
     }
 
     /// Replaces the policy whole (the Python side fills in the current values for the
-    /// arguments left out). Refused, with nothing changed, when a value is.
+    /// arguments left out; `split` may only name the session's own). Refused, with
+    /// nothing changed, when a value is.
     #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (mode, adapt_every, warmup, max_iterations, holdout_fraction,
+        min_level, expansion, split=None))]
     fn update_policy(
         &self,
         mode: String,
@@ -491,8 +507,10 @@ impl Core {
         holdout_fraction: Option<f64>,
         min_level: u32,
         expansion: String,
+        split: Option<String>,
     ) -> PyResult<()> {
         self.owned()?;
+        let shared = &self.session.shared;
         let policy = policy_args(
             mode,
             adapt_every,
@@ -501,8 +519,9 @@ impl Core {
             holdout_fraction,
             min_level,
             expansion,
+            split,
         )
-        .resolve(&self.session.shared.spec)
+        .resolve(&shared.spec, Some(shared.policy().split))
         .map_err(Failed)?;
         self.session.set_policy(policy);
         Ok(())

@@ -155,7 +155,8 @@ impl Session {
         buffer_samples: usize,
         path: Option<PathBuf>,
     ) -> Result<Self, EmbedError> {
-        let mut tree = Tree::with_rules(spec.tree_config(), policy.rules, &spec::limits())?;
+        let mut tree =
+            Tree::with_split(spec.tree_config(), policy.split, policy.rules, &spec::limits())?;
         if !preset.is_empty() {
             adapt_with(&mut tree, preset, &spec::options(&policy, None));
         }

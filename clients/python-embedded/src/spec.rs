@@ -6,7 +6,7 @@
 //! session written here is a server session and the other way round.
 
 use adaspace_core::{
-    check_float32_box, Bounds, ErrorFn, Expansion, Holdout, Limits, SpaceError, UpdateRules,
+    check_float32_box, Bounds, ErrorFn, Expansion, Holdout, Limits, SpaceError, Split, UpdateRules,
 };
 use adaspace_store::{Policy, PolicyMode, SessionSpec};
 
@@ -50,6 +50,8 @@ pub struct PolicyArgs {
     pub holdout_fraction: Option<f64>,
     pub min_level: u32,
     pub expansion: String,
+    /// `None`: the default at creation, the session's own split after.
+    pub split: Option<String>,
 }
 
 /// `max_iterations` of a policy or an adapt call: 0 = the default.
@@ -67,13 +69,17 @@ pub fn max_iterations(field: &'static str, got: u32) -> Result<Option<u32>, Embe
 }
 
 impl PolicyArgs {
-    /// Validates the policy for a session of `spec` (the floor must fit in it).
-    pub fn resolve(&self, spec: &SessionSpec) -> Result<Policy, EmbedError> {
+    /// Validates the policy for a session of `spec` (the split must serve its dims and
+    /// the floor fit in it under that split) whose tree was `built` with a split already
+    /// (`None`: a new session).
+    pub fn resolve(&self, spec: &SessionSpec, built: Option<Split>) -> Result<Policy, EmbedError> {
         let mode = parse_mode(&self.mode)?;
         let holdout = Holdout::new(self.holdout_fraction.unwrap_or(Holdout::DEFAULT.fraction()))?;
         let expansion: Expansion = self.expansion.parse()?;
+        let asked = self.split.as_deref().map(str::parse::<Split>).transpose()?;
+        let split = Split::resolve(asked, spec.dims(), built)?;
         let rules = UpdateRules { expansion, min_level: self.min_level };
-        rules.validate(&spec.tree_config())?;
+        rules.validate_for(&spec.tree_config(), split)?;
         Ok(Policy {
             mode,
             adapt_every: if self.adapt_every == 0 {
@@ -86,6 +92,7 @@ impl PolicyArgs {
                 .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
             holdout,
             rules,
+            split,
         })
     }
 }
@@ -148,7 +155,7 @@ pub fn spec_mismatch(file: &SessionSpec, asked: &SessionSpec) -> Option<String> 
 }
 
 /// The server's default space limits (`ServerLimits::default().space`): 2^20 points per
-/// session, 16 dims, depth 24.
+/// session, 64 dims, depth 24.
 pub fn limits() -> Limits {
     Limits { max_size: 1 << 20, ..Limits::default() }
 }

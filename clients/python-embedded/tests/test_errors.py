@@ -43,7 +43,12 @@ BASE = dict(low=[-1.0, -1.0], high=[1.0, 1.0], size=15)
 BAD_SPECS = [
     dict(low=[1.0], high=[0.0], size=7),
     dict(low=[0.0, NAN], high=[1.0, 1.0], size=7),
-    dict(low=[0.0] * 17, high=[1.0] * 17, size=7),
+    dict(low=[0.0] * 65, high=[1.0] * 65, size=7),
+    dict(low=[0.0] * 17, high=[1.0] * 17, size=7, split="full"),
+    dict(low=[0.0] * 17, high=[1.0] * 17, size=100, min_level=7),
+    dict(low=[0.0] * 17, high=[1.0] * 17, size=7, expansion="thesis"),
+    dict(BASE, split="quad"),
+    dict(BASE, split="widest", min_level=4),
     dict(low=[-1e39], high=[1e39], size=7),
     dict(low=[1e-300], high=[2e-300], size=7),
     dict(BASE, size=0),
@@ -102,7 +107,14 @@ def test_bad_adapt_and_policy_calls_raise_the_same_error(client):
     # The server names its RPC (UpdateSession), the embedded session its method.
     e = same_error(remote.adapt, local.adapt, ids, message=False)
     assert isinstance(e, adaspace.FailedPrecondition) and "policy mode is off" in str(e)
-    for kwargs in ({"adaptation": "bogus"}, {"max_iterations": 5000}, {"adapt_every": -1}, {"warmup": 2**64}):
+    for kwargs in (
+        {"adaptation": "bogus"},
+        {"max_iterations": 5000},
+        {"adapt_every": -1},
+        {"warmup": 2**64},
+        {"split": "widest"},
+        {"split": "bogus"},
+    ):
         same_error(lambda: remote.update_policy(**kwargs), lambda: local.update_policy(**kwargs), ids)
     assert local.refresh().adaptation == remote.refresh().adaptation == "off"  # nothing changed
     for s in (remote, local):

@@ -190,7 +190,7 @@ BAD_SPACES = {
     "dict": (gym.spaces.Dict({"a": gym.spaces.Box(-1, 1, (1,))}), "needs a Box action space, got Dict("),
     "unbounded": (gym.spaces.Box(-np.inf, np.inf, (2,), np.float32), "is unbounded"),
     "half-bounded": (gym.spaces.Box(np.array([-1.0, 0.0]), np.array([1.0, np.inf]), dtype=np.float64), "is unbounded"),
-    "too many dims": (gym.spaces.Box(-0.4, 0.4, (17,), np.float32), f"has 17 dimensions; a session has at most {MAX_DIMS}"),
+    "too many dims": (gym.spaces.Box(-0.4, 0.4, (65,), np.float32), f"has 65 dimensions; a session has at most {MAX_DIMS}"),
 }
 
 

@@ -275,6 +275,15 @@ enum AdaptationMode {
     Off,
 }
 
+/// How a node of the session's tree expands (the policy's split).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum SplitArg {
+    /// Along every axis: 2^n children (the thesis's tree); up to 16 dims.
+    Full,
+    /// Along one axis: a binary tree whose size moves one point at a time; any dims.
+    Widest,
+}
+
 #[derive(Debug, Args)]
 struct AdaptationArgs {
     /// Whether the server adapts the set to the agent's proto-actions while it trains.
@@ -292,21 +301,31 @@ struct AdaptationArgs {
     /// server's default, also 1.
     #[arg(long, default_value_t = 1)]
     adapt_iterations: u32,
+    /// How the session's tree expands; unset: the server's default (full up to 16 dims,
+    /// widest above).
+    #[arg(long, value_enum)]
+    split: Option<SplitArg>,
 }
 
 impl AdaptationArgs {
     fn policy(&self) -> pb::AdaptationPolicy {
-        use pb::adaptation_policy::Mode;
+        use pb::adaptation_policy::{Mode, Split};
+        let split = match self.split {
+            None => Split::Unspecified,
+            Some(SplitArg::Full) => Split::Full,
+            Some(SplitArg::Widest) => Split::Widest,
+        } as i32;
         let mode = match self.adaptation {
             AdaptationMode::Auto => Mode::Auto,
             AdaptationMode::Manual => Mode::Manual,
-            AdaptationMode::Off => return policy_off(),
+            AdaptationMode::Off => return pb::AdaptationPolicy { split, ..policy_off() },
         };
         pb::AdaptationPolicy {
             mode: mode as i32,
             adapt_every: self.adapt_every,
             warmup: self.adapt_warmup,
             max_iterations: self.adapt_iterations,
+            split,
             ..Default::default()
         }
     }

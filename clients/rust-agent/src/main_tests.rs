@@ -24,6 +24,12 @@ fn train_builds_the_session_policy_from_its_adaptation_options() {
         train_args(&["--adaptation", "manual", "--adapt-warmup", "7", "--adapt-iterations", "3"]);
     let p = manual.adaptation.policy();
     assert_eq!((p.mode, p.warmup, p.max_iterations), (Mode::Manual as i32, 7, 3));
+    use pb::adaptation_policy::Split;
+    assert_eq!(p.split, Split::Unspecified as i32);
+    let widest = train_args(&["--adaptation", "auto", "--split", "widest"]);
+    assert_eq!(widest.adaptation.policy().split, Split::Widest as i32);
+    let off_full = train_args(&["--split", "full"]).adaptation.policy();
+    assert_eq!((off_full.mode, off_full.split), (Mode::Off as i32, Split::Full as i32));
     let grid = train_args(&["--adaptation", "auto", "--local-grid"]);
     let err = run_train(&grid).unwrap_err().to_string();
     assert!(err.contains("--local-grid never adapts"), "{err}");

@@ -113,8 +113,13 @@ mod tests {
             Err(SpaceError::NonFiniteBound { field: "low", axis: 1, .. })
         ));
         assert!(matches!(Bounds::new(vec![], vec![], &l), Err(SpaceError::Dims { got: 0, .. })));
+        assert!(Bounds::new(vec![0.0; 64], vec![1.0; 64], &l).is_ok());
         assert!(matches!(
-            Bounds::new(vec![0.0; 17], vec![1.0; 17], &l),
+            Bounds::new(vec![0.0; 65], vec![1.0; 65], &l),
+            Err(SpaceError::Dims { got: 65, max: 64 })
+        ));
+        assert!(matches!(
+            Bounds::new(vec![0.0; 17], vec![1.0; 17], &Limits { max_dims: 16, ..l }),
             Err(SpaceError::Dims { got: 17, max: 16 })
         ));
         assert!(matches!(

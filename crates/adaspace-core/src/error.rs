@@ -46,6 +46,9 @@ pub enum SpaceError {
     SplitExpansion { split: &'static str, expansion: &'static str },
     #[error("unknown split {got:?}: expected full or widest")]
     SplitName { got: String },
+    /// A tree's split is fixed when it is built: a policy change cannot name another.
+    #[error("split = {got} cannot change: the session's tree was built with split = {split}")]
+    SplitChange { got: &'static str, split: &'static str },
     #[error("snapshot is inconsistent: {reason}")]
     Snapshot { reason: SnapshotReason },
 }

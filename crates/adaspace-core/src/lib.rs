@@ -60,10 +60,14 @@ impl Limits {
 }
 
 impl Default for Limits {
-    /// The defaults of `adaspace serve`'s `--max-dims`, `--max-size` and `--max-depth`.
-    /// `max_dims` stays 16 here until the server, the store and the proto carry the
-    /// split; callers of the core alone may raise it to [`Limits::HARD_MAX_DIMS`].
+    /// The defaults of `adaspace serve`'s `--max-dims`, `--max-size` and `--max-depth`:
+    /// every dimension count the core serves (a 17-D Humanoid-v5 or a 30-D robot hand
+    /// needs no flag; `--max-size` and the server's point budget bound the memory).
     fn default() -> Self {
-        Self { max_dims: 16, max_size: 1 << 20, max_depth: Self::DEFAULT_MAX_DEPTH }
+        Self {
+            max_dims: Self::HARD_MAX_DIMS,
+            max_size: 1 << 20,
+            max_depth: Self::DEFAULT_MAX_DEPTH,
+        }
     }
 }

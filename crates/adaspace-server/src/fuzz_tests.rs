@@ -71,7 +71,7 @@ proptest! {
         bytes in proptest::collection::vec(any::<u8>(), 0..64),
     ) {
         if let Ok(req) = pb::UpdateSessionRequest::decode(bytes.as_slice()) {
-            if let Ok(p) = convert::policy_from_proto(req.policy.as_ref()) {
+            if let Ok(p) = convert::policy_from_proto(req.policy.as_ref(), 17, None) {
                 prop_assert!(p.max_iterations <= Policy::MAX_ITERATIONS && p.adapt_every > 0);
             }
         }

@@ -23,9 +23,10 @@ pub struct SessionRecord {
 }
 
 impl Record for SessionRecord {
-    /// 2: the policy gained the held-out fraction, the coverage floor and the expansion
-    /// mode, and the spec the idle TTL. 1: the first format.
-    const FORMAT_VERSION: u32 = 2;
+    /// 3: the policy gained the split (sessions of up to 64 dims). 2: the policy gained
+    /// the held-out fraction, the coverage floor and the expansion mode, and the spec
+    /// the idle TTL. 1: the first format.
+    const FORMAT_VERSION: u32 = 3;
 
     fn id(&self) -> &str {
         &self.id
@@ -34,6 +35,7 @@ impl Record for SessionRecord {
     fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError> {
         match version {
             1 => Ok(postcard::from_bytes::<v1::SessionRecord>(body)?.into()),
+            2 => Ok(postcard::from_bytes::<v2::SessionRecord>(body)?.into()),
             _ => Ok(postcard::from_bytes(body)?),
         }
     }
@@ -46,6 +48,8 @@ pub enum RecordError {
     Space(SpaceError),
     #[error("the tree does not match the session spec")]
     TreeMismatch,
+    #[error("the policy's split = {policy} is not the tree's, {tree}")]
+    SplitMismatch { policy: adaspace_core::Split, tree: adaspace_core::Split },
     #[error("version must be in 1..={max}, got {got}")]
     Version { got: u64, max: u64 },
 }
@@ -85,6 +89,12 @@ impl SessionRecord {
         let tree = Tree::from_snapshot_with_rules(&self.tree, self.policy.rules, limits)?;
         if *tree.config() != self.spec.tree_config() || bounds != self.spec.bounds {
             return Err(RecordError::TreeMismatch);
+        }
+        if tree.split() != self.policy.split {
+            return Err(RecordError::SplitMismatch {
+                policy: self.policy.split,
+                tree: tree.split(),
+            });
         }
         if !(1..=Self::MAX_VERSION).contains(&self.version) {
             return Err(RecordError::Version { got: self.version, max: Self::MAX_VERSION });
@@ -151,6 +161,58 @@ mod v1 {
                     max_iterations: p.max_iterations,
                     holdout: Holdout::DEFAULT,
                     rules: UpdateRules::default(),
+                    split: r.tree.split(),
+                },
+                version: r.version,
+                tree: r.tree,
+                counters: r.counters,
+            }
+        }
+    }
+}
+
+/// Format 2, field for field as it was written: the policy without its split.
+mod v2 {
+    use super::*;
+
+    #[derive(Deserialize)]
+    pub(super) struct Policy {
+        mode: PolicyMode,
+        adapt_every: u64,
+        warmup: u64,
+        max_iterations: u32,
+        holdout: Holdout,
+        rules: UpdateRules,
+    }
+
+    #[derive(Deserialize)]
+    pub(super) struct SessionRecord {
+        id: String,
+        created_at_ms: u64,
+        spec: super::SessionSpec,
+        policy: Policy,
+        version: u64,
+        tree: TreeSnapshot,
+        counters: Counters,
+    }
+
+    impl From<SessionRecord> for super::SessionRecord {
+        /// Format 2 was written by builds of at most 16 dims, all with the 2^n split; the
+        /// tree's snapshot says which split it holds, and that is the policy's.
+        fn from(r: SessionRecord) -> Self {
+            let p = r.policy;
+            Self {
+                id: r.id,
+                created_at_ms: r.created_at_ms,
+                spec: r.spec,
+                policy: super::Policy {
+                    mode: p.mode,
+                    adapt_every: p.adapt_every,
+                    warmup: p.warmup,
+                    max_iterations: p.max_iterations,
+                    holdout: p.holdout,
+                    rules: p.rules,
+                    split: r.tree.split(),
                 },
                 version: r.version,
                 tree: r.tree,
@@ -164,7 +226,7 @@ mod v1 {
 pub(crate) mod tests {
     use super::*;
     use crate::frame::{decode, encode};
-    use adaspace_core::{Bounds, ErrorFn, Expansion, Limits, Tree, TreeConfig};
+    use adaspace_core::{Bounds, ErrorFn, Expansion, Limits, Split, Tree, TreeConfig};
 
     pub(crate) fn record(id: &str) -> SessionRecord {
         let l = Limits::default();
@@ -187,6 +249,7 @@ pub(crate) mod tests {
                 max_iterations: 4,
                 holdout: Holdout::new(0.25).unwrap(),
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 1 },
+                split: Split::Full,
             },
             version: 9,
             tree: Tree::new(cfg, &l).unwrap().snapshot(),
@@ -231,15 +294,78 @@ pub(crate) mod tests {
     fn a_session_round_trips_through_the_store_format() {
         let rec = record("a");
         let bytes = encode(&rec).unwrap();
-        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
+        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
         assert_eq!(decode::<SessionRecord>(&bytes).unwrap(), rec);
         rec.restore_tree(&Limits::default()).unwrap();
     }
 
-    /// The bytes of format 2 are the postcard of the record's fields in declaration
+    /// Written by the format-2 build (an `adaspace serve` of at most 16 dims: a 3-D
+    /// manual session with hold-out 0.25, floor 1 and warm-up 5, adapted once to 3000
+    /// queries); it must load for as long as format 2 is read.
+    const V2_FILE: &[u8] = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/9323d77a-e2c7-4405-8b1b-b0955679b8f0.session"
+    ));
+
+    #[test]
+    fn a_format_2_file_still_loads_with_the_split_its_tree_holds() {
+        assert_eq!(u32::from_le_bytes(V2_FILE[8..12].try_into().unwrap()), 2);
+        let rec = decode::<SessionRecord>(V2_FILE).unwrap();
+        assert_eq!(rec.id, "9323d77a-e2c7-4405-8b1b-b0955679b8f0");
+        assert_eq!((rec.spec.name.as_str(), rec.spec.size, rec.spec.dims()), ("v2-fixture", 73, 3));
+        assert_eq!(
+            (rec.spec.bounds.low(), rec.spec.bounds.high()),
+            (&[-1.0, 0.0, -3.0][..], &[1.0, 2.0, 3.0][..])
+        );
+        assert_eq!(
+            (rec.policy.mode, rec.policy.warmup, rec.policy.max_iterations),
+            (PolicyMode::Manual, 5, 2)
+        );
+        assert_eq!(rec.policy.holdout, Holdout::new(0.25).unwrap());
+        assert_eq!(rec.policy.rules, UpdateRules { expansion: Expansion::Demand, min_level: 1 });
+        assert_eq!(rec.policy.split, Split::Full);
+        assert_eq!((rec.version, rec.counters.queries, rec.counters.swaps), (2, 3000, 1));
+        let tree = rec.restore_tree(&Limits::default()).unwrap();
+        assert_eq!((tree.len(), tree.split()), (73, Split::Full));
+        // Written again, it is a format-3 file of the same session.
+        let again = encode(&rec).unwrap();
+        assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 3);
+        assert_eq!(decode::<SessionRecord>(&again).unwrap(), rec);
+    }
+
+    /// A 17-D session (the binary split, past the 2^n split's 16 dims) round-trips, and
+    /// a record whose policy names another split than its tree holds is refused.
+    #[test]
+    fn a_17_dim_binary_split_session_round_trips_and_its_split_must_match_the_tree() {
+        let l = Limits::default();
+        assert!(l.max_dims >= 17);
+        let cfg = TreeConfig { dims: 17, size: 300, error_fn: ErrorFn::Square, max_depth: 24 };
+        let tree = Tree::with_split(cfg, Split::Widest, UpdateRules::default(), &l).unwrap();
+        let mut rec = record("b");
+        rec.spec.bounds = Bounds::new(vec![-1.0; 17], vec![1.0; 17], &l).unwrap();
+        rec.spec.size = 300;
+        rec.spec.error_fn = ErrorFn::Square;
+        rec.spec.max_depth = 24;
+        rec.policy.rules = UpdateRules::default();
+        rec.policy.split = Split::Widest;
+        rec.tree = tree.snapshot();
+        let back = decode::<SessionRecord>(&encode(&rec).unwrap()).unwrap();
+        assert_eq!(back, rec);
+        assert_eq!(back.restore_tree(&l).unwrap().split(), Split::Widest);
+        let mut wrong = rec.clone();
+        wrong.policy.split = Split::Full;
+        let e = wrong.restore_tree(&l).unwrap_err().to_string();
+        assert_eq!(e, "the policy's split = full is not the tree's, widest");
+        let mut wrong = record("a");
+        wrong.policy.split = Split::Widest;
+        let e = wrong.restore_tree(&l).unwrap_err().to_string();
+        assert_eq!(e, "the policy's split = widest is not the tree's, full");
+    }
+
+    /// The bytes of format 3 are the postcard of the record's fields in declaration
     /// order: moving the types into this crate must not change one byte of a file.
     #[test]
-    fn format_2_bytes_are_the_fields_in_order() {
+    fn format_3_bytes_are_the_fields_in_order() {
         let rec = record("a");
         let body = postcard::to_stdvec(&(
             &rec.id,
@@ -259,13 +385,14 @@ pub(crate) mod tests {
                 rec.policy.max_iterations,
                 rec.policy.holdout,
                 rec.policy.rules,
+                rec.policy.split,
             ),
             rec.version,
             &rec.tree,
             rec.counters,
         ))
         .unwrap();
-        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(2, &body));
+        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(3, &body));
     }
 
     #[test]

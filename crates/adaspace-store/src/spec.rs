@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use adaspace_core::{AdaptOptions, Bounds, ErrorFn, Holdout, TreeConfig, UpdateRules};
+use adaspace_core::{AdaptOptions, Bounds, ErrorFn, Holdout, Split, TreeConfig, UpdateRules};
 
 /// When a session adapts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -33,6 +33,10 @@ pub struct Policy {
     pub holdout: Holdout,
     /// The coverage floor and the expansion mode; validated against the spec.
     pub rules: UpdateRules,
+    /// How the tree's nodes expand. Fixed when the tree is built (its snapshot says
+    /// which it holds), so a policy change keeps it; validated against the spec with
+    /// the rules.
+    pub split: Split,
 }
 
 impl Policy {
@@ -49,9 +53,17 @@ impl Policy {
     pub fn adapt_options(&self, max_iterations: u32) -> AdaptOptions {
         AdaptOptions { max_iterations, holdout: self.holdout }
     }
+
+    /// The default policy of a session of `dims` dims: the split follows the dims
+    /// ([`Split::default_for`]).
+    pub fn default_for(dims: usize) -> Self {
+        Self { split: Split::default_for(dims), ..Self::default() }
+    }
 }
 
 impl Default for Policy {
+    /// The defaults of a session of up to [`Split::FULL_MAX_DIMS`] dims (the 2^n split);
+    /// see [`Policy::default_for`].
     fn default() -> Self {
         Self {
             mode: PolicyMode::Auto,
@@ -60,6 +72,7 @@ impl Default for Policy {
             max_iterations: Self::DEFAULT_MAX_ITERATIONS,
             holdout: Holdout::DEFAULT,
             rules: UpdateRules::default(),
+            split: Split::Full,
         }
     }
 }

@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike
 from adaspace import errors
 from adaspace.types import (
     ADAPTATION_MODES,
+    SPLITS,
     ActionSet,
     AdaptationMode,
     AdaptReport,
@@ -49,6 +50,7 @@ from adaspace.types import (
     NearestResult,
     SessionInfo,
     SessionStats,
+    Split,
     as_box,
 )
 
@@ -92,6 +94,16 @@ def _mode(adaptation: str) -> str:
     return mode
 
 
+def _split(split: Optional[str]) -> Optional[str]:
+    # Checked here as the gRPC client checks it, so both raise the same message.
+    if split is None:
+        return None
+    name = str(split).lower()
+    if name not in SPLITS:
+        raise errors.InvalidArgument(f"split must be one of {sorted(SPLITS)}; got {str(split)[:64]!r}")
+    return name
+
+
 def _error_function(error_fn: Union[ErrorFunctionName, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
     if isinstance(error_fn, (int, float)) and not isinstance(error_fn, bool):
         return "power", float(error_fn)
@@ -112,7 +124,10 @@ class Session:
     samples after `warmup`; "manual": only on `adapt()`; "off"), `preset_samples` (S, n)
     to adapt to before the first query, `name`, `max_iterations`, `max_depth`; and the
     held-out and floor policy fields: `holdout_fraction` (None = 0.2, 0 = no validation),
-    `min_level` (the coverage floor), `expansion` ("demand" or "thesis").
+    `min_level` (the coverage floor), `expansion` ("demand" or "thesis"); `split`, how a
+    node expands: "full" (2^n children, up to 16 dims) or "widest" (one axis, any number
+    of dims, "demand" only), None = "full" up to 16 dims and "widest" above, fixed for
+    the session's life.
     `buffer_samples` is the sample buffer's capacity (the server's default).
 
     `path` (keyword): the session's file, in the server's format. If a file is there, it
@@ -149,6 +164,7 @@ class Session:
         holdout_fraction: Optional[float] = None,
         min_level: int = 0,
         expansion: Expansion = "demand",
+        split: Optional[Split] = None,
         buffer_samples: int = 100_000,
         path: Union[str, "os.PathLike[str]", None] = None,
     ):
@@ -182,6 +198,7 @@ class Session:
             preset,
             _u("buffer_samples", buffer_samples, _U64_MAX),
             None if path is None else os.fspath(path),
+            _split(split),
         )
         self.info = self._info()
         self.id = self.info.id
@@ -223,10 +240,19 @@ class Session:
     @property
     def policy(self) -> Dict[str, Any]:
         """The resolved policy, the held-out and floor fields included
-        (`holdout_fraction`, `min_level`, `expansion`), which an older `SessionInfo` may
+        (`holdout_fraction`, `min_level`, `expansion`, `split`), which an older `SessionInfo` may
         not carry."""
         d = self._core.info()
-        keys = ("adaptation", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
+        keys = (
+            "adaptation",
+            "adapt_every",
+            "warmup",
+            "max_iterations",
+            "holdout_fraction",
+            "min_level",
+            "expansion",
+            "split",
+        )
         return {k: d[k] for k in keys}
 
     @property
@@ -321,9 +347,12 @@ class Session:
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
+        split: Optional[Split] = None,
     ) -> SessionInfo:
         """Change the adaptation policy; arguments left as None keep the current values.
-        The policy is replaced whole and at once: a refused value changes nothing."""
+        The policy is replaced whole and at once: a refused value changes nothing.
+        `split` is fixed at creation: naming another than the session's is
+        `InvalidArgument`."""
         cur = self.policy
         self._core.update_policy(
             _mode(cur["adaptation"] if adaptation is None else adaptation),
@@ -333,6 +362,7 @@ class Session:
             float(cur["holdout_fraction"] if holdout_fraction is None else holdout_fraction),
             _u("min_level", cur["min_level"] if min_level is None else min_level, _U32_MAX),
             str(cur["expansion"] if expansion is None else expansion).lower(),
+            _split(split),
         )
         return self.refresh()
 

@@ -29,6 +29,7 @@ from .types import (
     ADAPTATION_MODES,
     ERROR_FUNCTIONS,
     EXPANSIONS,
+    SPLITS,
     ActionSet,
     AdaptationMode,
     AdaptReport,
@@ -37,6 +38,7 @@ from .types import (
     NearestResult,
     SessionInfo,
     SessionStats,
+    Split,
     SwapEvent,
     as_box,
 )
@@ -107,6 +109,7 @@ def _policy(
     holdout_fraction: Optional[float] = None,
     min_level: int = 0,
     expansion: str = "demand",
+    split: Optional[str] = None,
 ) -> "pb.AdaptationPolicy":
     mode = ADAPTATION_MODES.get(str(adaptation).lower())
     if mode is None:
@@ -114,6 +117,10 @@ def _policy(
     kind = EXPANSIONS.get(str(expansion).lower())
     if kind is None:
         raise errors.InvalidArgument(f"expansion must be one of {sorted(EXPANSIONS)}; got {str(expansion)[:64]!r}")
+    # None: the server's default at creation (by the dims), the session's own after.
+    split_kind = pb.AdaptationPolicy.SPLIT_UNSPECIFIED if split is None else SPLITS.get(str(split).lower())
+    if split_kind is None:
+        raise errors.InvalidArgument(f"split must be one of {sorted(SPLITS)}; got {str(split)[:64]!r}")
     for name, value, hi in (
         ("adapt_every", adapt_every, _U64_MAX),
         ("warmup", warmup, _U64_MAX),
@@ -129,6 +136,7 @@ def _policy(
         max_iterations=int(max_iterations or 0),
         min_level=int(min_level),
         expansion=kind,
+        split=split_kind,
     )
     # The range (0..=0.9, no NaN) is the server's to check: it answers InvalidArgument
     # naming the field and the limit.
@@ -449,10 +457,12 @@ class Session:
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
+        split: Optional[Split] = None,
     ) -> SessionInfo:
         """Change the adaptation policy. The server replaces the policy whole; arguments
         left as None keep the session's current values (read from the server first).
-        Raising `min_level` completes the floor at once, as a new version."""
+        Raising `min_level` completes the floor at once, as a new version. `split` is
+        fixed at creation: naming another than the session's is `InvalidArgument`."""
         current = self.refresh()
         policy = _policy(
             current.adaptation if adaptation is None else adaptation,
@@ -462,6 +472,7 @@ class Session:
             current.holdout_fraction if holdout_fraction is None else holdout_fraction,
             current.min_level if min_level is None else min_level,
             current.expansion if expansion is None else expansion,
+            split,
         )
         msg = self._client._unary("UpdateSession", pb.UpdateSessionRequest(session_id=self.id, policy=policy), timeout)
         self.info = SessionInfo.from_proto(msg)
@@ -615,6 +626,7 @@ class Client:
         holdout_fraction: Optional[float] = None,
         min_level: int = 0,
         expansion: Expansion = "demand",
+        split: Optional[Split] = None,
         idle_ttl_seconds: Optional[int] = None,
         timeout: Optional[float] = None,
     ) -> Session:
@@ -632,7 +644,10 @@ class Client:
         floor: levels 0..min_level of the tree are never pruned, so every point of the
         box stays within half a level-`min_level` cell of an action (its full tree must
         fit in `size`). `expansion`: "demand" (default; the size stays `size`) or
-        "thesis" (the thesis's update exactly, for reproducing it).
+        "thesis" (the thesis's update exactly, for reproducing it). `split`: how a node
+        expands, "full" (2^n children, up to 16 dims) or "widest" (one axis: a binary
+        tree, any number of dims, "demand" only); None = "full" up to 16 dims, "widest"
+        above. Fixed for the session's life.
 
         `idle_ttl_seconds`: the server deletes the session once it has been idle this
         long (0 = never; None = the server's `--session-idle-ttl`).
@@ -646,7 +661,7 @@ class Client:
             size=int(size),
             error_function=_error_function(error_fn, power),
             policy=_policy(
-                adaptation, adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion
+                adaptation, adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion, split
             ),
             name=name or "",
             max_depth=int(max_depth or 0),

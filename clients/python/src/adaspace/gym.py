@@ -44,6 +44,7 @@ __all__ = [
     "ADASPACE_KEY_KEY",
     "ADASPACE_VERSION_KEY",
     "MAX_DIMS",
+    "FULL_SPLIT_MAX_DIMS",
     "WRAPPER_IDLE_TTL_SECONDS",
     "box_bounds",
     "check_action_space",
@@ -66,7 +67,10 @@ ADASPACE_KEY_KEY = "adaspace_key"
 ADASPACE_VERSION_KEY = "adaspace_version"
 #: The most action dimensions a session can have (the server's hard limit; its
 #: `--max-dims` can lower it, and then the server's refusal names the space too).
-MAX_DIMS = 16
+#: Above 16 (`FULL_SPLIT_MAX_DIMS`) the session's tree uses the binary "widest" split.
+MAX_DIMS = 64
+#: The most dimensions of the 2^n ("full") split, and of `reach_bounds`.
+FULL_SPLIT_MAX_DIMS = 16
 #: The idle TTL (seconds) of the sessions the wrappers create: a run killed without
 #: `close()` or exit handlers (SIGKILL, OOM, a lost node) leaves its session for at most
 #: this long after its last query. An hour outlasts evaluation pauses and checkpoints.
@@ -157,7 +161,7 @@ def session_from_box(
     """Create a session over `space`'s bounds with `size` discrete actions.
 
     `kwargs` go to `Client.create_session` (error_fn, adaptation, adapt_every, warmup,
-    preset_samples, name, max_iterations, holdout_fraction, min_level, expansion,
+    preset_samples, name, max_iterations, holdout_fraction, min_level, expansion, split,
     idle_ttl_seconds). For an agent, `min_level` is the setting that keeps every control
     reachable: the adapted set then never leaves a region of the box without actions.
     `max_iterations` is 1 unless given (one tree update per adaptation, the thesis's
@@ -178,6 +182,14 @@ def session_from_box(
     """
     low, high = check_action_space(space, "session_from_box")
     if reach_bounds is not False:
+        split = kwargs.get("split")
+        if split == "widest" or (split is None and low.size > FULL_SPLIT_MAX_DIMS):
+            # A binary level halves one axis, so no level puts every axis's outer
+            # centres on the bounds: the widening is the 2^n split's only.
+            raise InvalidArgument(
+                f"reach_bounds needs the full split (at most {FULL_SPLIT_MAX_DIMS} dimensions); "
+                f"this session of {low.size} dimensions would use split 'widest'"
+            )
         level = _reach_level(reach_bounds, low.size, int(size), int(kwargs.get("min_level") or 0))
         low, high = reach_bounds_box(low, high, level)
     # One tree update per adaptation, stated rather than left to the server (whose

@@ -22,6 +22,7 @@ __all__ = [
     "AdaptationMode",
     "ErrorFunctionName",
     "Expansion",
+    "Split",
     "StopReason",
     "SessionProtocol",
     "as_box",
@@ -44,6 +45,10 @@ AdaptationMode = Literal["auto", "manual", "off"]
 ErrorFunctionName = Literal["direct", "square", "sqrt", "power"]
 #: How an update grows the tree: "demand" (the size stays `size`) or "thesis".
 Expansion = Literal["demand", "thesis"]
+#: How a node of the tree expands: "full" (along every axis, 2^n children; up to 16
+#: dims) or "widest" (along one axis: a binary tree, any number of dims, "demand" only).
+#: Unset (None) at creation: "full" up to 16 dims, "widest" above.
+Split = Literal["full", "widest"]
 #: Why an adaptation stopped: "not_better" means the updates changed the set but it did
 #: not beat the serving one on the held-out samples, so nothing was swapped.
 StopReason = Literal["unchanged", "oscillation", "max_iterations", "no_samples", "not_better"]
@@ -76,6 +81,15 @@ EXPANSIONS = {
 }
 _EXPANSION_NAMES: Dict[int, Expansion] = {v: cast(Expansion, k) for k, v in EXPANSIONS.items()}
 _EXPANSION_NAMES[pb.AdaptationPolicy.EXPANSION_UNSPECIFIED] = "demand"
+
+# How a node of the tree expands (fixed at creation; see `Split`).
+SPLITS = {
+    "full": pb.AdaptationPolicy.SPLIT_FULL,
+    "widest": pb.AdaptationPolicy.SPLIT_WIDEST,
+}
+_SPLIT_NAMES: Dict[int, Split] = {v: cast(Split, k) for k, v in SPLITS.items()}
+# A server that predates the split names none: it served at most 16 dims, all "full".
+_SPLIT_NAMES[pb.AdaptationPolicy.SPLIT_UNSPECIFIED] = "full"
 
 # The server's default held-out fraction when a policy leaves it unset.
 DEFAULT_HOLDOUT_FRACTION = 0.2
@@ -122,6 +136,8 @@ class SessionInfo:
     raw: Any = field(repr=False, compare=False, default=None)
     #: Seconds without a query or call naming it before the server deletes it (0 = never).
     idle_ttl_seconds: int = 0
+    #: How the session's tree expands ("full" or "widest"), fixed at creation.
+    split: Union[Split, UnknownName] = "full"
 
     @classmethod
     def from_proto(cls, msg: "pb.Session") -> "SessionInfo":
@@ -152,6 +168,7 @@ class SessionInfo:
             created_at=_timestamp(msg.created_at, msg.HasField("created_at")),
             raw=msg,
             idle_ttl_seconds=spec.idle_ttl_seconds,
+            split=_SPLIT_NAMES.get(spec.policy.split, "unknown"),
         )
 
 
@@ -417,8 +434,10 @@ class SessionProtocol(Protocol):
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
+        split: Optional[Split] = None,
     ) -> SessionInfo:
-        """Change the adaptation policy; None keeps a field's current value."""
+        """Change the adaptation policy; None keeps a field's current value (`split`
+        is fixed at creation: only the session's own is accepted)."""
         ...
 
     def delete(self) -> None:

@@ -64,6 +64,24 @@ impl Split {
         }
     }
 
+    /// The split a session gets from a request that asks for `asked` (`None`: none
+    /// named): at creation (`built: None`) the asked one, else [`Split::default_for`]
+    /// the dims; for a tree `built` already, that one, which no request can change.
+    pub fn resolve(
+        asked: Option<Self>,
+        dims: usize,
+        built: Option<Self>,
+    ) -> Result<Self, SpaceError> {
+        match (asked, built) {
+            (Some(a), Some(b)) if a != b => {
+                Err(SpaceError::SplitChange { got: a.as_str(), split: b.as_str() })
+            }
+            (_, Some(b)) => Ok(b),
+            (Some(a), None) => Ok(a),
+            (None, None) => Ok(Self::default_for(dims)),
+        }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Full => "full",

@@ -237,6 +237,21 @@ fn dims_past_the_limit_and_splits_that_cannot_serve_them_are_refused_by_name() {
 }
 
 #[test]
+fn a_request_gets_the_default_split_at_creation_and_keeps_the_built_one_after() {
+    use Split::{Full, Widest};
+    assert_eq!(Split::resolve(None, 16, None), Ok(Full));
+    assert_eq!(Split::resolve(None, 17, None), Ok(Widest));
+    assert_eq!(Split::resolve(Some(Widest), 3, None), Ok(Widest));
+    assert_eq!(Split::resolve(None, 3, Some(Widest)), Ok(Widest));
+    assert_eq!(Split::resolve(Some(Widest), 3, Some(Widest)), Ok(Widest));
+    let e = Split::resolve(Some(Full), 3, Some(Widest)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "split = full cannot change: the session's tree was built with split = widest"
+    );
+}
+
+#[test]
 fn a_binary_tree_in_64_dims_grows_one_point_at_a_time_towards_its_samples() {
     let l = wide_limits();
     let mut t = Tree::new(cfg(64, 40), &l).unwrap();

@@ -12,11 +12,13 @@ use crate::{
         SessionError, SessionSpec,
     },
 };
-use adaspace_core::{Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, UpdateRules};
+use adaspace_core::{
+    Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, Split, UpdateRules,
+};
 use adaspace_proto::v1 as pb;
 
 use pb::{
-    adaptation_policy::{Expansion as PbExpansion, Mode},
+    adaptation_policy::{Expansion as PbExpansion, Mode, Split as PbSplit},
     error_function::Kind,
 };
 
@@ -73,10 +75,18 @@ fn max_iterations(field: &'static str, got: u32) -> Result<Option<u32>, SessionE
 // `adaspace-store` (the embedded mode shares the file format) and the proto types in
 // `adaspace-proto`, so a trait impl between the two would be an orphan here.
 
-/// The request's policy, validated; unset and zeros mean the defaults, as the proto
-/// documents.
-pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, SessionError> {
-    let Some(p) = p else { return Ok(Policy::default()) };
+/// The request's policy for a session of `dims` dims whose tree was `built` with a
+/// split already (`None`: a new session), validated; unset and zeros mean the defaults,
+/// as the proto documents (an unset split: the dims' default, or the built one).
+pub fn policy_from_proto(
+    p: Option<&pb::AdaptationPolicy>,
+    dims: usize,
+    built: Option<Split>,
+) -> Result<Policy, SessionError> {
+    let Some(p) = p else {
+        let split = Split::resolve(None, dims, built)?;
+        return Ok(Policy { split, ..Policy::default() });
+    };
     let mode = match Mode::try_from(p.mode) {
         Ok(Mode::Unspecified | Mode::Auto) => PolicyMode::Auto,
         Ok(Mode::Manual) => PolicyMode::Manual,
@@ -90,6 +100,13 @@ pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, Ses
             return Err(SessionError::UnknownEnum { field: "policy.expansion", value: p.expansion })
         }
     };
+    let asked = match PbSplit::try_from(p.split) {
+        Ok(PbSplit::Unspecified) => None,
+        Ok(PbSplit::Full) => Some(Split::Full),
+        Ok(PbSplit::Widest) => Some(Split::Widest),
+        Err(_) => return Err(SessionError::UnknownEnum { field: "policy.split", value: p.split }),
+    };
+    let split = Split::resolve(asked, dims, built)?;
     Ok(Policy {
         mode,
         adapt_every: if p.adapt_every == 0 { Policy::DEFAULT_ADAPT_EVERY } else { p.adapt_every },
@@ -98,6 +115,7 @@ pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, Ses
             .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
         holdout: p.holdout_fraction.map_or(Ok(Holdout::DEFAULT), Holdout::new)?,
         rules: UpdateRules { expansion, min_level: p.min_level },
+        split,
     })
 }
 
@@ -117,6 +135,10 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
         expansion: match p.rules.expansion {
             Expansion::Demand => PbExpansion::Demand,
             Expansion::Thesis => PbExpansion::Thesis,
+        } as i32,
+        split: match p.split {
+            Split::Full => PbSplit::Full,
+            Split::Widest => PbSplit::Widest,
         } as i32,
     }
 }
@@ -150,7 +172,7 @@ impl TryFrom<(&pb::CreateSessionRequest, &ServerLimits)> for NewSession {
             }
             other => other,
         })?;
-        let policy = policy_from_proto(req.policy.as_ref())?;
+        let policy = policy_from_proto(req.policy.as_ref(), spec.dims(), None)?;
         check_policy(&policy, &spec)?;
         let rows = req.preset_samples.len() / spec.dims();
         if rows > limits.max_preset_samples {
@@ -336,6 +358,7 @@ mod tests {
                 holdout_fraction: Some(0.5),
                 min_level: 2,
                 expansion: PbExpansion::Thesis as i32,
+                split: PbSplit::Unspecified as i32,
             });
             r.preset_samples = vec![0.0, 1.0, 3.0];
             r.name = "a-b.c_1".into();
@@ -351,12 +374,27 @@ mod tests {
                 max_iterations: 3,
                 holdout: Holdout::new(0.5).unwrap(),
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 2 },
+                split: Split::Full,
             }
         );
         let back = policy_to_proto(s.policy);
         assert_eq!(
-            (back.holdout_fraction, back.min_level, back.expansion),
-            (Some(0.5), 2, PbExpansion::Thesis as i32)
+            (back.holdout_fraction, back.min_level, back.expansion, back.split),
+            (Some(0.5), 2, PbExpansion::Thesis as i32, PbSplit::Full as i32)
+        );
+        // An unset split is the dims' default at creation, the built one after; a named
+        // one other than the built one is refused by name.
+        let split_of = |p: Option<&pb::AdaptationPolicy>, dims, built| {
+            policy_from_proto(p, dims, built).map(|p| p.split)
+        };
+        let unset = pb::AdaptationPolicy::default();
+        let full = pb::AdaptationPolicy { split: PbSplit::Full as i32, ..Default::default() };
+        assert_eq!(split_of(None, 17, None).unwrap(), Split::Widest);
+        assert_eq!(split_of(Some(&unset), 16, None).unwrap(), Split::Full);
+        assert_eq!(split_of(Some(&unset), 3, Some(Split::Widest)).unwrap(), Split::Widest);
+        assert_eq!(
+            split_of(Some(&full), 3, Some(Split::Widest)).unwrap_err().to_string(),
+            "split = full cannot change: the session's tree was built with split = widest"
         );
         // Unset is the default fraction; 0 is off.
         let holdout = |h: Option<f64>| {
@@ -393,6 +431,18 @@ mod tests {
         assert_eq!(
             msg(|r| r.policy = Some(pb::AdaptationPolicy { expansion: 3, ..Default::default() })),
             "policy.expansion: unknown enum value 3"
+        );
+        assert_eq!(
+            msg(|r| r.policy = Some(pb::AdaptationPolicy { split: 3, ..Default::default() })),
+            "policy.split: unknown enum value 3"
+        );
+        assert_eq!(
+            msg(|r| r.policy = Some(pb::AdaptationPolicy {
+                split: PbSplit::Widest as i32,
+                expansion: PbExpansion::Thesis as i32,
+                ..Default::default()
+            })),
+            "split = widest supports expansion = demand only, got expansion = thesis"
         );
         for bad in [f64::NAN, -0.1, 0.95] {
             let err = create(|r| {

@@ -249,7 +249,8 @@ impl ActionSpace for Service {
         let Some(policy) = req.policy.as_ref() else {
             return Err(SessionError::Missing { field: "policy" }.into());
         };
-        let policy = convert::policy_from_proto(Some(policy))?;
+        let built = session.policy().split;
+        let policy = convert::policy_from_proto(Some(policy), session.spec().dims(), Some(built))?;
         session.check_unsealed()?;
         check_policy(&policy, session.spec())?;
         session.set_policy(policy);

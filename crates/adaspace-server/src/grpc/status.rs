@@ -32,7 +32,8 @@ pub fn code_of(e: &SessionError) -> Code {
             | SpaceError::ExpansionName { .. }
             | SpaceError::SplitDims { .. }
             | SpaceError::SplitExpansion { .. }
-            | SpaceError::SplitName { .. } => Code::InvalidArgument,
+            | SpaceError::SplitName { .. }
+            | SpaceError::SplitChange { .. } => Code::InvalidArgument,
             // Only snapshots on disk are checked this way, never a request.
             SpaceError::Snapshot { .. } => Code::DataLoss,
         },

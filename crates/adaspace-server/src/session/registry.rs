@@ -366,7 +366,7 @@ impl Registry {
         let policy = new.policy;
         let preset = new.preset_unit;
         let tree = tokio::task::spawn_blocking(move || {
-            let mut tree = Tree::with_rules(cfg, policy.rules, &limits)?;
+            let mut tree = Tree::with_split(cfg, policy.split, policy.rules, &limits)?;
             if !preset.is_empty() {
                 adapt_with(&mut tree, &preset, &policy.adapt_options(policy.max_iterations));
             }

@@ -39,8 +39,9 @@ pub fn check_spec(spec: &SessionSpec, limits: &ServerLimits) -> Result<(), Sessi
 
 /// A policy `spec` can run, defaults resolved (a 0 that a request reads as "the default"
 /// is a value here, and refused): `adapt_every` and `max_iterations` at least 1, at most
-/// [`Policy::MAX_ITERATIONS`] iterations, the held-out fraction in range, a coverage
-/// floor that fits the spec.
+/// [`Policy::MAX_ITERATIONS`] iterations, the held-out fraction in range, a split that
+/// serves the spec's dims and expansion, and a coverage floor that fits the spec under
+/// that split.
 pub fn check_policy(policy: &Policy, spec: &SessionSpec) -> Result<(), SessionError> {
     if policy.adapt_every == 0 {
         return Err(SessionError::OutOfRange {
@@ -59,7 +60,7 @@ pub fn check_policy(policy: &Policy, spec: &SessionSpec) -> Result<(), SessionEr
         });
     }
     Holdout::new(policy.holdout.fraction())?;
-    policy.rules.validate(&spec.tree_config())?;
+    policy.rules.validate_for(&spec.tree_config(), policy.split)?;
     Ok(())
 }
 

@@ -31,7 +31,7 @@ class ErrorFunction(_message.Message):
     def __init__(self, kind: _Optional[_Union[ErrorFunction.Kind, str]] = ..., power: _Optional[float] = ...) -> None: ...
 
 class AdaptationPolicy(_message.Message):
-    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
+    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion", "split")
     class Mode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         MODE_UNSPECIFIED: _ClassVar[AdaptationPolicy.Mode]
@@ -50,6 +50,14 @@ class AdaptationPolicy(_message.Message):
     EXPANSION_UNSPECIFIED: AdaptationPolicy.Expansion
     EXPANSION_DEMAND: AdaptationPolicy.Expansion
     EXPANSION_THESIS: AdaptationPolicy.Expansion
+    class Split(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        SPLIT_UNSPECIFIED: _ClassVar[AdaptationPolicy.Split]
+        SPLIT_FULL: _ClassVar[AdaptationPolicy.Split]
+        SPLIT_WIDEST: _ClassVar[AdaptationPolicy.Split]
+    SPLIT_UNSPECIFIED: AdaptationPolicy.Split
+    SPLIT_FULL: AdaptationPolicy.Split
+    SPLIT_WIDEST: AdaptationPolicy.Split
     MODE_FIELD_NUMBER: _ClassVar[int]
     ADAPT_EVERY_FIELD_NUMBER: _ClassVar[int]
     WARMUP_FIELD_NUMBER: _ClassVar[int]
@@ -57,6 +65,7 @@ class AdaptationPolicy(_message.Message):
     HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
     MIN_LEVEL_FIELD_NUMBER: _ClassVar[int]
     EXPANSION_FIELD_NUMBER: _ClassVar[int]
+    SPLIT_FIELD_NUMBER: _ClassVar[int]
     mode: AdaptationPolicy.Mode
     adapt_every: int
     warmup: int
@@ -64,7 +73,8 @@ class AdaptationPolicy(_message.Message):
     holdout_fraction: float
     min_level: int
     expansion: AdaptationPolicy.Expansion
-    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ...) -> None: ...
+    split: AdaptationPolicy.Split
+    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ..., split: _Optional[_Union[AdaptationPolicy.Split, str]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("low", "high", "size", "error_function", "policy", "preset_samples", "name", "max_depth", "idle_ttl_seconds")
