@@ -102,13 +102,13 @@ def test_what_a_split_cannot_serve_is_refused_naming_the_field_and_nothing_is_cr
     assert len(real_client.list_sessions()) == before
 
 
-def test_64_dims_are_served_and_a_lower_max_dims_refuses_past_it(start_server):
-    server = start_server(args=("--max-dims", "20"))
+def test_64_dims_are_served_and_a_lower_max_dims_refuses_past_it(start_server, tmp_path):
+    server = start_server(tmp_path / "max-dims-20", args=("--max-dims", "20"))
     with adaspace.Client(server.target, timeout=60) as c:
         with pytest.raises(adaspace.InvalidArgument, match=r"dims must be in 1\.\.=20, got 21"):
             c.create_session(np.zeros(21), np.ones(21), 100)
         assert c.create_session(np.zeros(20), np.ones(20), 100).info.split == "widest"
-    default = start_server()
+    default = start_server(tmp_path / "default-flags")
     with adaspace.Client(default.target, timeout=60) as c:
         s = c.create_session(np.zeros(64), np.ones(64), 200)
         assert (s.info.dims, s.info.split, s.info.points) == (64, "widest", 127)

@@ -380,7 +380,7 @@ def test_bad_create_is_invalid_argument(real_client, kwargs):
 
 def test_too_many_dims_is_rejected(real_client):
     with pytest.raises((adaspace.InvalidArgument, adaspace.ResourceExhausted)) as ei:
-        real_client.create_session(np.zeros(17), np.ones(17), 7)
+        real_client.create_session(np.zeros(65), np.ones(65), 7)
     assert ei.value.message
 
 
