@@ -121,7 +121,7 @@ fn a_figure_without_a_file_name_goes_under_runs_named_after_the_samples() {
 /// The summary's last JSON line of a successful run.
 fn summary_of(out: &std::process::Output) -> serde_json::Value {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let last = out.stdout.split(|&b| b == b'\n').filter(|l| !l.is_empty()).last().unwrap();
+    let last = out.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap();
     serde_json::from_slice(last).unwrap()
 }
 

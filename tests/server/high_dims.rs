@@ -200,7 +200,7 @@ async fn a_format_2_session_file_is_restored_with_the_split_its_tree_holds() {
     let mut c = server.client().await;
     let s = c.get_session(pb::GetSessionRequest { session_id: ID.into() }).await.unwrap();
     let s = s.into_inner();
-    let p = s.spec.as_ref().unwrap().policy.clone().unwrap();
+    let p = s.spec.as_ref().unwrap().policy.unwrap();
     assert_eq!((s.dims, s.version, s.points), (3, 2, 73));
     assert_eq!((p.split, p.min_level, p.mode, p.holdout_fraction), (FULL, 1, MANUAL, Some(0.25)));
     let mut rng = StdRng::seed_from_u64(2);

@@ -169,6 +169,8 @@ impl Core {
     }
 }
 
+// One positional argument per Python keyword, as the two pymethods pass them.
+#[allow(clippy::too_many_arguments)]
 fn policy_args(
     mode: String,
     adapt_every: u64,
