@@ -284,6 +284,20 @@ impl Measured {
 /// Adapts `tree` to `samples` (unit-cube coordinates, packed rows) as the module docs
 /// describe, leaving it at the shape it chose.
 pub fn adapt_with(tree: &mut Tree, samples: &[f64], options: &AdaptOptions) -> AdaptRun {
+    adapt_with_history(tree, samples, &[], options)
+}
+
+/// [`adapt_with`] with decayed statistics: every update's feed also feeds the past
+/// batches of `history` (packed rows, each with its weight in `(0, 1]`; see
+/// [`crate::DecayedHistory`]), so the update weighs them with its own batch. Only
+/// `samples` are measured: the held-out samples, the reported errors and the choice of
+/// shape are the current batch's, as without history.
+pub fn adapt_with_history(
+    tree: &mut Tree,
+    samples: &[f64],
+    history: &[(&[f64], f64)],
+    options: &AdaptOptions,
+) -> AdaptRun {
     let n = tree.dims();
     let count = samples.len() / n;
     let validate = options.holdout.fraction() > 0.0;
@@ -322,6 +336,9 @@ pub fn adapt_with(tree: &mut Tree, samples: &[f64], options: &AdaptOptions) -> A
     let mut measure = |tree: &mut Tree, feed: bool| {
         if feed {
             tree.feed_exact(&train, &mut scratch);
+            for &(rows, weight) in history {
+                tree.feed_weighted(rows, weight);
+            }
         } else {
             tree.exact_errors(&train, &mut scratch);
         }

@@ -28,6 +28,8 @@ pub enum SpaceError {
     ZeroK,
     #[error("holdout_fraction must be in [0, {max}], got {got}")]
     HoldoutFraction { got: f64, max: f64 },
+    #[error("decay_half_life must be in [{min}, {max}] samples, got {got}")]
+    HalfLife { got: f64, min: f64, max: f64 },
     /// The coverage floor's full tree (levels 0..=min_level) must fit in k.
     #[error(
         "min_level = {min_level} keeps the full tree of levels 0..={min_level}, {floor_size} points, which does not fit in size = {size}"

@@ -13,6 +13,7 @@
 mod adapt;
 pub mod baseline;
 mod bounds;
+mod decay;
 mod error;
 mod error_fn;
 mod float32;
@@ -24,10 +25,12 @@ pub mod testing;
 mod tree;
 
 pub use adapt::{
-    adapt, adapt_with, compare_paired, compare_paired_at, AdaptOptions, AdaptOutcome, AdaptRun,
-    Holdout, HoldoutReport, IterationReport, PairedComparison, StopReason, SWAP_Z,
+    adapt, adapt_with, adapt_with_history, compare_paired, compare_paired_at, AdaptOptions,
+    AdaptOutcome, AdaptRun, Holdout, HoldoutReport, IterationReport, PairedComparison, StopReason,
+    SWAP_Z,
 };
 pub use bounds::Bounds;
+pub use decay::{DecayedHistory, HalfLife};
 pub use error::{SnapshotReason, SpaceError};
 pub use error_fn::ErrorFn;
 pub use float32::{check_float32_box, echo_f64, BeyondFloat32};

@@ -128,6 +128,24 @@ impl Tree {
         self.feed_inner(samples, Some(errors))
     }
 
+    /// [`Tree::feed`] of a past batch whose samples count `weight` each (in `(0, 1]`) in
+    /// the node errors, pruning errors, route errors and demand: how decayed statistics
+    /// ([`crate::DecayedHistory`]) enter an update. Evaluated on the tree as it is now,
+    /// so a statistic never belongs to a node that the batch's own update removed. The
+    /// binary split's re-walk below new leaves (`deepen`) uses the unweighted feeds only.
+    ///
+    /// # Panics
+    /// If `weight` is not in `(0, 1]`, or as [`Tree::feed`].
+    pub fn feed_weighted(&mut self, samples: &[f64], weight: f64) -> FeedReport {
+        assert!(weight > 0.0 && weight <= 1.0, "a feed weight is in (0, 1], got {weight}");
+        let fed_samples = std::mem::take(&mut self.fed_samples);
+        self.feed_weight = weight;
+        let report = self.feed_inner(samples, None);
+        self.feed_weight = 1.0;
+        self.fed_samples = fed_samples;
+        report
+    }
+
     fn feed_inner(&mut self, samples: &[f64], exact: Option<&mut Vec<f64>>) -> FeedReport {
         let n = self.cfg.dims;
         assert_eq!(samples.len() % n, 0, "samples must be packed rows of dims values");
@@ -137,8 +155,8 @@ impl Tree {
             Expansion::Thesis => self.feed_thesis(samples, exact),
         };
         self.fed += count;
-        self.fed_walk_error += batch_error;
-        if self.binary() {
+        self.fed_walk_error += batch_error * self.feed_weight;
+        if self.binary() && self.feed_weight == 1.0 {
             self.fed_samples.extend_from_slice(samples);
         }
         FeedReport {
@@ -163,19 +181,22 @@ impl Tree {
         for x in samples.chunks_exact(self.cfg.dims) {
             let w = self.walk(x, &mut scratch.path);
             let e = ef.of_squared(w.best_d2);
+            let weighted = e * self.feed_weight;
             if self.can_grow(w.end) {
                 if self.binary() && self.child_count[w.end as usize] == 0 {
-                    self.record_leaf_sample(w.end, x, e);
+                    self.record_leaf_sample(w.end, x, weighted);
                 } else {
-                    *self.demand.entry(Children::sparse_key(w.end, w.missing)).or_insert(0.0) += e;
+                    *self.demand.entry(Children::sparse_key(w.end, w.missing)).or_insert(0.0) +=
+                        weighted;
                 }
                 if w.end != w.best {
-                    self.route[w.end as usize] += e;
+                    self.route[w.end as usize] += weighted;
                 }
             }
-            self.error[w.best as usize] += e;
+            self.error[w.best as usize] += weighted;
             if w.best != ROOT {
-                self.prune_error[w.best as usize] += ef.of_squared(w.best_parent_d2);
+                self.prune_error[w.best as usize] +=
+                    ef.of_squared(w.best_parent_d2) * self.feed_weight;
             }
             batch_error += e;
             if let Some(out) = exact.as_deref_mut() {

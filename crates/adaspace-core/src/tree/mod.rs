@@ -233,6 +233,9 @@ pub struct Tree {
     epoch: u32,
     fed: usize,
     fed_walk_error: f64,
+    /// What each sample of the running feed counts for in the statistics: 1, or less
+    /// for a decayed past batch ([`Tree::feed_weighted`]).
+    feed_weight: f64,
     /// Binary split: the samples fed since the last reset, which an update walks again
     /// to grow a region by up to `dims` halvings (see `deepen`).
     fed_samples: Vec<f64>,
@@ -286,6 +289,7 @@ impl Tree {
             epoch: 0,
             fed: 0,
             fed_walk_error: 0.0,
+            feed_weight: 1.0,
             fed_samples: Vec::new(),
             demand: FxHashMap::default(),
         }

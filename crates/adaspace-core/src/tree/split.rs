@@ -213,14 +213,16 @@ impl Tree {
         let n = self.cfg.dims;
         let mut p = [0.0f64; crate::Limits::HARD_MAX_DIMS];
         self.write_point(s, &mut p[..n]);
+        // `e` is already weighted; the counts and spreads take the feed's weight too.
+        let weight = self.feed_weight;
         let row = self.leaf_stats.row(s, n);
-        row[0] += 1.0;
+        row[0] += weight;
         row[1] += e;
         for (j, (&xj, &pj)) in x.iter().zip(&p[..n]).enumerate() {
-            row[2 + j] += (xj - pj).abs();
+            row[2 + j] += (xj - pj).abs() * weight;
             if xj >= pj {
                 row[2 + n + j] += e;
-                row[2 + 2 * n + j] += 1.0;
+                row[2 + 2 * n + j] += weight;
             }
         }
     }

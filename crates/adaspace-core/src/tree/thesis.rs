@@ -108,16 +108,17 @@ impl Tree {
             }
             let (leaf, leaf_d) = *path.last().expect("the walk holds the root");
             let min_all = if min_above > leaf_d { leaf_d } else { min_above };
+            let weight = self.feed_weight;
             self.error[leaf as usize] +=
-                ef.of_distance(if min_all == leaf_d { leaf_d } else { 0.0 });
+                ef.of_distance(if min_all == leaf_d { leaf_d } else { 0.0 }) * weight;
             let mut below = leaf_d;
             for i in (0..path.len() - 1).rev() {
                 let (s, d) = path[i];
                 if below > d {
-                    self.error[s as usize] += ef.of_distance(d);
+                    self.error[s as usize] += ef.of_distance(d) * weight;
                     below = d;
                 } else {
-                    self.prune_error[path[i + 1].0 as usize] += ef.of_distance(d);
+                    self.prune_error[path[i + 1].0 as usize] += ef.of_distance(d) * weight;
                 }
             }
             batch_error += ef.of_distance(below);
