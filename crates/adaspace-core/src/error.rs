@@ -30,6 +30,11 @@ pub enum SpaceError {
     HoldoutFraction { got: f64, max: f64 },
     #[error("decay_half_life must be in [{min}, {max}] samples, got {got}")]
     HalfLife { got: f64, min: f64, max: f64 },
+    /// A bound of the scheduled mode, in recorded samples.
+    #[error("{field} must be in {min}..={max} samples, got {got}")]
+    Interval { field: &'static str, got: u64, min: u64, max: u64 },
+    #[error("max_interval = {max_interval} must not be below min_interval = {min_interval}")]
+    IntervalOrder { min_interval: u64, max_interval: u64 },
     /// The coverage floor's full tree (levels 0..=min_level) must fit in k.
     #[error(
         "min_level = {min_level} keeps the full tree of levels 0..={min_level}, {floor_size} points, which does not fit in size = {size}"

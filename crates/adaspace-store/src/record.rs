@@ -23,9 +23,10 @@ pub struct SessionRecord {
 }
 
 impl Record for SessionRecord {
+    /// 3: the policy gained the scheduled mode's intervals and the decay half-life.
     /// 2: the policy gained the held-out fraction, the coverage floor and the expansion
     /// mode, and the spec the idle TTL. 1: the first format.
-    const FORMAT_VERSION: u32 = 2;
+    const FORMAT_VERSION: u32 = 3;
 
     fn id(&self) -> &str {
         &self.id
@@ -34,6 +35,7 @@ impl Record for SessionRecord {
     fn decode_body(version: u32, body: &[u8]) -> Result<Self, DecodeError> {
         match version {
             1 => Ok(postcard::from_bytes::<v1::SessionRecord>(body)?.into()),
+            2 => Ok(postcard::from_bytes::<v2::SessionRecord>(body)?.into()),
             _ => Ok(postcard::from_bytes(body)?),
         }
     }
@@ -151,6 +153,59 @@ mod v1 {
                     max_iterations: p.max_iterations,
                     holdout: Holdout::DEFAULT,
                     rules: UpdateRules::default(),
+                    ..super::Policy::default()
+                },
+                version: r.version,
+                tree: r.tree,
+                counters: r.counters,
+            }
+        }
+    }
+}
+
+/// Format 2, field for field as it was written: the spec is today's, the policy ends
+/// at the update rules.
+mod v2 {
+    use super::*;
+
+    #[derive(Deserialize)]
+    pub(super) struct Policy {
+        mode: PolicyMode,
+        adapt_every: u64,
+        warmup: u64,
+        max_iterations: u32,
+        holdout: Holdout,
+        rules: UpdateRules,
+    }
+
+    #[derive(Deserialize)]
+    pub(super) struct SessionRecord {
+        id: String,
+        created_at_ms: u64,
+        spec: SessionSpec,
+        policy: Policy,
+        version: u64,
+        tree: TreeSnapshot,
+        counters: Counters,
+    }
+
+    impl From<SessionRecord> for super::SessionRecord {
+        /// A format-2 session had no schedule and no decay: it keeps its mode, with the
+        /// default intervals should it switch to the schedule, and no decay.
+        fn from(r: SessionRecord) -> Self {
+            let p = r.policy;
+            Self {
+                id: r.id,
+                created_at_ms: r.created_at_ms,
+                spec: r.spec,
+                policy: super::Policy {
+                    mode: p.mode,
+                    adapt_every: p.adapt_every,
+                    warmup: p.warmup,
+                    max_iterations: p.max_iterations,
+                    holdout: p.holdout,
+                    rules: p.rules,
+                    ..super::Policy::default()
                 },
                 version: r.version,
                 tree: r.tree,
@@ -187,6 +242,9 @@ pub(crate) mod tests {
                 max_iterations: 4,
                 holdout: Holdout::new(0.25).unwrap(),
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 1 },
+                min_interval: 500,
+                max_interval: 9_000,
+                decay: Some(adaspace_core::HalfLife::new(2_500.0).unwrap()),
             },
             version: 9,
             tree: Tree::new(cfg, &l).unwrap().snapshot(),
@@ -227,19 +285,40 @@ pub(crate) mod tests {
         assert_eq!(tree.len(), 28);
     }
 
+    /// Written by the format-2 build (before the policy gained the schedule and the
+    /// decay): `record` of that build, named "v2-fixture".
+    const V2_FILE: &[u8] = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/3b0e7c52-41d8-4f6a-9c2e-7d5a1b8e0f34.session"
+    ));
+
+    #[test]
+    fn a_format_2_file_still_loads_without_schedule_or_decay() {
+        assert_eq!(u32::from_le_bytes(V2_FILE[8..12].try_into().unwrap()), 2);
+        let rec = decode::<SessionRecord>(V2_FILE).unwrap();
+        let mut expected = record("3b0e7c52-41d8-4f6a-9c2e-7d5a1b8e0f34");
+        expected.spec.name = "v2-fixture".into();
+        let d = Policy::default();
+        expected.policy.min_interval = d.min_interval;
+        expected.policy.max_interval = d.max_interval;
+        expected.policy.decay = None;
+        assert_eq!(rec, expected);
+        rec.restore_tree(&Limits::default()).unwrap();
+    }
+
     #[test]
     fn a_session_round_trips_through_the_store_format() {
         let rec = record("a");
         let bytes = encode(&rec).unwrap();
-        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
+        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
         assert_eq!(decode::<SessionRecord>(&bytes).unwrap(), rec);
         rec.restore_tree(&Limits::default()).unwrap();
     }
 
-    /// The bytes of format 2 are the postcard of the record's fields in declaration
-    /// order: moving the types into this crate must not change one byte of a file.
+    /// The bytes of format 3 are the postcard of the record's fields in declaration
+    /// order: moving the types between crates must not change one byte of a file.
     #[test]
-    fn format_2_bytes_are_the_fields_in_order() {
+    fn format_3_bytes_are_the_fields_in_order() {
         let rec = record("a");
         let body = postcard::to_stdvec(&(
             &rec.id,
@@ -259,13 +338,16 @@ pub(crate) mod tests {
                 rec.policy.max_iterations,
                 rec.policy.holdout,
                 rec.policy.rules,
+                rec.policy.min_interval,
+                rec.policy.max_interval,
+                rec.policy.decay,
             ),
             rec.version,
             &rec.tree,
             rec.counters,
         ))
         .unwrap();
-        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(2, &body));
+        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(3, &body));
     }
 
     #[test]

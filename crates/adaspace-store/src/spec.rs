@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use adaspace_core::{AdaptOptions, Bounds, ErrorFn, Holdout, TreeConfig, UpdateRules};
+use adaspace_core::{
+    AdaptOptions, Bounds, ErrorFn, HalfLife, Holdout, SpaceError, TreeConfig, UpdateRules,
+};
 
 /// When a session adapts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -17,6 +19,11 @@ pub enum PolicyMode {
     Manual,
     /// Never: the initial uniform tree (or the preset-adapted one) for ever.
     Off,
+    /// When the serving set's error on recent samples has risen beyond its noise since
+    /// the last adaptation, or its reach collapsed, checked every `min_interval`
+    /// recorded samples; at the latest after `max_interval` (`adaspace-session`'s
+    /// schedule).
+    Scheduled,
 }
 
 /// A session's adaptation policy, defaults already resolved.
@@ -33,6 +40,14 @@ pub struct Policy {
     pub holdout: Holdout,
     /// The coverage floor and the expansion mode; validated against the spec.
     pub rules: UpdateRules,
+    /// The scheduled mode's bounds, in recorded samples: it checks its signal every
+    /// `min_interval` and adapts after `max_interval` whatever the signal says.
+    /// Validated ([`Policy::check_schedule`]); kept, unused, in the other modes.
+    pub min_interval: u64,
+    pub max_interval: u64,
+    /// Decayed statistics: past batches weigh `0.5^(age / half-life)` in each update
+    /// (`adaspace_core::DecayedHistory`). `None`: every update starts afresh.
+    pub decay: Option<HalfLife>,
 }
 
 impl Policy {
@@ -45,6 +60,42 @@ impl Policy {
     pub const DEFAULT_MAX_ITERATIONS: u32 = 1;
     /// Each iteration is a full feed + update + exact error pass; this caps one call.
     pub const MAX_ITERATIONS: u32 = 1000;
+
+    /// The scheduled mode's shortest interval: its noise test needs samples.
+    pub const MIN_INTERVAL: u64 = 100;
+    /// The longest interval either bound may be.
+    pub const MAX_INTERVAL: u64 = 1_000_000_000_000;
+    /// `max_interval` when a request leaves it 0: this many times `min_interval`.
+    pub const DEFAULT_MAX_INTERVAL_FACTOR: u64 = 100;
+
+    /// The schedule's bounds as a request gives them, 0 meaning the default
+    /// (`min_interval`: [`Self::DEFAULT_ADAPT_EVERY`]; `max_interval`: 100 times the
+    /// minimum, capped at [`Self::MAX_INTERVAL`]), checked: both in
+    /// `[MIN_INTERVAL, MAX_INTERVAL]` and in order.
+    pub fn check_schedule(min_interval: u64, max_interval: u64) -> Result<(u64, u64), SpaceError> {
+        let min = if min_interval == 0 { Self::DEFAULT_ADAPT_EVERY } else { min_interval };
+        let in_range = |field, got| {
+            if (Self::MIN_INTERVAL..=Self::MAX_INTERVAL).contains(&got) {
+                Ok(got)
+            } else {
+                Err(SpaceError::Interval {
+                    field,
+                    got,
+                    min: Self::MIN_INTERVAL,
+                    max: Self::MAX_INTERVAL,
+                })
+            }
+        };
+        let min = in_range("min_interval", min)?;
+        let max = match max_interval {
+            0 => min.saturating_mul(Self::DEFAULT_MAX_INTERVAL_FACTOR).min(Self::MAX_INTERVAL),
+            m => in_range("max_interval", m)?,
+        };
+        if max < min {
+            return Err(SpaceError::IntervalOrder { min_interval: min, max_interval: max });
+        }
+        Ok((min, max))
+    }
 
     pub fn adapt_options(&self, max_iterations: u32) -> AdaptOptions {
         AdaptOptions { max_iterations, holdout: self.holdout }
@@ -60,6 +111,9 @@ impl Default for Policy {
             max_iterations: Self::DEFAULT_MAX_ITERATIONS,
             holdout: Holdout::DEFAULT,
             rules: UpdateRules::default(),
+            min_interval: Self::DEFAULT_ADAPT_EVERY,
+            max_interval: Self::DEFAULT_ADAPT_EVERY * Self::DEFAULT_MAX_INTERVAL_FACTOR,
+            decay: None,
         }
     }
 }
@@ -161,6 +215,38 @@ impl LiveCounters {
 #[cfg(test)]
 mod live_counters_tests {
     use super::*;
+
+    #[test]
+    fn schedule_intervals_out_of_range_or_out_of_order_are_refused_naming_the_limit() {
+        assert_eq!(Policy::check_schedule(0, 0), Ok((10_000, 1_000_000)));
+        assert_eq!(Policy::check_schedule(500, 0), Ok((500, 50_000)));
+        assert_eq!(Policy::check_schedule(100, 100), Ok((100, 100)));
+        let cases = [
+            (99, 0, "min_interval must be in 100..=1000000000000 samples, got 99"),
+            (0, 99, "max_interval must be in 100..=1000000000000 samples, got 99"),
+            (
+                2_000_000_000_000,
+                0,
+                "min_interval must be in 100..=1000000000000 samples, got 2000000000000",
+            ),
+            (
+                0,
+                u64::MAX,
+                "max_interval must be in 100..=1000000000000 samples, got 18446744073709551615",
+            ),
+            (5_000, 4_000, "max_interval = 4000 must not be below min_interval = 5000"),
+            // The default minimum is above an explicit maximum below it.
+            (0, 5_000, "max_interval = 5000 must not be below min_interval = 10000"),
+        ];
+        for (min, max, message) in cases {
+            assert_eq!(Policy::check_schedule(min, max).unwrap_err().to_string(), message);
+        }
+        // A large minimum's default maximum is capped at the limit.
+        assert_eq!(
+            Policy::check_schedule(Policy::MAX_INTERVAL, 0),
+            Ok((Policy::MAX_INTERVAL, Policy::MAX_INTERVAL))
+        );
+    }
 
     #[test]
     fn live_counters_round_trip_what_is_persisted() {
