@@ -11,9 +11,13 @@ use std::{
     time::Instant,
 };
 
-use adaspace_core::{adapt_with, IterationReport, PointSet, SpaceError, StopReason, Tree};
-use adaspace_store::{Counters, SessionRecord};
+use adaspace_core::{
+    adapt_with, adapt_with_history, DecayedHistory, IterationReport, PointSet, SpaceError,
+    StopReason, Tree,
+};
+use adaspace_store::{Counters, Policy, PolicyMode, SessionRecord};
 
+use crate::schedule::{self, Baseline, ScheduleDecision};
 use crate::{best_mean_error as best, decide_swap, key_diff, now_ms, SessionState, SwapDecision};
 
 /// What the adapter itself can refuse; each host's error type takes these in.
@@ -46,6 +50,9 @@ pub trait Host {
 
     /// A new set was persisted and published.
     fn published(&mut self, _published: &Published) {}
+
+    /// Why an adaptation ran, or why a scheduled check skipped one.
+    fn decided(&mut self, _decision: ScheduleDecision) {}
 }
 
 /// Why a set was published.
@@ -117,12 +124,72 @@ impl AdaptStop {
 #[derive(Debug)]
 pub struct Adapter {
     tree: Tree,
+    /// The batches past adaptations used, for decayed statistics (empty without).
+    history: DecayedHistory,
+    /// The scheduled mode's reference: the serving set at the last adaptation.
+    baseline: Option<Baseline>,
 }
 
 impl Adapter {
     /// The adapter of the session whose published set was built from `tree`.
     pub fn new(tree: Tree) -> Self {
-        Self { tree }
+        Self { tree, history: DecayedHistory::default(), baseline: None }
+    }
+
+    /// What the auto trigger runs: in `auto` mode an adaptation once `adapt_every`
+    /// samples were recorded; in the scheduled mode a check once `min_interval` were
+    /// (since the last adaptation or check), which adapts only when the serving set went
+    /// stale (`crate::schedule`). `None` when nothing was due or the check skipped.
+    pub fn adapt_due<H: Host>(
+        &mut self,
+        s: &SessionState,
+        host: &mut H,
+    ) -> Result<Option<AdaptReport>, H::Error> {
+        if !s.adaptation_due() {
+            return Ok(None);
+        }
+        let policy = s.policy();
+        let decision = match policy.mode {
+            PolicyMode::Auto => ScheduleDecision::Interval,
+            PolicyMode::Scheduled => self.check(s, &policy),
+            PolicyMode::Manual | PolicyMode::Off => return Ok(None),
+        };
+        if !decision.adapts() {
+            s.schedule.note(decision);
+            host.decided(decision);
+            return Ok(None);
+        }
+        self.run(s, None, host, decision).map(Some)
+    }
+
+    /// The scheduled mode's check: the serving set's error on the samples buffered since
+    /// the last adaptation against its baseline, and the reach against its own.
+    fn check(&mut self, s: &SessionState, policy: &Policy) -> ScheduleDecision {
+        let since = s.since_adapt.load(Ordering::Relaxed);
+        if since >= policy.max_interval {
+            return ScheduleDecision::MaxInterval;
+        }
+        let Some(baseline) = self.baseline.as_mut() else {
+            return ScheduleDecision::NoBaseline;
+        };
+        let mut errors = Vec::new();
+        self.tree.exact_errors(&s.buffer.snapshot(), &mut errors);
+        let (mean, standard_error) = schedule::mean_and_standard_error(&errors);
+        let rise = schedule::error_rise(baseline, mean, standard_error);
+        s.schedule.note_rise(rise);
+        let reach_now = s.recent_distances().medians().reach;
+        let reach_then = baseline.reach;
+        baseline.reach.get_or_insert(reach_now);
+        let decision = schedule::decide(since, policy.max_interval, rise, reach_now, reach_then);
+        if decision == ScheduleDecision::Stable {
+            s.schedule.checked_at.store(since, Ordering::Relaxed);
+        }
+        decision
+    }
+
+    /// Past batches kept for decayed statistics (0 without decay).
+    pub fn decayed_batches(&self) -> usize {
+        self.history.len()
     }
 
     /// The record of the session with `tree` at `version` with `counters`.
@@ -224,13 +291,26 @@ impl Adapter {
     }
 
     /// One adaptation round over the buffered samples (`max_iterations`: the policy's
-    /// when `None`): the rules first (a manual adaptation may overtake a policy change's
-    /// wake-up), then the driver, the swap rule, the write and the swap.
+    /// when `None`), asked for explicitly ([`ScheduleDecision::Manual`]).
     pub fn adapt<H: Host>(
         &mut self,
         s: &SessionState,
         max_iterations: Option<u32>,
         host: &mut H,
+    ) -> Result<AdaptReport, H::Error> {
+        self.run(s, max_iterations, host, ScheduleDecision::Manual)
+    }
+
+    /// The adaptation round: the rules first (a manual adaptation may overtake a policy
+    /// change's wake-up), then the driver (with the decayed past batches when the policy
+    /// decays), the swap rule, the write and the swap, and the scheduled mode's new
+    /// baseline.
+    fn run<H: Host>(
+        &mut self,
+        s: &SessionState,
+        max_iterations: Option<u32>,
+        host: &mut H,
+        decision: ScheduleDecision,
     ) -> Result<AdaptReport, H::Error> {
         self.sync_rules(s, host)?;
         let started = Instant::now();
@@ -240,10 +320,23 @@ impl Adapter {
         let version_before = current.version();
         // Refused before the samples are taken: a session at the last version keeps them.
         let next_version = s.next_version(version_before)?;
-        s.since_adapt.store(0, Ordering::Relaxed);
+        s.schedule.note(decision);
+        host.decided(decision);
+        let recorded = s.since_adapt.swap(0, Ordering::Relaxed);
+        s.schedule.checked_at.store(0, Ordering::Relaxed);
         let samples = s.buffer.take();
+        let recorded = recorded.max((samples.len() / s.spec.dims()) as u64);
         let mut tree = self.tree.clone();
-        let run = adapt_with(&mut tree, &samples, &options);
+        let run = match policy.decay {
+            Some(half_life) => {
+                let past = self.history.weighted(half_life, recorded);
+                adapt_with_history(&mut tree, &samples, &past, &options)
+            }
+            None => {
+                self.history.clear();
+                adapt_with(&mut tree, &samples, &options)
+            }
+        };
         let decision = decide_swap(&run);
         let outcome = &run.outcome;
         let stats = &s.stats;
@@ -299,8 +392,29 @@ impl Adapter {
             _ if outcome.samples > 0 => note_unswapped_error(s, outcome.initial_mean_error),
             _ => {}
         }
+        if outcome.samples > 0 && policy.mode == PolicyMode::Scheduled {
+            self.baseline = Some(self.baseline_on(&samples, &options));
+        }
+        if let Some(half_life) = policy.decay {
+            self.history.push(samples, recorded, half_life);
+        }
         report.seconds = started.elapsed().as_secs_f64();
         Ok(report)
+    }
+
+    /// The serving set's error on the batch's held-out samples (all of them without
+    /// validation, which flatters the set it was fitted to), as the next checks'
+    /// reference.
+    fn baseline_on(&self, samples: &[f64], options: &adaspace_core::AdaptOptions) -> Baseline {
+        let held = if options.holdout.fraction() > 0.0 {
+            options.holdout.split(samples, self.tree.dims()).1
+        } else {
+            samples.to_vec()
+        };
+        let mut errors = Vec::new();
+        self.tree.exact_errors(&held, &mut errors);
+        let (mean, standard_error) = schedule::mean_and_standard_error(&errors);
+        Baseline { mean, standard_error, reach: None }
     }
 }
 

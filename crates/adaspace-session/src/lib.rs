@@ -9,8 +9,9 @@
 //!   tree's rules in line with the policy, runs an adaptation round, applies the swap
 //!   rule, persists through its [`Host`], and publishes the next set (durable before
 //!   visible); the host hears what was published.
-//! - [`SampleBuffer`], [`RecentDistances`] and the swap rule ([`decide_swap`]): the
-//!   runtime pieces around the core's algorithm.
+//! - [`SampleBuffer`], [`RecentDistances`], the swap rule ([`decide_swap`]) and the
+//!   scheduled mode's signal ([`ScheduleDecision`]): the runtime pieces around the
+//!   core's algorithm.
 //!
 //! No tokio, no transport, no CLI, no metrics crate (`tests/architecture.rs` checks):
 //! the server wraps an adapter in its tokio worker and reports metrics from the
@@ -22,6 +23,7 @@ mod adapter;
 mod answer;
 mod buffer;
 mod recent;
+mod schedule;
 mod state;
 mod swap;
 
@@ -29,6 +31,7 @@ pub use adapter::{AdaptError, AdaptReport, AdaptStop, Adapter, Host, Published, 
 pub use answer::{nearest, Answer};
 pub use buffer::SampleBuffer;
 pub use recent::{DistanceMedians, RecentDistances};
+pub use schedule::{ScheduleDecision, ScheduleView, ERROR_RISE_Z, REACH_COLLAPSE};
 pub use state::{Recorded, SessionState, StatsView};
 pub use swap::{best_mean_error, decide_swap, key_diff, SwapDecision};
 

@@ -10,6 +10,7 @@ use adaspace_core::{PointSet, Scratch};
 use adaspace_store::{Counters, LiveCounters, Policy, PolicyMode, SessionRecord, SessionSpec};
 use arc_swap::ArcSwap;
 
+use crate::schedule::{ScheduleStats, ScheduleView};
 use crate::{nearest, AdaptError, Answer, DistanceMedians, RecentDistances, SampleBuffer};
 
 /// One session's state, shared by its readers and its adapter. The spec and the id never
@@ -30,6 +31,8 @@ pub struct SessionState {
     recent: RecentDistances,
     /// Samples buffered since the last adaptation started (the auto trigger's count).
     pub(crate) since_adapt: AtomicU64,
+    /// The scheduled mode's decisions and its next check.
+    pub(crate) schedule: ScheduleStats,
 }
 
 /// What a session's stats report.
@@ -46,6 +49,8 @@ pub struct StatsView {
     pub persist_failures: u64,
     /// Over recent queries: median distance to the nearest action and to the K-th.
     pub distances: DistanceMedians,
+    /// Why the last adaptation ran or the last check skipped one (not persisted).
+    pub schedule: ScheduleView,
 }
 
 /// What [`SessionState::record`] did with a batch.
@@ -81,6 +86,7 @@ impl SessionState {
             stats: LiveCounters::from_counters(counters),
             recent: RecentDistances::default(),
             since_adapt: AtomicU64::new(0),
+            schedule: ScheduleStats::default(),
         }
     }
 
@@ -100,10 +106,21 @@ impl SessionState {
         self.policy_dirty.swap(false, Ordering::AcqRel)
     }
 
-    /// Whether the `auto` policy asks for an adaptation now.
+    /// Whether the `auto` policy asks for an adaptation now, or the scheduled one for a
+    /// check ([`crate::Adapter::adapt_due`] decides whether it adapts).
     pub fn adaptation_due(&self) -> bool {
-        let p = self.policy();
-        p.mode == PolicyMode::Auto && self.since_adapt.load(Ordering::Relaxed) >= p.adapt_every
+        self.due(&self.policy(), self.since_adapt.load(Ordering::Relaxed))
+    }
+
+    fn due(&self, p: &Policy, since: u64) -> bool {
+        match p.mode {
+            PolicyMode::Auto => since >= p.adapt_every,
+            PolicyMode::Scheduled => {
+                let checked = self.schedule.checked_at.load(Ordering::Relaxed);
+                since >= checked.saturating_add(p.min_interval).min(p.max_interval)
+            }
+            PolicyMode::Manual | PolicyMode::Off => false,
+        }
     }
 
     /// The current action set. The guard is a lock-free, clone-free borrow: hold it for
@@ -175,7 +192,7 @@ impl SessionState {
         }
         let kept = rows - skip;
         let since = self.since_adapt.fetch_add(kept, Ordering::Relaxed) + kept;
-        Recorded { kept, wake: policy.mode == PolicyMode::Auto && since >= policy.adapt_every }
+        Recorded { kept, wake: self.due(&policy, since) }
     }
 
     /// Puts imported samples into the buffer, spread over its shards (they are not
@@ -200,6 +217,7 @@ impl SessionState {
             points: set.len() as u64,
             persist_failures: self.stats.persist_failures.load(Ordering::Relaxed),
             distances: self.recent.medians(),
+            schedule: self.schedule.view(),
         }
     }
 
