@@ -128,12 +128,14 @@ pub struct Adapter {
     history: DecayedHistory,
     /// The scheduled mode's reference: the serving set at the last adaptation.
     baseline: Option<Baseline>,
+    /// Whether the last adaptation swapped (the scheduled mode's `converging`).
+    last_swapped: bool,
 }
 
 impl Adapter {
     /// The adapter of the session whose published set was built from `tree`.
     pub fn new(tree: Tree) -> Self {
-        Self { tree, history: DecayedHistory::default(), baseline: None }
+        Self { tree, history: DecayedHistory::default(), baseline: None, last_swapped: false }
     }
 
     /// What the auto trigger runs: in `auto` mode an adaptation once `adapt_every`
@@ -172,15 +174,23 @@ impl Adapter {
         let Some(baseline) = self.baseline.as_mut() else {
             return ScheduleDecision::NoBaseline;
         };
+        // A check every min_interval must not cost more as samples pile up between
+        // adaptations: at most CHECK_ROWS of the buffer, evenly strided.
+        let n = s.spec.dims();
+        let buffered = s.buffer.snapshot();
+        let stride = (buffered.len() / n).div_ceil(schedule::CHECK_ROWS).max(1);
+        let rows: Vec<f64> = buffered.chunks_exact(n).step_by(stride).flatten().copied().collect();
         let mut errors = Vec::new();
-        self.tree.exact_errors(&s.buffer.snapshot(), &mut errors);
+        self.tree.exact_errors(&rows, &mut errors);
         let (mean, standard_error) = schedule::mean_and_standard_error(&errors);
         let rise = schedule::error_rise(baseline, mean, standard_error);
         s.schedule.note_rise(rise);
         let reach_now = s.recent_distances().medians().reach;
         let reach_then = baseline.reach;
         baseline.reach.get_or_insert(reach_now);
-        let decision = schedule::decide(since, policy.max_interval, rise, reach_now, reach_then);
+        let converging = self.last_swapped;
+        let decision =
+            schedule::decide(since, policy.max_interval, converging, rise, reach_now, reach_then);
         if decision == ScheduleDecision::Stable {
             s.schedule.checked_at.store(since, Ordering::Relaxed);
         }
@@ -391,6 +401,9 @@ impl Adapter {
             }
             _ if outcome.samples > 0 => note_unswapped_error(s, outcome.initial_mean_error),
             _ => {}
+        }
+        if outcome.samples > 0 {
+            self.last_swapped = report.swapped;
         }
         if outcome.samples > 0 && policy.mode == PolicyMode::Scheduled {
             self.baseline = Some(self.baseline_on(&samples, &options));

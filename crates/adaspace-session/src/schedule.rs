@@ -5,7 +5,7 @@
 //! set's own figures instead. At every adaptation it notes the serving set's mean
 //! error on the held-out samples and its standard error (the baseline). Every
 //! `min_interval` recorded samples after that it measures the serving set on the
-//! samples buffered since, and adapts when
+//! samples buffered since (at most [`CHECK_ROWS`] of them, strided), and adapts when
 //! - that error has risen beyond its noise: by more than [`ERROR_RISE_Z`] standard
 //!   errors of the difference of the two means (`error_rose`), or
 //! - the reach (median distance to the K-th action over recent queries) fell below
@@ -15,6 +15,10 @@
 //! - `max_interval` samples were recorded since the last adaptation (`max_interval`),
 //! - or there is no baseline yet: the first check of a new or restored session adapts
 //!   (`no_baseline`),
+//! - or the last adaptation swapped: a set that just beat its predecessor on held-out
+//!   samples by more than their noise may not be done converging (from the uniform
+//!   tree, each update moves a region by one level), so the schedule adapts again
+//!   until an adaptation finds nothing better (`converging`),
 //!
 //! and otherwise skips (`stable`), checking again `min_interval` samples later. The
 //! decisions are counted, not persisted: a restarted session checks afresh, its first
@@ -27,6 +31,10 @@ use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 /// on a stationary stream too, and each false alarm costs an adaptation; at 3 a check
 /// fires by chance about once in 700 (one-sided normal).
 pub const ERROR_RISE_Z: f64 = 3.0;
+
+/// Buffered samples a check measures at most (evenly strided over the buffer), so a
+/// check costs the same however many samples wait.
+pub const CHECK_ROWS: usize = 4096;
 
 /// The reach below this fraction of its value after the last adaptation has collapsed.
 pub const REACH_COLLAPSE: f64 = 0.5;
@@ -52,6 +60,9 @@ pub enum ScheduleDecision {
     /// Scheduled: no adaptation yet in this process to compare with (a new or
     /// restored session): the first check adapts.
     NoBaseline = 7,
+    /// Scheduled: the last adaptation swapped in a set better than the one before it
+    /// by more than its noise, so the set is still converging: the next check adapts.
+    Converging = 8,
 }
 
 impl ScheduleDecision {
@@ -65,6 +76,7 @@ impl ScheduleDecision {
             Self::MaxInterval => "max_interval",
             Self::Stable => "stable",
             Self::NoBaseline => "no_baseline",
+            Self::Converging => "converging",
         }
     }
 
@@ -82,6 +94,7 @@ impl ScheduleDecision {
             5 => Self::MaxInterval,
             6 => Self::Stable,
             7 => Self::NoBaseline,
+            8 => Self::Converging,
             _ => Self::None,
         }
     }
@@ -175,12 +188,15 @@ pub(crate) fn error_rise(then: &Baseline, mean_now: f64, se_now: f64) -> f64 {
 pub(crate) fn decide(
     since: u64,
     max_interval: u64,
+    converging: bool,
     rise: f64,
     reach_now: f64,
     reach_then: Option<f64>,
 ) -> ScheduleDecision {
     if since >= max_interval {
         ScheduleDecision::MaxInterval
+    } else if converging {
+        ScheduleDecision::Converging
     } else if rise > ERROR_RISE_Z {
         ScheduleDecision::ErrorRose
     } else if reach_then.is_some_and(|r| r > 0.0 && reach_now < REACH_COLLAPSE * r) {
@@ -197,20 +213,31 @@ mod tests {
     #[test]
     fn the_schedule_adapts_on_a_risen_error_a_collapsed_reach_or_the_maximum_only() {
         use ScheduleDecision::*;
-        assert_eq!(decide(5_000, 100_000, 1.0, 0.2, Some(0.2)), Stable);
-        assert_eq!(decide(5_000, 100_000, 3.5, 0.2, Some(0.2)), ErrorRose);
+        assert_eq!(decide(5_000, 100_000, false, 1.0, 0.2, Some(0.2)), Stable);
+        assert_eq!(decide(5_000, 100_000, false, 3.5, 0.2, Some(0.2)), ErrorRose);
         // Exactly at the threshold is still noise.
-        assert_eq!(decide(5_000, 100_000, ERROR_RISE_Z, 0.2, Some(0.2)), Stable);
-        assert_eq!(decide(5_000, 100_000, 0.0, 0.09, Some(0.2)), ReachCollapsed);
-        assert_eq!(decide(5_000, 100_000, 0.0, 0.11, Some(0.2)), Stable);
+        assert_eq!(decide(5_000, 100_000, false, ERROR_RISE_Z, 0.2, Some(0.2)), Stable);
+        assert_eq!(decide(5_000, 100_000, false, 0.0, 0.09, Some(0.2)), ReachCollapsed);
+        assert_eq!(decide(5_000, 100_000, false, 0.0, 0.11, Some(0.2)), Stable);
         // No reach noted yet: reach cannot have collapsed.
-        assert_eq!(decide(5_000, 100_000, 0.0, 0.01, Option::None), Stable);
-        assert_eq!(decide(100_000, 100_000, 0.0, 0.2, Some(0.2)), MaxInterval);
+        assert_eq!(decide(5_000, 100_000, false, 0.0, 0.01, Option::None), Stable);
+        assert_eq!(decide(100_000, 100_000, false, 0.0, 0.2, Some(0.2)), MaxInterval);
+        assert_eq!(decide(5_000, 100_000, true, 0.0, 0.2, Some(0.2)), Converging);
+        assert_eq!(decide(100_000, 100_000, true, 0.0, 0.2, Some(0.2)), MaxInterval);
         assert!(ErrorRose.adapts() && MaxInterval.adapts() && Manual.adapts());
         assert!(!Stable.adapts() && !None.adapts());
-        for d in
-            [None, Interval, Manual, ErrorRose, ReachCollapsed, MaxInterval, Stable, NoBaseline]
-        {
+        let all = [
+            None,
+            Interval,
+            Manual,
+            ErrorRose,
+            ReachCollapsed,
+            MaxInterval,
+            Stable,
+            NoBaseline,
+            Converging,
+        ];
+        for d in all {
             assert_eq!(ScheduleDecision::from_u8(d as u8), d);
         }
     }

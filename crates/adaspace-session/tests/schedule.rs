@@ -78,11 +78,12 @@ fn a_stationary_stream_stops_adapting_and_a_moved_one_adapts_again() {
     let mut rng = SmallRng::seed_from_u64(7);
     let (s, mut a) = session(scheduled(4_000, 1_000_000));
     let mut host = NoFile::default();
-    // Converge: the first check has no baseline and adapts, then a few more while the
-    // set still improves.
+    // Converge: the first check has no baseline and adapts, then more while each
+    // adaptation swaps in a better set.
     let first = drive(&s, &mut a, &mut host, &blob(&mut rng, [0.3, 0.3], 40_000));
     assert_eq!(host.decisions[0], ScheduleDecision::NoBaseline);
-    assert!(first >= 1, "{first}");
+    assert_eq!(host.decisions[1], ScheduleDecision::Converging);
+    assert!(first >= 2, "{first}");
     // The same distribution for 100 checks: at most a handful of adaptations.
     host.decisions.clear();
     let stationary = drive(&s, &mut a, &mut host, &blob(&mut rng, [0.3, 0.3], 400_000));
@@ -113,6 +114,7 @@ fn the_maximum_interval_adapts_whatever_the_signal_says() {
         ScheduleDecision::NoBaseline
             | ScheduleDecision::Stable
             | ScheduleDecision::MaxInterval
+            | ScheduleDecision::Converging
             | ScheduleDecision::ErrorRose
     )));
 }
