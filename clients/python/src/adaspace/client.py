@@ -16,7 +16,7 @@ import os
 import queue
 import threading
 import weakref
-from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterable, Iterator, List, Literal, Optional, Sequence, Tuple, Union
 
 import grpc
 import numpy as np
@@ -107,6 +107,9 @@ def _policy(
     holdout_fraction: Optional[float] = None,
     min_level: int = 0,
     expansion: str = "demand",
+    min_interval: int = 0,
+    max_interval: int = 0,
+    decay_half_life: Optional[float] = None,
 ) -> "pb.AdaptationPolicy":
     mode = ADAPTATION_MODES.get(str(adaptation).lower())
     if mode is None:
@@ -119,6 +122,8 @@ def _policy(
         ("warmup", warmup, _U64_MAX),
         ("max_iterations", max_iterations or 0, _U32_MAX),
         ("min_level", min_level, _U32_MAX),
+        ("min_interval", min_interval, _U64_MAX),
+        ("max_interval", max_interval, _U64_MAX),
     ):
         if not 0 <= int(value) <= hi:
             raise errors.InvalidArgument(f"{name} must be in 0..={hi}; got {value}")
@@ -129,12 +134,28 @@ def _policy(
         max_iterations=int(max_iterations or 0),
         min_level=int(min_level),
         expansion=kind,
+        min_interval=int(min_interval),
+        max_interval=int(max_interval),
     )
     # The range (0..=0.9, no NaN) is the server's to check: it answers InvalidArgument
     # naming the field and the limit.
     if holdout_fraction is not None:
         policy.holdout_fraction = float(holdout_fraction)
+    # Likewise the half-life's (1..=1e12 samples; 0 and NaN are refused there).
+    if decay_half_life is not None:
+        policy.decay_half_life = float(decay_half_life)
     return policy
+
+
+def _half_life(current: Optional[float], asked: Union[float, str, None]) -> Optional[float]:
+    """`update_policy`'s decay: None keeps the current one, "off" turns it off."""
+    if asked is None:
+        return current
+    if isinstance(asked, str):
+        if asked.lower() != "off":
+            raise errors.InvalidArgument(f'decay_half_life must be a number of samples or "off"; got {asked[:64]!r}')
+        return None
+    return float(asked)
 
 
 class _RoundTripStream:
@@ -449,10 +470,14 @@ class Session:
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
+        min_interval: Optional[int] = None,
+        max_interval: Optional[int] = None,
+        decay_half_life: Union[float, Literal["off"], None] = None,
     ) -> SessionInfo:
         """Change the adaptation policy. The server replaces the policy whole; arguments
-        left as None keep the session's current values (read from the server first).
-        Raising `min_level` completes the floor at once, as a new version."""
+        left as None keep the session's current values (read from the server first;
+        `decay_half_life="off"` turns decay off). Raising `min_level` completes the floor
+        at once, as a new version."""
         current = self.refresh()
         policy = _policy(
             current.adaptation if adaptation is None else adaptation,
@@ -462,6 +487,9 @@ class Session:
             current.holdout_fraction if holdout_fraction is None else holdout_fraction,
             current.min_level if min_level is None else min_level,
             current.expansion if expansion is None else expansion,
+            current.min_interval if min_interval is None else min_interval,
+            current.max_interval if max_interval is None else max_interval,
+            _half_life(current.decay_half_life, decay_half_life),
         )
         msg = self._client._unary("UpdateSession", pb.UpdateSessionRequest(session_id=self.id, policy=policy), timeout)
         self.info = SessionInfo.from_proto(msg)
@@ -617,6 +645,9 @@ class Client:
         expansion: Expansion = "demand",
         idle_ttl_seconds: Optional[int] = None,
         timeout: Optional[float] = None,
+        min_interval: int = 0,
+        max_interval: int = 0,
+        decay_half_life: Optional[float] = None,
     ) -> Session:
         """Create a session over the box `low..high` holding `size` discrete actions.
 
@@ -636,6 +667,11 @@ class Client:
 
         `idle_ttl_seconds`: the server deletes the session once it has been idle this
         long (0 = never; None = the server's `--session-idle-ttl`).
+
+        `adaptation="scheduled"` checks every `min_interval` recorded samples (0 = 10 000)
+        and adapts only when the serving set went stale, at the latest after
+        `max_interval` (0 = 100 x `min_interval`). `decay_half_life` (samples; None =
+        off) lets each update weigh the past adaptations' batches, halving per half-life.
         """
         lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -646,7 +682,16 @@ class Client:
             size=int(size),
             error_function=_error_function(error_fn, power),
             policy=_policy(
-                adaptation, adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion
+                adaptation,
+                adapt_every,
+                warmup,
+                max_iterations,
+                holdout_fraction,
+                min_level,
+                expansion,
+                min_interval,
+                max_interval,
+                decay_half_life,
             ),
             name=name or "",
             max_depth=int(max_depth or 0),

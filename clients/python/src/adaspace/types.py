@@ -20,6 +20,7 @@ from ._proto import action_space_pb2 as pb
 
 __all__ = [
     "AdaptationMode",
+    "ScheduleDecision",
     "ErrorFunctionName",
     "Expansion",
     "StopReason",
@@ -37,8 +38,14 @@ __all__ = [
 ]
 
 #: When a session adapts: "auto" (every `adapt_every` recorded samples after `warmup`),
-#: "manual" (only on `adapt()`), "off" (never).
-AdaptationMode = Literal["auto", "manual", "off"]
+#: "manual" (only on `adapt()`), "off" (never), "scheduled" (checked every
+#: `min_interval` samples, adapting only when the serving set went stale, at the latest
+#: after `max_interval`).
+AdaptationMode = Literal["auto", "manual", "off", "scheduled"]
+#: Why the last adaptation ran, or why the last scheduled check skipped one.
+ScheduleDecision = Literal[
+    "none", "interval", "manual", "error_rose", "reach_collapsed", "max_interval", "stable", "no_baseline", "converging"
+]
 #: How a sample's distance becomes its error ("power" takes `power=`; a bare number is
 #: a power exponent too).
 ErrorFunctionName = Literal["direct", "square", "sqrt", "power"]
@@ -64,6 +71,18 @@ ADAPTATION_MODES = {
     "auto": pb.AdaptationPolicy.MODE_AUTO,
     "manual": pb.AdaptationPolicy.MODE_MANUAL,
     "off": pb.AdaptationPolicy.MODE_OFF,
+    "scheduled": pb.AdaptationPolicy.MODE_SCHEDULED,
+}
+_SCHEDULE_DECISIONS: Dict[int, ScheduleDecision] = {
+    pb.SessionStats.SCHEDULE_DECISION_UNSPECIFIED: "none",
+    pb.SessionStats.SCHEDULE_DECISION_INTERVAL: "interval",
+    pb.SessionStats.SCHEDULE_DECISION_MANUAL: "manual",
+    pb.SessionStats.SCHEDULE_DECISION_ERROR_ROSE: "error_rose",
+    pb.SessionStats.SCHEDULE_DECISION_REACH_COLLAPSED: "reach_collapsed",
+    pb.SessionStats.SCHEDULE_DECISION_MAX_INTERVAL: "max_interval",
+    pb.SessionStats.SCHEDULE_DECISION_STABLE: "stable",
+    pb.SessionStats.SCHEDULE_DECISION_NO_BASELINE: "no_baseline",
+    pb.SessionStats.SCHEDULE_DECISION_CONVERGING: "converging",
 }
 _MODE_NAMES: Dict[int, AdaptationMode] = {v: cast(AdaptationMode, k) for k, v in ADAPTATION_MODES.items()}
 _MODE_NAMES[pb.AdaptationPolicy.MODE_UNSPECIFIED] = "auto"
@@ -122,6 +141,11 @@ class SessionInfo:
     raw: Any = field(repr=False, compare=False, default=None)
     #: Seconds without a query or call naming it before the server deletes it (0 = never).
     idle_ttl_seconds: int = 0
+    #: The scheduled mode's bounds in recorded samples (kept, unused, in other modes).
+    min_interval: int = 0
+    max_interval: int = 0
+    #: Decayed statistics' half-life in samples; None = off.
+    decay_half_life: Optional[float] = None
 
     @classmethod
     def from_proto(cls, msg: "pb.Session") -> "SessionInfo":
@@ -152,6 +176,11 @@ class SessionInfo:
             created_at=_timestamp(msg.created_at, msg.HasField("created_at")),
             raw=msg,
             idle_ttl_seconds=spec.idle_ttl_seconds,
+            min_interval=spec.policy.min_interval,
+            max_interval=spec.policy.max_interval,
+            decay_half_life=(
+                spec.policy.decay_half_life if spec.policy.HasField("decay_half_life") else None
+            ),
         )
 
 
@@ -315,6 +344,13 @@ class SessionStats:
     #: Wolpertinger critic scores span less of the box ("saturation", thesis 5.2).
     reach_p50: float = 0.0
     raw: Any = field(repr=False, compare=False, default=None)
+    #: Why the last adaptation ran or the last scheduled check skipped one (since the
+    #: serving process started).
+    last_schedule_decision: Union[ScheduleDecision, UnknownName] = "none"
+    #: Scheduled checks that skipped an adaptation.
+    skipped_adaptations: int = 0
+    #: The last check's error rise over the baseline, in standard errors.
+    schedule_error_rise: float = 0.0
 
     @classmethod
     def from_proto(cls, msg: "pb.SessionStats") -> "SessionStats":
@@ -335,6 +371,9 @@ class SessionStats:
             resolution_p50=msg.resolution_p50,
             reach_p50=msg.reach_p50,
             raw=msg,
+            last_schedule_decision=_SCHEDULE_DECISIONS.get(msg.last_schedule_decision, "unknown"),
+            skipped_adaptations=msg.skipped_adaptations,
+            schedule_error_rise=msg.schedule_error_rise,
         )
 
 
@@ -417,8 +456,12 @@ class SessionProtocol(Protocol):
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
+        min_interval: Optional[int] = None,
+        max_interval: Optional[int] = None,
+        decay_half_life: Union[float, Literal["off"], None] = None,
     ) -> SessionInfo:
-        """Change the adaptation policy; None keeps a field's current value."""
+        """Change the adaptation policy; None keeps a field's current value
+        (`decay_half_life="off"` turns decay off)."""
         ...
 
     def delete(self) -> None:

@@ -31,17 +31,19 @@ class ErrorFunction(_message.Message):
     def __init__(self, kind: _Optional[_Union[ErrorFunction.Kind, str]] = ..., power: _Optional[float] = ...) -> None: ...
 
 class AdaptationPolicy(_message.Message):
-    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
+    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion", "min_interval", "max_interval", "decay_half_life")
     class Mode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         MODE_UNSPECIFIED: _ClassVar[AdaptationPolicy.Mode]
         MODE_AUTO: _ClassVar[AdaptationPolicy.Mode]
         MODE_MANUAL: _ClassVar[AdaptationPolicy.Mode]
         MODE_OFF: _ClassVar[AdaptationPolicy.Mode]
+        MODE_SCHEDULED: _ClassVar[AdaptationPolicy.Mode]
     MODE_UNSPECIFIED: AdaptationPolicy.Mode
     MODE_AUTO: AdaptationPolicy.Mode
     MODE_MANUAL: AdaptationPolicy.Mode
     MODE_OFF: AdaptationPolicy.Mode
+    MODE_SCHEDULED: AdaptationPolicy.Mode
     class Expansion(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         EXPANSION_UNSPECIFIED: _ClassVar[AdaptationPolicy.Expansion]
@@ -57,6 +59,9 @@ class AdaptationPolicy(_message.Message):
     HOLDOUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
     MIN_LEVEL_FIELD_NUMBER: _ClassVar[int]
     EXPANSION_FIELD_NUMBER: _ClassVar[int]
+    MIN_INTERVAL_FIELD_NUMBER: _ClassVar[int]
+    MAX_INTERVAL_FIELD_NUMBER: _ClassVar[int]
+    DECAY_HALF_LIFE_FIELD_NUMBER: _ClassVar[int]
     mode: AdaptationPolicy.Mode
     adapt_every: int
     warmup: int
@@ -64,7 +69,10 @@ class AdaptationPolicy(_message.Message):
     holdout_fraction: float
     min_level: int
     expansion: AdaptationPolicy.Expansion
-    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ...) -> None: ...
+    min_interval: int
+    max_interval: int
+    decay_half_life: float
+    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ..., min_interval: _Optional[int] = ..., max_interval: _Optional[int] = ..., decay_half_life: _Optional[float] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("low", "high", "size", "error_function", "policy", "preset_samples", "name", "max_depth", "idle_ttl_seconds")
@@ -327,7 +335,27 @@ class GetStatsRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ...) -> None: ...
 
 class SessionStats(_message.Message):
-    __slots__ = ("session_id", "queries", "recorded_samples", "buffer_fill", "buffer_capacity", "adaptations", "swaps", "refused_swaps", "last_mean_error", "best_mean_error", "version", "points", "last_swap_at", "resolution_p50", "reach_p50", "persist_failures")
+    __slots__ = ("session_id", "queries", "recorded_samples", "buffer_fill", "buffer_capacity", "adaptations", "swaps", "refused_swaps", "last_mean_error", "best_mean_error", "version", "points", "last_swap_at", "resolution_p50", "reach_p50", "persist_failures", "last_schedule_decision", "skipped_adaptations", "schedule_error_rise")
+    class ScheduleDecision(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        SCHEDULE_DECISION_UNSPECIFIED: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_INTERVAL: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_MANUAL: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_ERROR_ROSE: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_REACH_COLLAPSED: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_MAX_INTERVAL: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_STABLE: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_NO_BASELINE: _ClassVar[SessionStats.ScheduleDecision]
+        SCHEDULE_DECISION_CONVERGING: _ClassVar[SessionStats.ScheduleDecision]
+    SCHEDULE_DECISION_UNSPECIFIED: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_INTERVAL: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_MANUAL: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_ERROR_ROSE: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_REACH_COLLAPSED: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_MAX_INTERVAL: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_STABLE: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_NO_BASELINE: SessionStats.ScheduleDecision
+    SCHEDULE_DECISION_CONVERGING: SessionStats.ScheduleDecision
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     QUERIES_FIELD_NUMBER: _ClassVar[int]
     RECORDED_SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -344,6 +372,9 @@ class SessionStats(_message.Message):
     RESOLUTION_P50_FIELD_NUMBER: _ClassVar[int]
     REACH_P50_FIELD_NUMBER: _ClassVar[int]
     PERSIST_FAILURES_FIELD_NUMBER: _ClassVar[int]
+    LAST_SCHEDULE_DECISION_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_ADAPTATIONS_FIELD_NUMBER: _ClassVar[int]
+    SCHEDULE_ERROR_RISE_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     queries: int
     recorded_samples: int
@@ -360,7 +391,10 @@ class SessionStats(_message.Message):
     resolution_p50: float
     reach_p50: float
     persist_failures: int
-    def __init__(self, session_id: _Optional[str] = ..., queries: _Optional[int] = ..., recorded_samples: _Optional[int] = ..., buffer_fill: _Optional[int] = ..., buffer_capacity: _Optional[int] = ..., adaptations: _Optional[int] = ..., swaps: _Optional[int] = ..., refused_swaps: _Optional[int] = ..., last_mean_error: _Optional[float] = ..., best_mean_error: _Optional[float] = ..., version: _Optional[int] = ..., points: _Optional[int] = ..., last_swap_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., resolution_p50: _Optional[float] = ..., reach_p50: _Optional[float] = ..., persist_failures: _Optional[int] = ...) -> None: ...
+    last_schedule_decision: SessionStats.ScheduleDecision
+    skipped_adaptations: int
+    schedule_error_rise: float
+    def __init__(self, session_id: _Optional[str] = ..., queries: _Optional[int] = ..., recorded_samples: _Optional[int] = ..., buffer_fill: _Optional[int] = ..., buffer_capacity: _Optional[int] = ..., adaptations: _Optional[int] = ..., swaps: _Optional[int] = ..., refused_swaps: _Optional[int] = ..., last_mean_error: _Optional[float] = ..., best_mean_error: _Optional[float] = ..., version: _Optional[int] = ..., points: _Optional[int] = ..., last_swap_at: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., resolution_p50: _Optional[float] = ..., reach_p50: _Optional[float] = ..., persist_failures: _Optional[int] = ..., last_schedule_decision: _Optional[_Union[SessionStats.ScheduleDecision, str]] = ..., skipped_adaptations: _Optional[int] = ..., schedule_error_rise: _Optional[float] = ...) -> None: ...
 
 class PingRequest(_message.Message):
     __slots__ = ("request_id", "payload")
