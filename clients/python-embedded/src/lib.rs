@@ -177,8 +177,21 @@ fn policy_args(
     holdout_fraction: Option<f64>,
     min_level: u32,
     expansion: String,
+    schedule: (u64, u64, Option<f64>),
 ) -> PolicyArgs {
-    PolicyArgs { mode, adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion }
+    let (min_interval, max_interval, decay_half_life) = schedule;
+    PolicyArgs {
+        mode,
+        adapt_every,
+        warmup,
+        max_iterations,
+        holdout_fraction,
+        min_level,
+        expansion,
+        min_interval,
+        max_interval,
+        decay_half_life,
+    }
 }
 
 #[pymethods]
@@ -194,7 +207,8 @@ impl Core {
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (id, low, high, size, error_fn_kind, power, max_depth, name, mode,
         adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion,
-        preset, buffer_samples, path=None))]
+        preset, buffer_samples, path=None, min_interval=0, max_interval=0,
+        decay_half_life=None))]
     fn new(
         py: Python<'_>,
         id: String,
@@ -215,6 +229,9 @@ impl Core {
         preset: Option<&Bound<'_, PyArrayDyn<f32>>>,
         buffer_samples: usize,
         path: Option<PathBuf>,
+        min_interval: u64,
+        max_interval: u64,
+        decay_half_life: Option<f64>,
     ) -> PyResult<Self> {
         let ef = error_fn(error_fn_kind, power)?;
         let spec = spec::new_spec(low, high, size, ef, max_depth, name).map_err(Failed)?;
@@ -226,6 +243,7 @@ impl Core {
             holdout_fraction,
             min_level,
             expansion,
+            (min_interval, max_interval, decay_half_life),
         )
         .resolve(&spec)
         .map_err(Failed)?;
@@ -439,6 +457,9 @@ impl Core {
         d.set_item("reach_p50", s.distances.reach)?;
         d.set_item("dropped_samples", s.dropped_samples)?;
         d.set_item("persist_failures", s.persist_failures)?;
+        d.set_item("last_schedule_decision", s.schedule.last_decision.as_str())?;
+        d.set_item("skipped_adaptations", s.schedule.skipped)?;
+        d.set_item("schedule_error_rise", s.schedule.error_rise)?;
         Ok(d)
     }
 
@@ -475,6 +496,9 @@ impl Core {
         d.set_item("holdout_fraction", p.holdout.fraction())?;
         d.set_item("min_level", p.rules.min_level)?;
         d.set_item("expansion", p.rules.expansion.as_str())?;
+        d.set_item("min_interval", p.min_interval)?;
+        d.set_item("max_interval", p.max_interval)?;
+        d.set_item("decay_half_life", p.decay.map(f64::from))?;
         d.set_item("path", shared.path.as_ref().map(|p| p.to_string_lossy().into_owned()))?;
         Ok(d)
     }
@@ -482,6 +506,8 @@ impl Core {
     /// Replaces the policy whole (the Python side fills in the current values for the
     /// arguments left out). Refused, with nothing changed, when a value is.
     #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (mode, adapt_every, warmup, max_iterations, holdout_fraction, min_level,
+        expansion, min_interval=0, max_interval=0, decay_half_life=None))]
     fn update_policy(
         &self,
         mode: String,
@@ -491,6 +517,9 @@ impl Core {
         holdout_fraction: Option<f64>,
         min_level: u32,
         expansion: String,
+        min_interval: u64,
+        max_interval: u64,
+        decay_half_life: Option<f64>,
     ) -> PyResult<()> {
         self.owned()?;
         let policy = policy_args(
@@ -501,6 +530,7 @@ impl Core {
             holdout_fraction,
             min_level,
             expansion,
+            (min_interval, max_interval, decay_half_life),
         )
         .resolve(&self.session.shared.spec)
         .map_err(Failed)?;

@@ -344,9 +344,8 @@ impl Worker {
                         // `persist_failures`, and the next write carries the policy.
                         let _ = self.adapter.policy_changed(&shared, &mut host);
                     }
-                    if shared.adaptation_due() {
-                        let _ = self.adapter.adapt(&shared, None, &mut host);
-                    }
+                    // Auto adapts on its interval; the schedule checks and may skip.
+                    let _ = self.adapter.adapt_due(&shared, &mut host);
                 }
                 Command::Stop => {
                     // The counters (queries, recorded samples) move on between swaps.

@@ -5,7 +5,8 @@
 //! session written here is a server session and the other way round.
 
 use adaspace_core::{
-    check_float32_box, Bounds, ErrorFn, Expansion, Holdout, Limits, SpaceError, UpdateRules,
+    check_float32_box, Bounds, ErrorFn, Expansion, HalfLife, Holdout, Limits, SpaceError,
+    UpdateRules,
 };
 use adaspace_store::{Policy, PolicyMode, SessionSpec};
 
@@ -19,8 +20,9 @@ pub fn parse_mode(s: &str) -> Result<PolicyMode, EmbedError> {
         "auto" => Ok(PolicyMode::Auto),
         "manual" => Ok(PolicyMode::Manual),
         "off" => Ok(PolicyMode::Off),
+        "scheduled" => Ok(PolicyMode::Scheduled),
         other => Err(EmbedError::Client(format!(
-            "adaptation must be one of ['auto', 'manual', 'off']; got {other:?}"
+            "adaptation must be one of ['auto', 'manual', 'off', 'scheduled']; got {other:?}"
         ))),
     }
 }
@@ -30,6 +32,7 @@ pub fn mode_str(mode: PolicyMode) -> &'static str {
         PolicyMode::Auto => "auto",
         PolicyMode::Manual => "manual",
         PolicyMode::Off => "off",
+        PolicyMode::Scheduled => "scheduled",
     }
 }
 
@@ -49,6 +52,10 @@ pub struct PolicyArgs {
     pub holdout_fraction: Option<f64>,
     pub min_level: u32,
     pub expansion: String,
+    /// The schedule's bounds (0 = the defaults) and the decay half-life (`None` = off).
+    pub min_interval: u64,
+    pub max_interval: u64,
+    pub decay_half_life: Option<f64>,
 }
 
 /// `max_iterations` of a policy or an adapt call: 0 = the default.
@@ -73,6 +80,9 @@ impl PolicyArgs {
         let expansion: Expansion = self.expansion.parse()?;
         let rules = UpdateRules { expansion, min_level: self.min_level };
         rules.validate(&spec.tree_config())?;
+        let (min_interval, max_interval) =
+            Policy::check_schedule(self.min_interval, self.max_interval)?;
+        let decay = self.decay_half_life.map(HalfLife::new).transpose()?;
         Ok(Policy {
             mode,
             adapt_every: if self.adapt_every == 0 {
@@ -85,6 +95,9 @@ impl PolicyArgs {
                 .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
             holdout,
             rules,
+            min_interval,
+            max_interval,
+            decay,
         })
     }
 }
