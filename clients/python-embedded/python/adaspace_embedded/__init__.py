@@ -92,6 +92,17 @@ def _mode(adaptation: str) -> str:
     return mode
 
 
+def _decay(current: Optional[float], asked: Union[float, str, None]) -> Optional[float]:
+    """`update_policy`'s decay: None keeps the current one, "off" turns it off."""
+    if asked is None:
+        return current
+    if isinstance(asked, str):
+        if asked.lower() != "off":
+            raise errors.InvalidArgument(f'decay_half_life must be a number of samples or "off"; got {asked[:64]!r}')
+        return None
+    return float(asked)
+
+
 def _error_function(error_fn: Union[ErrorFunctionName, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
     if isinstance(error_fn, (int, float)) and not isinstance(error_fn, bool):
         return "power", float(error_fn)
@@ -112,7 +123,9 @@ class Session:
     samples after `warmup`; "manual": only on `adapt()`; "off"), `preset_samples` (S, n)
     to adapt to before the first query, `name`, `max_iterations`, `max_depth`; and the
     held-out and floor policy fields: `holdout_fraction` (None = 0.2, 0 = no validation),
-    `min_level` (the coverage floor), `expansion` ("demand" or "thesis").
+    `min_level` (the coverage floor), `expansion` ("demand" or "thesis"); the scheduled
+    mode's `min_interval` and `max_interval` (0 = the defaults) and `decay_half_life`
+    (samples; None = off).
     `buffer_samples` is the sample buffer's capacity (the server's default).
 
     `path` (keyword): the session's file, in the server's format. If a file is there, it
@@ -151,6 +164,9 @@ class Session:
         expansion: Expansion = "demand",
         buffer_samples: int = 100_000,
         path: Union[str, "os.PathLike[str]", None] = None,
+        min_interval: int = 0,
+        max_interval: int = 0,
+        decay_half_life: Optional[float] = None,
     ):
         lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -182,6 +198,9 @@ class Session:
             preset,
             _u("buffer_samples", buffer_samples, _U64_MAX),
             None if path is None else os.fspath(path),
+            _u("min_interval", min_interval, _U64_MAX),
+            _u("max_interval", max_interval, _U64_MAX),
+            None if decay_half_life is None else float(decay_half_life),
         )
         self.info = self._info()
         self.id = self.info.id
@@ -226,7 +245,18 @@ class Session:
         (`holdout_fraction`, `min_level`, `expansion`), which an older `SessionInfo` may
         not carry."""
         d = self._core.info()
-        keys = ("adaptation", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion")
+        keys = (
+            "adaptation",
+            "adapt_every",
+            "warmup",
+            "max_iterations",
+            "holdout_fraction",
+            "min_level",
+            "expansion",
+            "min_interval",
+            "max_interval",
+            "decay_half_life",
+        )
         return {k: d[k] for k in keys}
 
     @property
@@ -321,9 +351,13 @@ class Session:
         holdout_fraction: Optional[float] = None,
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
+        min_interval: Optional[int] = None,
+        max_interval: Optional[int] = None,
+        decay_half_life: Union[float, str, None] = None,
     ) -> SessionInfo:
-        """Change the adaptation policy; arguments left as None keep the current values.
-        The policy is replaced whole and at once: a refused value changes nothing."""
+        """Change the adaptation policy; arguments left as None keep the current values
+        (`decay_half_life="off"` turns decay off). The policy is replaced whole and at
+        once: a refused value changes nothing."""
         cur = self.policy
         self._core.update_policy(
             _mode(cur["adaptation"] if adaptation is None else adaptation),
@@ -333,6 +367,9 @@ class Session:
             float(cur["holdout_fraction"] if holdout_fraction is None else holdout_fraction),
             _u("min_level", cur["min_level"] if min_level is None else min_level, _U32_MAX),
             str(cur["expansion"] if expansion is None else expansion).lower(),
+            _u("min_interval", cur["min_interval"] if min_interval is None else min_interval, _U64_MAX),
+            _u("max_interval", cur["max_interval"] if max_interval is None else max_interval, _U64_MAX),
+            _decay(cur["decay_half_life"], decay_half_life),
         )
         return self.refresh()
 
