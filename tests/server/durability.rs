@@ -69,6 +69,9 @@ async fn restart_keeps_ids_versions_points_and_shutdown_persists() {
         holdout_fraction: Some(0.3),
         min_level: 1,
         expansion: pb::adaptation_policy::Expansion::Thesis as i32,
+        min_interval: 700,
+        max_interval: 7_000,
+        decay_half_life: Some(1_500.0),
     };
     c.update_session(pb::UpdateSessionRequest { session_id: b.id.clone(), policy: Some(manual) })
         .await

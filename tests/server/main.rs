@@ -28,6 +28,7 @@ mod ops_commands;
 mod replicas;
 mod routing_fields;
 mod safe_adaptation;
+mod schedule;
 mod security;
 mod shutdown;
 mod store_faults;

@@ -20,6 +20,10 @@ pub const ADAPTATIONS: &str = "adaspace_adaptations_total";
 pub const ADAPTATION_SECONDS: &str = "adaspace_adaptation_seconds";
 /// Counter: new action sets swapped in.
 pub const SWAPS: &str = "adaspace_swaps_total";
+/// Counter: why adaptations ran or scheduled checks skipped one, by `decision`
+/// (`interval`, `manual`, `error_rose`, `reach_collapsed`, `max_interval`, `stable`,
+/// `no_baseline`, `converging`).
+pub const SCHEDULE_DECISIONS: &str = "adaspace_schedule_decisions_total";
 /// Counter: new action sets refused as worse than the current one.
 pub const REFUSED_SWAPS: &str = "adaspace_refused_swaps_total";
 /// Counter: snapshot writes that failed (the swap was then not made).

@@ -12,8 +12,11 @@ use crate::{
         SessionError, SessionSpec,
     },
 };
-use adaspace_core::{Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, UpdateRules};
+use adaspace_core::{
+    Bounds, ErrorFn, Expansion, HalfLife, Holdout, PointSet, SpaceError, UpdateRules,
+};
 use adaspace_proto::v1 as pb;
+use adaspace_session::ScheduleDecision;
 
 use pb::{
     adaptation_policy::{Expansion as PbExpansion, Mode},
@@ -81,6 +84,7 @@ pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, Ses
         Ok(Mode::Unspecified | Mode::Auto) => PolicyMode::Auto,
         Ok(Mode::Manual) => PolicyMode::Manual,
         Ok(Mode::Off) => PolicyMode::Off,
+        Ok(Mode::Scheduled) => PolicyMode::Scheduled,
         Err(_) => return Err(SessionError::UnknownEnum { field: "policy.mode", value: p.mode }),
     };
     let expansion = match PbExpansion::try_from(p.expansion) {
@@ -90,6 +94,7 @@ pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, Ses
             return Err(SessionError::UnknownEnum { field: "policy.expansion", value: p.expansion })
         }
     };
+    let (min_interval, max_interval) = Policy::check_schedule(p.min_interval, p.max_interval)?;
     Ok(Policy {
         mode,
         adapt_every: if p.adapt_every == 0 { Policy::DEFAULT_ADAPT_EVERY } else { p.adapt_every },
@@ -98,7 +103,26 @@ pub fn policy_from_proto(p: Option<&pb::AdaptationPolicy>) -> Result<Policy, Ses
             .unwrap_or(Policy::DEFAULT_MAX_ITERATIONS),
         holdout: p.holdout_fraction.map_or(Ok(Holdout::DEFAULT), Holdout::new)?,
         rules: UpdateRules { expansion, min_level: p.min_level },
+        min_interval,
+        max_interval,
+        decay: p.decay_half_life.map(HalfLife::new).transpose()?,
     })
+}
+
+/// The stats' name for why the last adaptation ran or a check skipped one.
+pub fn schedule_decision(d: ScheduleDecision) -> pb::session_stats::ScheduleDecision {
+    use pb::session_stats::ScheduleDecision as Pb;
+    match d {
+        ScheduleDecision::None => Pb::Unspecified,
+        ScheduleDecision::Interval => Pb::Interval,
+        ScheduleDecision::Manual => Pb::Manual,
+        ScheduleDecision::ErrorRose => Pb::ErrorRose,
+        ScheduleDecision::ReachCollapsed => Pb::ReachCollapsed,
+        ScheduleDecision::MaxInterval => Pb::MaxInterval,
+        ScheduleDecision::Stable => Pb::Stable,
+        ScheduleDecision::NoBaseline => Pb::NoBaseline,
+        ScheduleDecision::Converging => Pb::Converging,
+    }
 }
 
 pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
@@ -106,6 +130,7 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
         PolicyMode::Auto => Mode::Auto,
         PolicyMode::Manual => Mode::Manual,
         PolicyMode::Off => Mode::Off,
+        PolicyMode::Scheduled => Mode::Scheduled,
     };
     pb::AdaptationPolicy {
         mode: mode as i32,
@@ -118,6 +143,9 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
             Expansion::Demand => PbExpansion::Demand,
             Expansion::Thesis => PbExpansion::Thesis,
         } as i32,
+        min_interval: p.min_interval,
+        max_interval: p.max_interval,
+        decay_half_life: p.decay.map(f64::from),
     }
 }
 

@@ -367,6 +367,9 @@ impl ActionSpace for Service {
             resolution_p50: s.distances.resolution,
             reach_p50: s.distances.reach,
             persist_failures: s.persist_failures,
+            last_schedule_decision: convert::schedule_decision(s.schedule.last_decision) as i32,
+            skipped_adaptations: s.schedule.skipped,
+            schedule_error_rise: s.schedule.error_rise,
         }))
     }
 

@@ -27,6 +27,9 @@ pub fn code_of(e: &SessionError) -> Code {
             | SpaceError::NonFiniteValue { .. }
             | SpaceError::ZeroK
             | SpaceError::HoldoutFraction { .. }
+            | SpaceError::HalfLife { .. }
+            | SpaceError::Interval { .. }
+            | SpaceError::IntervalOrder { .. }
             | SpaceError::MinLevelSize { .. }
             | SpaceError::MinLevelDepth { .. }
             | SpaceError::ExpansionName { .. }

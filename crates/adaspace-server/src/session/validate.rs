@@ -7,7 +7,7 @@
 
 use super::{echo, Policy, SessionError, SessionRecord, SessionSpec};
 use crate::limits::ServerLimits;
-use adaspace_core::{check_float32_box, Bounds, Holdout};
+use adaspace_core::{check_float32_box, Bounds, HalfLife, Holdout, SpaceError};
 
 /// Longest client-chosen session name.
 pub const MAX_NAME_LEN: usize = 128;
@@ -60,6 +60,19 @@ pub fn check_policy(policy: &Policy, spec: &SessionSpec) -> Result<(), SessionEr
     }
     Holdout::new(policy.holdout.fraction())?;
     policy.rules.validate(&spec.tree_config())?;
+    // Resolved bounds: a 0 here is a value (an import's), refused by the range.
+    for (field, got) in
+        [("min_interval", policy.min_interval), ("max_interval", policy.max_interval)]
+    {
+        if got == 0 {
+            let (min, max) = (Policy::MIN_INTERVAL, Policy::MAX_INTERVAL);
+            return Err(SpaceError::Interval { field, got, min, max }.into());
+        }
+    }
+    Policy::check_schedule(policy.min_interval, policy.max_interval)?;
+    if let Some(h) = policy.decay {
+        HalfLife::new(h.samples())?;
+    }
     Ok(())
 }
 

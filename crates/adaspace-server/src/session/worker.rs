@@ -8,7 +8,7 @@
 
 use std::sync::{Arc, Mutex};
 
-use adaspace_session::{Adapter, Host, Published, SwapCause};
+use adaspace_session::{Adapter, Host, Published, ScheduleDecision, SwapCause};
 use tokio::sync::{mpsc, oneshot};
 use tracing::Instrument;
 
@@ -76,6 +76,10 @@ impl Host for ServerHost {
         metrics::counter!(metric::REFUSED_SWAPS).increment(1);
     }
 
+    fn decided(&mut self, decision: ScheduleDecision) {
+        metrics::counter!(metric::SCHEDULE_DECISIONS, "decision" => decision.as_str()).increment(1);
+    }
+
     fn published(&mut self, p: &Published) {
         let c = &p.counters;
         metrics::gauge!(metric::LAST_SWAP).set(c.last_swap_at_ms as f64 / 1000.0);
@@ -114,7 +118,9 @@ impl Worker {
                 tokio::select! {
                     cmd = self.commands.recv() => match cmd {
                         Some(Command::Adapt { max_iterations, reply }) => {
-                            let r = self.adapt(max_iterations, "manual").await;
+                            let r = self.adapt(Some(max_iterations), "manual").await.map(
+                                |report| report.expect("an explicit adaptation always runs"),
+                            );
                             let _ = reply.send(r);
                         }
                         Some(Command::Export { reply }) => {
@@ -175,6 +181,7 @@ impl Worker {
         // exact. Its samples wait; the next recorded row after the seal triggers again.
         if self.session.adaptation_due() && self.session.sealed_secs() == 0 {
             match self.adapt(None, "auto").await {
+                // The scheduled mode's check skipped: counted through the host.
                 Ok(_) => {}
                 Err(SessionError::Deleted { .. }) => {
                     tracing::info!("session deleted during an automatic adaptation; not swapped")
@@ -184,18 +191,27 @@ impl Worker {
         }
     }
 
+    /// An explicit adaptation (`manual`: `Some(max_iterations)`), or what the auto
+    /// trigger is due for (`None`: the adapter's `adapt_due`, which in the scheduled
+    /// mode may skip, answering `None`).
     async fn adapt(
         &mut self,
-        max_iterations: Option<u32>,
+        manual: Option<Option<u32>>,
         trigger: &'static str,
-    ) -> Result<AdaptReport, SessionError> {
+    ) -> Result<Option<AdaptReport>, SessionError> {
         // An Adapt sent just before an export sealed the session arrives after it.
         self.session.check_unsealed()?;
         // In progress until it ends, whoever waits for it (auto, or a manual call that
         // may have given up at its deadline): the idle TTL does not reap it meanwhile.
         let session = self.session.clone();
         let _busy = session.busy();
-        let report = self.blocking(trigger, move |a, s, h| a.adapt(s, max_iterations, h)).await?;
+        let report = self
+            .blocking(trigger, move |a, s, h| match manual {
+                Some(max_iterations) => a.adapt(s, max_iterations, h).map(Some),
+                None => a.adapt_due(s, h),
+            })
+            .await?;
+        let Some(report) = report else { return Ok(None) };
         metrics::histogram!(metric::ADAPTATION_SECONDS).record(report.seconds);
         tracing::info!(
             trigger,
@@ -208,7 +224,7 @@ impl Worker {
             seconds = report.seconds,
             "adaptation"
         );
-        Ok(report)
+        Ok(Some(report))
     }
 }
 
