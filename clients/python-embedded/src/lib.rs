@@ -169,6 +169,7 @@ impl Core {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn policy_args(
     mode: String,
     adapt_every: u64,

@@ -364,6 +364,9 @@ mod tests {
                 holdout_fraction: Some(0.5),
                 min_level: 2,
                 expansion: PbExpansion::Thesis as i32,
+                min_interval: 300,
+                max_interval: 0,
+                decay_half_life: Some(900.0),
             });
             r.preset_samples = vec![0.0, 1.0, 3.0];
             r.name = "a-b.c_1".into();
@@ -379,12 +382,19 @@ mod tests {
                 max_iterations: 3,
                 holdout: Holdout::new(0.5).unwrap(),
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 2 },
+                min_interval: 300,
+                max_interval: 30_000,
+                decay: Some(HalfLife::new(900.0).unwrap()),
             }
         );
         let back = policy_to_proto(s.policy);
         assert_eq!(
             (back.holdout_fraction, back.min_level, back.expansion),
             (Some(0.5), 2, PbExpansion::Thesis as i32)
+        );
+        assert_eq!(
+            (back.min_interval, back.max_interval, back.decay_half_life),
+            (300, 30_000, Some(900.0))
         );
         // Unset is the default fraction; 0 is off.
         let holdout = |h: Option<f64>| {
