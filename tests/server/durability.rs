@@ -71,6 +71,9 @@ async fn restart_keeps_ids_versions_points_and_shutdown_persists() {
         expansion: pb::adaptation_policy::Expansion::Thesis as i32,
         // The resolved split, as the session reports it back.
         split: pb::adaptation_policy::Split::Full as i32,
+        min_interval: 700,
+        max_interval: 7_000,
+        decay_half_life: Some(1_500.0),
     };
     c.update_session(pb::UpdateSessionRequest { session_id: b.id.clone(), policy: Some(manual) })
         .await

@@ -29,6 +29,7 @@ mod ops_commands;
 mod replicas;
 mod routing_fields;
 mod safe_adaptation;
+mod schedule;
 mod security;
 mod shutdown;
 mod store_faults;

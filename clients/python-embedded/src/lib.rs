@@ -180,7 +180,9 @@ fn policy_args(
     min_level: u32,
     expansion: String,
     split: Option<String>,
+    schedule: (u64, u64, Option<f64>),
 ) -> PolicyArgs {
+    let (min_interval, max_interval, decay_half_life) = schedule;
     PolicyArgs {
         mode,
         adapt_every,
@@ -190,6 +192,9 @@ fn policy_args(
         min_level,
         expansion,
         split,
+        min_interval,
+        max_interval,
+        decay_half_life,
     }
 }
 
@@ -206,7 +211,8 @@ impl Core {
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (id, low, high, size, error_fn_kind, power, max_depth, name, mode,
         adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion,
-        preset, buffer_samples, path=None, split=None))]
+        preset, buffer_samples, path=None, split=None, min_interval=0, max_interval=0,
+        decay_half_life=None))]
     fn new(
         py: Python<'_>,
         id: String,
@@ -228,6 +234,9 @@ impl Core {
         buffer_samples: usize,
         path: Option<PathBuf>,
         split: Option<String>,
+        min_interval: u64,
+        max_interval: u64,
+        decay_half_life: Option<f64>,
     ) -> PyResult<Self> {
         let ef = error_fn(error_fn_kind, power)?;
         let spec = spec::new_spec(low, high, size, ef, max_depth, name).map_err(Failed)?;
@@ -240,6 +249,7 @@ impl Core {
             min_level,
             expansion,
             split,
+            (min_interval, max_interval, decay_half_life),
         )
         .resolve(&spec, None)
         .map_err(Failed)?;
@@ -453,6 +463,9 @@ impl Core {
         d.set_item("reach_p50", s.distances.reach)?;
         d.set_item("dropped_samples", s.dropped_samples)?;
         d.set_item("persist_failures", s.persist_failures)?;
+        d.set_item("last_schedule_decision", s.schedule.last_decision.as_str())?;
+        d.set_item("skipped_adaptations", s.schedule.skipped)?;
+        d.set_item("schedule_error_rise", s.schedule.error_rise)?;
         Ok(d)
     }
 
@@ -490,6 +503,9 @@ impl Core {
         d.set_item("min_level", p.rules.min_level)?;
         d.set_item("expansion", p.rules.expansion.as_str())?;
         d.set_item("split", p.split.as_str())?;
+        d.set_item("min_interval", p.min_interval)?;
+        d.set_item("max_interval", p.max_interval)?;
+        d.set_item("decay_half_life", p.decay.map(f64::from))?;
         d.set_item("path", shared.path.as_ref().map(|p| p.to_string_lossy().into_owned()))?;
         Ok(d)
     }
@@ -498,8 +514,8 @@ impl Core {
     /// arguments left out; `split` may only name the session's own). Refused, with
     /// nothing changed, when a value is.
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (mode, adapt_every, warmup, max_iterations, holdout_fraction,
-        min_level, expansion, split=None))]
+    #[pyo3(signature = (mode, adapt_every, warmup, max_iterations, holdout_fraction, min_level,
+        expansion, split=None, min_interval=0, max_interval=0, decay_half_life=None))]
     fn update_policy(
         &self,
         mode: String,
@@ -510,6 +526,9 @@ impl Core {
         min_level: u32,
         expansion: String,
         split: Option<String>,
+        min_interval: u64,
+        max_interval: u64,
+        decay_half_life: Option<f64>,
     ) -> PyResult<()> {
         self.owned()?;
         let shared = &self.session.shared;
@@ -522,6 +541,7 @@ impl Core {
             min_level,
             expansion,
             split,
+            (min_interval, max_interval, decay_half_life),
         )
         .resolve(&shared.spec, Some(shared.policy().split))
         .map_err(Failed)?;

@@ -6,7 +6,8 @@
 //! session written here is a server session and the other way round.
 
 use adaspace_core::{
-    check_float32_box, Bounds, ErrorFn, Expansion, Holdout, Limits, SpaceError, Split, UpdateRules,
+    check_float32_box, Bounds, ErrorFn, Expansion, HalfLife, Holdout, Limits, SpaceError, Split,
+    UpdateRules,
 };
 use adaspace_store::{Policy, PolicyMode, SessionSpec};
 
@@ -20,8 +21,9 @@ pub fn parse_mode(s: &str) -> Result<PolicyMode, EmbedError> {
         "auto" => Ok(PolicyMode::Auto),
         "manual" => Ok(PolicyMode::Manual),
         "off" => Ok(PolicyMode::Off),
+        "scheduled" => Ok(PolicyMode::Scheduled),
         other => Err(EmbedError::Client(format!(
-            "adaptation must be one of ['auto', 'manual', 'off']; got {other:?}"
+            "adaptation must be one of ['auto', 'manual', 'off', 'scheduled']; got {other:?}"
         ))),
     }
 }
@@ -31,6 +33,7 @@ pub fn mode_str(mode: PolicyMode) -> &'static str {
         PolicyMode::Auto => "auto",
         PolicyMode::Manual => "manual",
         PolicyMode::Off => "off",
+        PolicyMode::Scheduled => "scheduled",
     }
 }
 
@@ -52,6 +55,10 @@ pub struct PolicyArgs {
     pub expansion: String,
     /// `None`: the default at creation, the session's own split after.
     pub split: Option<String>,
+    /// The schedule's bounds (0 = the defaults) and the decay half-life (`None` = off).
+    pub min_interval: u64,
+    pub max_interval: u64,
+    pub decay_half_life: Option<f64>,
 }
 
 /// `max_iterations` of a policy or an adapt call: 0 = the default.
@@ -80,6 +87,9 @@ impl PolicyArgs {
         let split = Split::resolve(asked, spec.dims(), built)?;
         let rules = UpdateRules { expansion, min_level: self.min_level };
         rules.validate_for(&spec.tree_config(), split)?;
+        let (min_interval, max_interval) =
+            Policy::check_schedule(self.min_interval, self.max_interval)?;
+        let decay = self.decay_half_life.map(HalfLife::new).transpose()?;
         Ok(Policy {
             mode,
             adapt_every: if self.adapt_every == 0 {
@@ -93,6 +103,9 @@ impl PolicyArgs {
             holdout,
             rules,
             split,
+            min_interval,
+            max_interval,
+            decay,
         })
     }
 }

@@ -23,9 +23,10 @@ pub struct SessionRecord {
 }
 
 impl Record for SessionRecord {
-    /// 3: the policy gained the split (sessions of up to 64 dims). 2: the policy gained
-    /// the held-out fraction, the coverage floor and the expansion mode, and the spec
-    /// the idle TTL. 1: the first format.
+    /// 3: the policy gained the split (sessions of up to 64 dims), the scheduled mode's
+    /// intervals and the decay half-life. 2: the policy gained the held-out fraction, the
+    /// coverage floor and the expansion mode, and the spec the idle TTL. 1: the first
+    /// format.
     const FORMAT_VERSION: u32 = 3;
 
     fn id(&self) -> &str {
@@ -162,6 +163,7 @@ mod v1 {
                     holdout: Holdout::DEFAULT,
                     rules: UpdateRules::default(),
                     split: r.tree.split(),
+                    ..super::Policy::default()
                 },
                 version: r.version,
                 tree: r.tree,
@@ -171,7 +173,8 @@ mod v1 {
     }
 }
 
-/// Format 2, field for field as it was written: the policy without its split.
+/// Format 2, field for field as it was written: the spec is today's, the policy ends
+/// at the update rules (no split, no schedule, no decay).
 mod v2 {
     use super::*;
 
@@ -198,7 +201,9 @@ mod v2 {
 
     impl From<SessionRecord> for super::SessionRecord {
         /// Format 2 was written by builds of at most 16 dims, all with the 2^n split; the
-        /// tree's snapshot says which split it holds, and that is the policy's.
+        /// tree's snapshot says which split it holds, and that is the policy's. It had no
+        /// schedule and no decay: it keeps its mode, with the default intervals should it
+        /// switch to the schedule, and no decay.
         fn from(r: SessionRecord) -> Self {
             let p = r.policy;
             Self {
@@ -213,6 +218,7 @@ mod v2 {
                     holdout: p.holdout,
                     rules: p.rules,
                     split: r.tree.split(),
+                    ..super::Policy::default()
                 },
                 version: r.version,
                 tree: r.tree,
@@ -250,6 +256,9 @@ pub(crate) mod tests {
                 holdout: Holdout::new(0.25).unwrap(),
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 1 },
                 split: Split::Full,
+                min_interval: 500,
+                max_interval: 9_000,
+                decay: Some(adaspace_core::HalfLife::new(2_500.0).unwrap()),
             },
             version: 9,
             tree: Tree::new(cfg, &l).unwrap().snapshot(),
@@ -288,6 +297,27 @@ pub(crate) mod tests {
         assert_eq!(rec.counters.queries, 12345);
         let tree = rec.restore_tree(&Limits::default()).unwrap();
         assert_eq!(tree.len(), 28);
+    }
+
+    /// Written by the format-2 build (before the policy gained the schedule and the
+    /// decay): `record` of that build, named "v2-fixture".
+    const V2_FILE: &[u8] = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/3b0e7c52-41d8-4f6a-9c2e-7d5a1b8e0f34.session"
+    ));
+
+    #[test]
+    fn a_format_2_file_still_loads_without_schedule_or_decay() {
+        assert_eq!(u32::from_le_bytes(V2_FILE[8..12].try_into().unwrap()), 2);
+        let rec = decode::<SessionRecord>(V2_FILE).unwrap();
+        let mut expected = record("3b0e7c52-41d8-4f6a-9c2e-7d5a1b8e0f34");
+        expected.spec.name = "v2-fixture".into();
+        let d = Policy::default();
+        expected.policy.min_interval = d.min_interval;
+        expected.policy.max_interval = d.max_interval;
+        expected.policy.decay = None;
+        assert_eq!(rec, expected);
+        rec.restore_tree(&Limits::default()).unwrap();
     }
 
     #[test]
@@ -386,6 +416,9 @@ pub(crate) mod tests {
                 rec.policy.holdout,
                 rec.policy.rules,
                 rec.policy.split,
+                rec.policy.min_interval,
+                rec.policy.max_interval,
+                rec.policy.decay,
             ),
             rec.version,
             &rec.tree,

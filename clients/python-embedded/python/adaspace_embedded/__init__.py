@@ -102,6 +102,15 @@ def _split(split: Optional[str]) -> Optional[str]:
     if name not in SPLITS:
         raise errors.InvalidArgument(f"split must be one of {sorted(SPLITS)}; got {str(split)[:64]!r}")
     return name
+def _decay(current: Optional[float], asked: Union[float, str, None]) -> Optional[float]:
+    """`update_policy`'s decay: None keeps the current one, "off" turns it off."""
+    if asked is None:
+        return current
+    if isinstance(asked, str):
+        if asked.lower() != "off":
+            raise errors.InvalidArgument(f'decay_half_life must be a number of samples or "off"; got {asked[:64]!r}')
+        return None
+    return float(asked)
 
 
 def _error_function(error_fn: Union[ErrorFunctionName, float], power: Optional[float]) -> "tuple[str, Optional[float]]":
@@ -127,7 +136,8 @@ class Session:
     `min_level` (the coverage floor), `expansion` ("demand" or "thesis"); `split`, how a
     node expands: "full" (2^n children, up to 16 dims) or "widest" (one axis, any number
     of dims, "demand" only), None = "full" up to 16 dims and "widest" above, fixed for
-    the session's life.
+    the session's life; the scheduled mode's `min_interval` and `max_interval` (0 = the
+    defaults) and `decay_half_life` (samples; None = off).
     `buffer_samples` is the sample buffer's capacity (the server's default).
 
     `path` (keyword): the session's file, in the server's format. If a file is there, it
@@ -167,6 +177,9 @@ class Session:
         split: Optional[Split] = None,
         buffer_samples: int = 100_000,
         path: Union[str, "os.PathLike[str]", None] = None,
+        min_interval: int = 0,
+        max_interval: int = 0,
+        decay_half_life: Optional[float] = None,
     ):
         lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -199,6 +212,9 @@ class Session:
             _u("buffer_samples", buffer_samples, _U64_MAX),
             None if path is None else os.fspath(path),
             _split(split),
+            _u("min_interval", min_interval, _U64_MAX),
+            _u("max_interval", max_interval, _U64_MAX),
+            None if decay_half_life is None else float(decay_half_life),
         )
         self.info = self._info()
         self.id = self.info.id
@@ -252,6 +268,9 @@ class Session:
             "min_level",
             "expansion",
             "split",
+            "min_interval",
+            "max_interval",
+            "decay_half_life",
         )
         return {k: d[k] for k in keys}
 
@@ -348,11 +367,14 @@ class Session:
         min_level: Optional[int] = None,
         expansion: Optional[Expansion] = None,
         split: Optional[Split] = None,
+        min_interval: Optional[int] = None,
+        max_interval: Optional[int] = None,
+        decay_half_life: Union[float, str, None] = None,
     ) -> SessionInfo:
-        """Change the adaptation policy; arguments left as None keep the current values.
-        The policy is replaced whole and at once: a refused value changes nothing.
-        `split` is fixed at creation: naming another than the session's is
-        `InvalidArgument`."""
+        """Change the adaptation policy; arguments left as None keep the current values
+        (`decay_half_life="off"` turns decay off). The policy is replaced whole and at
+        once: a refused value changes nothing. `split` is fixed at creation: naming
+        another than the session's is `InvalidArgument`."""
         cur = self.policy
         self._core.update_policy(
             _mode(cur["adaptation"] if adaptation is None else adaptation),
@@ -363,6 +385,9 @@ class Session:
             _u("min_level", cur["min_level"] if min_level is None else min_level, _U32_MAX),
             str(cur["expansion"] if expansion is None else expansion).lower(),
             _split(split),
+            _u("min_interval", cur["min_interval"] if min_interval is None else min_interval, _U64_MAX),
+            _u("max_interval", cur["max_interval"] if max_interval is None else max_interval, _U64_MAX),
+            _decay(cur["decay_half_life"], decay_half_life),
         )
         return self.refresh()
 

@@ -13,9 +13,10 @@ use crate::{
     },
 };
 use adaspace_core::{
-    Bounds, ErrorFn, Expansion, Holdout, PointSet, SpaceError, Split, UpdateRules,
+    Bounds, ErrorFn, Expansion, HalfLife, Holdout, PointSet, SpaceError, Split, UpdateRules,
 };
 use adaspace_proto::v1 as pb;
+use adaspace_session::ScheduleDecision;
 
 use pb::{
     adaptation_policy::{Expansion as PbExpansion, Mode, Split as PbSplit},
@@ -91,6 +92,7 @@ pub fn policy_from_proto(
         Ok(Mode::Unspecified | Mode::Auto) => PolicyMode::Auto,
         Ok(Mode::Manual) => PolicyMode::Manual,
         Ok(Mode::Off) => PolicyMode::Off,
+        Ok(Mode::Scheduled) => PolicyMode::Scheduled,
         Err(_) => return Err(SessionError::UnknownEnum { field: "policy.mode", value: p.mode }),
     };
     let expansion = match PbExpansion::try_from(p.expansion) {
@@ -107,6 +109,7 @@ pub fn policy_from_proto(
         Err(_) => return Err(SessionError::UnknownEnum { field: "policy.split", value: p.split }),
     };
     let split = Split::resolve(asked, dims, built)?;
+    let (min_interval, max_interval) = Policy::check_schedule(p.min_interval, p.max_interval)?;
     Ok(Policy {
         mode,
         adapt_every: if p.adapt_every == 0 { Policy::DEFAULT_ADAPT_EVERY } else { p.adapt_every },
@@ -116,7 +119,26 @@ pub fn policy_from_proto(
         holdout: p.holdout_fraction.map_or(Ok(Holdout::DEFAULT), Holdout::new)?,
         rules: UpdateRules { expansion, min_level: p.min_level },
         split,
+        min_interval,
+        max_interval,
+        decay: p.decay_half_life.map(HalfLife::new).transpose()?,
     })
+}
+
+/// The stats' name for why the last adaptation ran or a check skipped one.
+pub fn schedule_decision(d: ScheduleDecision) -> pb::session_stats::ScheduleDecision {
+    use pb::session_stats::ScheduleDecision as Pb;
+    match d {
+        ScheduleDecision::None => Pb::Unspecified,
+        ScheduleDecision::Interval => Pb::Interval,
+        ScheduleDecision::Manual => Pb::Manual,
+        ScheduleDecision::ErrorRose => Pb::ErrorRose,
+        ScheduleDecision::ReachCollapsed => Pb::ReachCollapsed,
+        ScheduleDecision::MaxInterval => Pb::MaxInterval,
+        ScheduleDecision::Stable => Pb::Stable,
+        ScheduleDecision::NoBaseline => Pb::NoBaseline,
+        ScheduleDecision::Converging => Pb::Converging,
+    }
 }
 
 pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
@@ -124,6 +146,7 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
         PolicyMode::Auto => Mode::Auto,
         PolicyMode::Manual => Mode::Manual,
         PolicyMode::Off => Mode::Off,
+        PolicyMode::Scheduled => Mode::Scheduled,
     };
     pb::AdaptationPolicy {
         mode: mode as i32,
@@ -140,6 +163,9 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
             Split::Full => PbSplit::Full,
             Split::Widest => PbSplit::Widest,
         } as i32,
+        min_interval: p.min_interval,
+        max_interval: p.max_interval,
+        decay_half_life: p.decay.map(f64::from),
     }
 }
 
@@ -359,6 +385,9 @@ mod tests {
                 min_level: 2,
                 expansion: PbExpansion::Thesis as i32,
                 split: PbSplit::Unspecified as i32,
+                min_interval: 300,
+                max_interval: 0,
+                decay_half_life: Some(900.0),
             });
             r.preset_samples = vec![0.0, 1.0, 3.0];
             r.name = "a-b.c_1".into();
@@ -375,6 +404,9 @@ mod tests {
                 holdout: Holdout::new(0.5).unwrap(),
                 rules: UpdateRules { expansion: Expansion::Thesis, min_level: 2 },
                 split: Split::Full,
+                min_interval: 300,
+                max_interval: 30_000,
+                decay: Some(HalfLife::new(900.0).unwrap()),
             }
         );
         let back = policy_to_proto(s.policy);
@@ -395,6 +427,10 @@ mod tests {
         assert_eq!(
             split_of(Some(&full), 3, Some(Split::Widest)).unwrap_err().to_string(),
             "split = full cannot change: the session's tree was built with split = widest"
+        );
+        assert_eq!(
+            (back.min_interval, back.max_interval, back.decay_half_life),
+            (300, 30_000, Some(900.0))
         );
         // Unset is the default fraction; 0 is off.
         let holdout = |h: Option<f64>| {
