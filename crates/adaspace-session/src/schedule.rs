@@ -66,6 +66,18 @@ pub enum ScheduleDecision {
 }
 
 impl ScheduleDecision {
+    /// Every decision a host can hear ([`crate::Host::decided`]): all but `None`.
+    pub const ALL: [Self; 8] = [
+        Self::Interval,
+        Self::Manual,
+        Self::ErrorRose,
+        Self::ReachCollapsed,
+        Self::MaxInterval,
+        Self::Stable,
+        Self::NoBaseline,
+        Self::Converging,
+    ];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Self::None => "none",

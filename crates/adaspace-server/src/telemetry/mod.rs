@@ -187,6 +187,9 @@ fn register(registry: &dyn SessionList, methods: &rpc::Methods) {
     for trigger in ["auto", "manual"] {
         counter!(metric::ADAPTATIONS, "trigger" => trigger).absolute(0);
     }
+    for decision in adaspace_session::ScheduleDecision::ALL {
+        counter!(metric::SCHEDULE_DECISIONS, "decision" => decision.as_str()).absolute(0);
+    }
     methods.register_zeroes();
     let sessions = registry.metered();
     gauge!(metric::SESSIONS).set(sessions.len() as f64);
@@ -247,6 +250,10 @@ fn describe() {
     describe_histogram!(metric::ADAPTATION_SECONDS, Unit::Seconds, "adaptation wall time");
     describe_counter!(metric::SWAPS, "action sets swapped in");
     describe_counter!(metric::REFUSED_SWAPS, "action sets refused as worse");
+    describe_counter!(
+        metric::SCHEDULE_DECISIONS,
+        "why adaptations ran or scheduled checks skipped one, by decision"
+    );
     describe_counter!(metric::PERSIST_FAILURES, "failed snapshot writes");
     describe_gauge!(metric::SESSIONS, "live sessions");
     describe_counter!(metric::EXPIRED_SESSIONS, "sessions deleted for being idle past their TTL");
