@@ -300,16 +300,17 @@ pub(crate) mod tests {
     }
 
     /// Written by the format-2 build (before the policy gained the schedule and the
-    /// decay): `record` of that build, named "v2-fixture".
-    const V2_FILE: &[u8] = include_bytes!(concat!(
+    /// decay): `record` of that build, named "v2-fixture"
+    /// (the other format-2 fixture below is a server's file).
+    const V2_RECORD_FILE: &[u8] = include_bytes!(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../tests/data/3b0e7c52-41d8-4f6a-9c2e-7d5a1b8e0f34.session"
     ));
 
     #[test]
     fn a_format_2_file_still_loads_without_schedule_or_decay() {
-        assert_eq!(u32::from_le_bytes(V2_FILE[8..12].try_into().unwrap()), 2);
-        let rec = decode::<SessionRecord>(V2_FILE).unwrap();
+        assert_eq!(u32::from_le_bytes(V2_RECORD_FILE[8..12].try_into().unwrap()), 2);
+        let rec = decode::<SessionRecord>(V2_RECORD_FILE).unwrap();
         let mut expected = record("3b0e7c52-41d8-4f6a-9c2e-7d5a1b8e0f34");
         expected.spec.name = "v2-fixture".into();
         let d = Policy::default();
