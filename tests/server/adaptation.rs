@@ -64,6 +64,8 @@ async fn auto_then_manual_adaptation_move_the_set_towards_the_queries() {
             adapt_every: 10_000,
             holdout_fraction: Some(0.2),
             expansion: pb::adaptation_policy::Expansion::Demand as i32,
+            // The resolved split, as the session reports it back.
+            split: pb::adaptation_policy::Split::Full as i32,
             min_interval: 10_000,
             max_interval: 1_000_000,
             ..manual

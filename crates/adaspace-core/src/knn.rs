@@ -13,7 +13,7 @@
 //! as soon as every lane's partial sum exceeds the K-th best distance.
 //!
 //! Exactness: distances are summed in axis order with separate multiply and add, the
-//! same operations in the same order as [`crate::point_set::dist2`] and the oracle, so
+//! same operations in the same order as [`crate::neighbour::dist2`] and the oracle, so
 //! they are bit-identical; partial sums only grow; a box's bound is a sum of per-axis
 //! gaps that are each no larger than the point's own difference (rounding is monotone),
 //! so it never exceeds any of its points' distances. Only strictly larger bounds and
@@ -24,7 +24,7 @@
 //! and one `f32` box per node (rounded outwards, so still a lower bound): at n = 17,
 //! k = 10^6, 171 B per point with the set's keys and levels (`benches/high_dims`).
 
-use crate::point_set::Neighbour;
+use crate::neighbour::{by_distance_then_index, Neighbour};
 
 /// Points per block (measured in `benches/high_dims`, 17-D: 8 lanes 467 µs, 16 lanes
 /// 335 µs, 32 lanes 322 µs per K = 64 query on a loaded machine).
@@ -293,7 +293,7 @@ fn round_up(v: f64) -> f32 {
 
 #[inline(always)]
 fn greater(a: &Neighbour, b: &Neighbour) -> bool {
-    crate::point_set::by_distance_then_index(a, b).is_gt()
+    by_distance_then_index(a, b).is_gt()
 }
 
 /// The K-th best distance so far (+inf until there are K).
@@ -347,5 +347,5 @@ fn offer(heap: &mut Vec<Neighbour>, k: usize, nb: Neighbour) {
 fn finish(scratch: &mut KnnScratch, out: &mut Vec<Neighbour>) {
     out.clear();
     out.extend_from_slice(&scratch.heap);
-    out.sort_unstable_by(crate::point_set::by_distance_then_index);
+    out.sort_unstable_by(by_distance_then_index);
 }

@@ -18,6 +18,7 @@ mod error;
 mod error_fn;
 mod float32;
 mod knn;
+mod neighbour;
 mod point_set;
 pub mod refine;
 pub mod samples;

@@ -18,6 +18,8 @@ use std::{num::NonZeroUsize, ops::Deref, sync::OnceLock};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
+pub use crate::neighbour::Neighbour;
+use crate::neighbour::{by_distance_then_index, dist2};
 use crate::{
     knn::{BlockIndex, KnnScratch},
     Bounds, ErrorFn, Limits, Tree,
@@ -30,29 +32,6 @@ const KIDDO_MAX_DIMS: usize = 16;
 
 /// Below this many points a linear scan beats the k-d tree (measured in `benches/knn`).
 const SCAN_MAX_POINTS: usize = 48;
-
-/// One neighbour: the index of a point in its `PointSet` and its squared distance in
-/// the unit cube.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Neighbour {
-    pub index: u32,
-    pub dist2: f64,
-}
-
-#[inline]
-pub(crate) fn by_distance_then_index(a: &Neighbour, b: &Neighbour) -> std::cmp::Ordering {
-    a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index))
-}
-
-#[inline]
-pub(crate) fn dist2(a: &[f64], b: &[f64]) -> f64 {
-    let mut d2 = 0.0;
-    for (x, y) in a.iter().zip(b) {
-        let d = x - y;
-        d2 += d * d;
-    }
-    d2
-}
 
 trait KdIndex: Send + Sync {
     /// The `k` nearest by kiddo's metric, unsorted ties not yet resolved.

@@ -260,14 +260,14 @@ fn move_points(
         let before: f64 = group.iter().map(|&i| assignment.errors[i as usize]).sum();
         let after: f64 = group
             .iter()
-            .map(|&i| error_fn.of_squared(crate::point_set::dist2(row(i), &candidate)))
+            .map(|&i| error_fn.of_squared(crate::neighbour::dist2(row(i), &candidate)))
             .sum();
         // Written so that a NaN (from a non-finite sample) refuses the move.
         let lowers = after < before;
         if !lowers || occupied.contains(&bits(&candidate)) {
             continue;
         }
-        farthest = farthest.max(crate::point_set::dist2(current, &candidate).sqrt());
+        farthest = farthest.max(crate::neighbour::dist2(current, &candidate).sqrt());
         occupied.remove(&bits(current));
         occupied.insert(bits(&candidate));
         points[j * dims..(j + 1) * dims].copy_from_slice(&candidate);

@@ -2,7 +2,7 @@
 //! (the core's index, the server's responses, the agent's gRPC action space). Behind the
 //! `testing` feature so that it is never part of a production build.
 
-use crate::point_set::{by_distance_then_index, dist2};
+use crate::neighbour::{by_distance_then_index, dist2};
 use crate::Neighbour;
 
 /// The `k` nearest of `q` among `unit` (packed rows of `dims` unit-cube coordinates):
