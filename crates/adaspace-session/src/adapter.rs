@@ -350,10 +350,16 @@ impl Adapter {
         let decision = decide_swap(&run);
         let outcome = &run.outcome;
         let stats = &s.stats;
-        if outcome.samples > 0 {
-            stats.adaptations.fetch_add(1, Ordering::Relaxed);
-            host.counted_adaptation();
-        }
+        // An adaptation is counted in memory only once its set (if any) is published:
+        // whoever sees the count move sees the set it made. The record it persists
+        // counts it already.
+        let counted = outcome.samples > 0;
+        let count = |host: &mut H| {
+            if counted {
+                stats.adaptations.fetch_add(1, Ordering::Relaxed);
+                host.counted_adaptation();
+            }
+        };
         let mut report = AdaptReport {
             samples: outcome.samples as u64,
             mean_error_before: outcome.initial_mean_error,
@@ -377,14 +383,17 @@ impl Adapter {
                 let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version);
                 let me = outcome.final_mean_error;
                 let mut counters = s.counters();
+                counters.adaptations += u64::from(counted);
                 counters.swaps += 1;
                 counters.last_mean_error = me;
                 counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
                 counters.last_swap_at_ms = now_ms();
                 let (pruned, expanded) = key_diff(&current, &next);
                 let before = outcome.initial_mean_error;
-                let next =
-                    self.publish(s, host, tree, next, counters, before, SwapCause::Adaptation)?;
+                let published =
+                    self.publish(s, host, tree, next, counters, before, SwapCause::Adaptation);
+                count(host);
+                let next = published?;
                 report.mean_error_after = me;
                 report.size_after = next.len() as u64;
                 report.pruned = pruned;
@@ -394,12 +403,16 @@ impl Adapter {
                 report.holdout_error_after = run.holdout.error_after;
             }
             SwapDecision::Refused => {
+                count(host);
                 stats.refused.fetch_add(1, Ordering::Relaxed);
                 host.refused_swap();
                 report.stop_reason = AdaptStop::NotBetter;
                 note_unswapped_error(s, outcome.initial_mean_error);
             }
-            _ if outcome.samples > 0 => note_unswapped_error(s, outcome.initial_mean_error),
+            _ if counted => {
+                count(host);
+                note_unswapped_error(s, outcome.initial_mean_error)
+            }
             _ => {}
         }
         if outcome.samples > 0 {
