@@ -32,7 +32,7 @@ import dataclasses
 import datetime as _dt
 import os
 import uuid
-from typing import Any, Dict, Optional, Type, TypeVar, Union
+from typing import Any, Dict, Literal, Optional, Type, TypeVar, Union
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -369,7 +369,7 @@ class Session:
         split: Optional[Split] = None,
         min_interval: Optional[int] = None,
         max_interval: Optional[int] = None,
-        decay_half_life: Union[float, str, None] = None,
+        decay_half_life: Union[float, Literal["off"], None] = None,
     ) -> SessionInfo:
         """Change the adaptation policy; arguments left as None keep the current values
         (`decay_half_life="off"` turns decay off). The policy is replaced whole and at
