@@ -87,6 +87,11 @@ spec:
             # container's limit): always set it. 2 000 000 points at 512 B = 977 MiB.
             - --max-total-points=2000000
             - --max-sessions=64
+            # Up to 64 action dims (a 17-D Humanoid, a 30-D hand): a session's sample
+            # buffer is buffer-samples x dims x 8 B, so it holds 25 000 samples (2.5
+            # default adaptation intervals) to keep 64 full 64-D buffers in 781 MiB.
+            - --max-dims=64
+            - --buffer-samples=25000
           ports:
             - name: grpc
               containerPort: 50051
@@ -122,7 +127,7 @@ spec:
           resources:
             # Memory: 512 B per budgeted point (the measured adaptation peak, 456 B,
             # rounded up: docs/operations.md "Memory") x 2 000 000 = 977 MiB, + sample buffers at
-            # most 64 sessions x 100 000 samples x 16 dims x 8 B = 781 MiB, + 30 MiB
+            # most 64 sessions x 25 000 samples x 64 dims x 8 B = 781 MiB, + 30 MiB
             # (idle server 7.6 MiB, the metrics recorder 15-19 MiB) = 1 788 MiB.
             # Requests = limits: the pod is never the first one evicted for memory.
             # CPU: one core served 765 000 proto-actions/s batched (B = 256) or 12 000

@@ -152,16 +152,32 @@ def test_security_context_is_hardened():
     assert pod["automountServiceAccountToken"] is False
 
 
+def serve_help():
+    binary = adaspace.find_binary()
+    assert binary, "no adaspace binary (ADASPACE_BIN, or cargo build --release)"
+    return subprocess.run(
+        [binary, "serve", "--help"], capture_output=True, text=True, check=True, timeout=30
+    ).stdout
+
+
+def serve_default(help_text, flag):
+    """The `[default: N]` clap prints for `--flag` (a flag the manifest leaves out gets it)."""
+    m = re.search(rf"--{flag} <[A-Z_]+>\n(?:.*\n)*?.*\[default: (\d+)\]", help_text)
+    assert m, f"--{flag} has no default in `adaspace serve --help`"
+    return int(m.group(1))
+
+
 def test_memory_is_sized_for_the_flags():
     c, f = container(), flags(container())
+    help_text = serve_help()
     req, lim = c["resources"]["requests"], c["resources"]["limits"]
     assert parse_memory(req["memory"]) == parse_memory(lim["memory"]), "requests = limits"
     assert "cpu" in req and "cpu" in lim
     # The default budget reads the node's memory, not the container's limit.
     points = int(f["max-total-points"])
     sessions = int(f["max-sessions"])
-    dims = int(f.get("max-dims", 16))
-    samples = int(f.get("buffer-samples", 100_000))
+    dims = int(f.get("max-dims", serve_default(help_text, "max-dims")))
+    samples = int(f.get("buffer-samples", serve_default(help_text, "buffer-samples")))
     need = points * BYTES_PER_POINT + sessions * samples * dims * BYTES_PER_SAMPLE_DIM + BASE_MIB * 2**20
     assert need <= parse_memory(lim["memory"]), f"{need / 2**20:.0f} MiB needed"
 
@@ -192,13 +208,9 @@ def test_tls_and_token_come_from_secrets():
 
 
 def test_every_flag_the_container_runs_exists():
-    binary = adaspace.find_binary()
-    assert binary, "no adaspace binary (ADASPACE_BIN, or cargo build --release)"
     c = container()
     assert c["args"][0] == "serve"
-    help_text = subprocess.run(
-        [binary, "serve", "--help"], capture_output=True, text=True, check=True, timeout=30
-    ).stdout
+    help_text = serve_help()
     known = set(re.findall(r"--([a-z0-9-]+)", help_text))
     missing = sorted(set(flags(c)) - known)
     assert not missing, f"not flags of `adaspace serve`: {missing}"
