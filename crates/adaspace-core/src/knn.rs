@@ -29,6 +29,8 @@ use crate::neighbour::{by_distance_then_index, Neighbour};
 /// Points per block (measured in `benches/high_dims`, 17-D: 8 lanes 467 µs, 16 lanes
 /// 335 µs, 32 lanes 322 µs per K = 64 query on a loaded machine).
 pub(crate) const LANES: usize = 32;
+/// Box rows are padded to a multiple of the widest f64 vector (AVX-512's 8 lanes).
+const BOX_ALIGN: usize = 8;
 const LEAF: u32 = u32::MAX;
 const PADDING: u32 = u32::MAX;
 
@@ -48,8 +50,12 @@ pub(crate) struct BlockIndex {
     ids: Vec<u32>,
     lane_of: Vec<u32>,
     nodes: Vec<Node>,
-    /// Per node `dims` lows then `dims` highs.
-    boxes: Vec<f32>,
+    /// `dims` rounded up to [`BOX_ALIGN`]: the length of a box's row.
+    padded: usize,
+    /// Per node `padded` lows then `padded` highs; padding axes span everything.
+    boxes: Vec<f64>,
+    /// The widest vector instructions this CPU has, detected once per index.
+    arch: pulp::Arch,
 }
 
 /// Reused buffers of a query.
@@ -57,6 +63,7 @@ pub(crate) struct BlockIndex {
 pub(crate) struct KnnScratch {
     stack: Vec<(f64, u32)>,
     heap: Vec<Neighbour>,
+    padded_q: Vec<f64>,
 }
 
 impl BlockIndex {
@@ -70,10 +77,12 @@ impl BlockIndex {
             ids: Vec::with_capacity(len.div_ceil(LANES) * LANES),
             lane_of: vec![0; len],
             nodes: Vec::with_capacity(2 * len.div_ceil(LANES)),
+            padded: dims.next_multiple_of(BOX_ALIGN),
             boxes: Vec::new(),
+            arch: pulp::Arch::new(),
         };
         index.build(unit, &mut order);
-        index.boxes = vec![0.0; index.nodes.len() * 2 * dims];
+        index.boxes = vec![0.0; index.nodes.len() * 2 * index.padded];
         index.fill_boxes(0);
         for (lane, &id) in index.ids.iter().enumerate() {
             if id != PADDING {
@@ -133,7 +142,7 @@ impl BlockIndex {
         node
     }
 
-    /// Tight boxes, children before parents, rounded outwards to `f32`.
+    /// Tight boxes, children before parents.
     fn fill_boxes(&mut self, node: u32) -> (Vec<f64>, Vec<f64>) {
         let n = self.dims;
         let Node { left, right } = self.nodes[node as usize];
@@ -160,11 +169,12 @@ impl BlockIndex {
             }
             (lo, hi)
         };
-        let b = &mut self.boxes[node as usize * 2 * n..(node as usize + 1) * 2 * n];
-        for j in 0..n {
-            b[j] = round_down(lo[j]);
-            b[n + j] = round_up(hi[j]);
-        }
+        let p = self.padded;
+        let (b_lo, b_hi) = self.boxes[node as usize * 2 * p..][..2 * p].split_at_mut(p);
+        b_lo.fill(f64::NEG_INFINITY);
+        b_hi.fill(f64::INFINITY);
+        b_lo[..n].copy_from_slice(&lo);
+        b_hi[..n].copy_from_slice(&hi);
         (lo, hi)
     }
 
@@ -173,7 +183,7 @@ impl BlockIndex {
         self.coords.capacity() * 8
             + (self.ids.capacity() + self.lane_of.capacity()) * 4
             + self.nodes.capacity() * std::mem::size_of::<Node>()
-            + self.boxes.capacity() * 4
+            + self.boxes.capacity() * 8
     }
 
     /// Coordinate `j` of point `i`.
@@ -191,27 +201,50 @@ impl BlockIndex {
         scratch: &mut KnnScratch,
         out: &mut Vec<Neighbour>,
     ) {
-        self.search(q, k, scratch);
+        // The whole search is inlined into a function compiled for the detected
+        // instruction set, so the block scan's loops become AVX2 or AVX-512 code; the
+        // operations (and their order) are the same, so are the distances, bit for bit.
+        self.arch.dispatch(Search { index: self, q, k, scratch });
+        finish(scratch, out)
+    }
+
+    /// [`BlockIndex::nearest`] on a given instruction set (tests run every one this
+    /// CPU has, not only the widest).
+    #[cfg(test)]
+    fn nearest_on<S: pulp::Simd>(
+        &self,
+        simd: S,
+        q: &[f64],
+        k: usize,
+        scratch: &mut KnnScratch,
+        out: &mut Vec<Neighbour>,
+    ) {
+        simd.vectorize(Search { index: self, q, k, scratch });
         finish(scratch, out)
     }
 
     /// Best-first over the blocks: the nearer child first, a subtree or block skipped
     /// once its box is strictly farther than the K-th best.
-    fn search(&self, q: &[f64], k: usize, scratch: &mut KnnScratch) {
-        let KnnScratch { stack, heap } = scratch;
+    #[inline(always)]
+    fn search<S: pulp::Simd>(&self, simd: S, q: &[f64], k: usize, scratch: &mut KnnScratch) {
+        let KnnScratch { stack, heap, padded_q } = scratch;
+        padded_q.clear();
+        padded_q.extend_from_slice(q);
+        padded_q.resize(self.padded, 0.0);
+        let padded_q = &padded_q[..];
         heap.clear();
         stack.clear();
-        stack.push((self.box_bound(0, q), 0));
+        stack.push((self.box_bound(simd, 0, padded_q), 0));
         while let Some((bound, node)) = stack.pop() {
             if bound > threshold(heap, k) {
                 continue;
             }
             let Node { left, right } = self.nodes[node as usize];
             if left == LEAF {
-                self.scan_block(right as usize, q, k, heap);
+                self.scan_block(simd, right as usize, q, k, heap);
                 continue;
             }
-            let (bl, br) = (self.box_bound(left, q), self.box_bound(right, q));
+            let (bl, br) = (self.box_bound(simd, left, padded_q), self.box_bound(simd, right, padded_q));
             let thr = threshold(heap, k);
             let (near, far) =
                 if bl <= br { ((bl, left), (br, right)) } else { ((br, right), (bl, left)) };
@@ -224,48 +257,62 @@ impl BlockIndex {
         }
     }
 
-    /// Squared distance from `q` to the node's box, a lower bound of its points'.
+    /// Squared distance from `q` (padded to a box row with zeros) to the node's box,
+    /// a lower bound of its points' distances: each axis's gap is no larger than any
+    /// point's own difference (rounding is monotone), and the sum, taken in vector
+    /// order rather than axis order, is shrunk by more than the two orders' rounding
+    /// can differ (at most 64 terms: 2 x 63 half-ulps).
     #[inline(always)]
-    fn box_bound(&self, node: u32, q: &[f64]) -> f64 {
-        let n = self.dims;
-        let b = &self.boxes[node as usize * 2 * n..(node as usize + 1) * 2 * n];
-        let (lo, hi) = b.split_at(n);
-        let mut d2 = 0.0;
-        for j in 0..n {
-            let (l, h, x) = (lo[j] as f64, hi[j] as f64, q[j]);
-            let gap = if x < l {
-                l - x
-            } else if x > h {
-                x - h
-            } else {
-                0.0
-            };
-            d2 += gap * gap;
+    fn box_bound<S: pulp::Simd>(&self, simd: S, node: u32, q: &[f64]) -> f64 {
+        let p = self.padded;
+        let (lo, hi) = self.boxes[node as usize * 2 * p..][..2 * p].split_at(p);
+        let ((lo, _), (hi, _), (q, _)) =
+            (S::as_simd_f64s(lo), S::as_simd_f64s(hi), S::as_simd_f64s(q));
+        let zero = simd.splat_f64s(0.0);
+        let mut d2 = zero;
+        for ((&l, &h), &x) in lo.iter().zip(hi).zip(q) {
+            let gap = simd.max_f64s(simd.max_f64s(simd.sub_f64s(l, x), simd.sub_f64s(x, h)), zero);
+            d2 = simd.add_f64s(d2, simd.mul_f64s(gap, gap));
         }
-        d2
+        simd.reduce_sum_f64s(d2) * (1.0 - 1e-13) - 1e-300
     }
 
-    /// Offers every point of the block whose distance is within the K-th best.
+    /// Offers every point of the block whose distance is within the K-th best. Each
+    /// lane's sum is [`crate::neighbour::dist2`]'s: the same subtraction, product and
+    /// sum per axis, in axis order, only done for `S::F64_LANES` lanes at once.
     #[inline(always)]
-    fn scan_block(&self, block: usize, q: &[f64], k: usize, heap: &mut Vec<Neighbour>) {
+    fn scan_block<S: pulp::Simd>(
+        &self,
+        simd: S,
+        block: usize,
+        q: &[f64],
+        k: usize,
+        heap: &mut Vec<Neighbour>,
+    ) {
         let n = self.dims;
         let base = block * n * LANES;
-        let mut acc = [0.0f64; LANES];
         let thr = threshold(heap, k);
+        let vectors = LANES / S::F64_LANES;
+        let mut acc = [simd.splat_f64s(0.0); LANES];
+        let acc = &mut acc[..vectors];
         for (j, &x) in q.iter().enumerate() {
-            let lanes: &[f64; LANES] =
-                self.coords[base + j * LANES..base + (j + 1) * LANES].try_into().expect("a block");
+            let (lanes, _) = S::as_simd_f64s(&self.coords[base + j * LANES..][..LANES]);
+            let x = simd.splat_f64s(x);
             for (a, &p) in acc.iter_mut().zip(lanes) {
-                let d = p - x;
-                *a += d * d;
+                let d = simd.sub_f64s(p, x);
+                *a = simd.add_f64s(*a, simd.mul_f64s(d, d));
             }
             // Every few axes: leave the block once no lane can enter.
-            if j % 4 == 3 && acc.iter().fold(f64::INFINITY, |m, &a| m.min(a)) > thr {
-                return;
+            if j % 4 == 3 {
+                let low = acc.iter().fold(simd.splat_f64s(f64::INFINITY), |m, &a| simd.min_f64s(m, a));
+                if simd.reduce_min_f64s(low) > thr {
+                    return;
+                }
             }
         }
+        let sums: &[f64] = pulp::bytemuck::cast_slice(acc);
         let ids = &self.ids[block * LANES..(block + 1) * LANES];
-        for (&d2, &id) in acc.iter().zip(ids) {
+        for (&d2, &id) in sums.iter().zip(ids) {
             if d2 <= threshold(heap, k) && id != PADDING {
                 offer(heap, k, Neighbour { index: id, dist2: d2 });
             }
@@ -273,21 +320,21 @@ impl BlockIndex {
     }
 }
 
-fn round_down(v: f64) -> f32 {
-    let f = v as f32;
-    if f as f64 > v {
-        f.next_down()
-    } else {
-        f
-    }
+/// One query as pulp's dispatch takes it: `with_simd` is inlined into the function
+/// compiled for the detected instruction set, and so is everything it calls.
+struct Search<'a> {
+    index: &'a BlockIndex,
+    q: &'a [f64],
+    k: usize,
+    scratch: &'a mut KnnScratch,
 }
 
-fn round_up(v: f64) -> f32 {
-    let f = v as f32;
-    if (f as f64) < v {
-        f.next_up()
-    } else {
-        f
+impl pulp::WithSimd for Search<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        self.index.search(simd, self.q, self.k, self.scratch)
     }
 }
 
@@ -348,4 +395,68 @@ fn finish(scratch: &mut KnnScratch, out: &mut Vec<Neighbour>) {
     out.clear();
     out.extend_from_slice(&scratch.heap);
     out.sort_unstable_by(by_distance_then_index);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::brute_force_nearest;
+
+    /// A deterministic cloud: half the rows near a corner, half spread out, on a coarse
+    /// lattice for every third row so that distances tie at the K-th.
+    fn cloud(dims: usize, len: usize) -> Vec<f64> {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut rows: Vec<Vec<f64>> = (0..len)
+            .map(|i| {
+                (0..dims)
+                    .map(|_| {
+                        let v = if i % 2 == 0 { 0.2 * next() } else { next() };
+                        if i % 3 == 0 { (v * 4.0).round() / 4.0 } else { v }
+                    })
+                    .collect()
+            })
+            .collect();
+        rows.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        rows.dedup();
+        rows.concat()
+    }
+
+    #[test]
+    fn every_instruction_set_finds_the_oracles_neighbours() {
+        for dims in [17, 24, 33, 64] {
+            let unit = cloud(dims, 700);
+            let index = BlockIndex::new(dims, &unit);
+            let (mut scratch, mut out) = (KnnScratch::default(), Vec::new());
+            let queries = cloud(dims, 24);
+            for (i, q) in queries.chunks_exact(dims).enumerate() {
+                for k in [1, 7, 64, 200] {
+                    let want = brute_force_nearest(&unit, dims, q, k);
+                    let check = |name: &str, got: &[Neighbour]| {
+                        assert_eq!(got, want.as_slice(), "{name}, dims {dims}, query {i}, k {k}")
+                    };
+                    index.nearest_on(pulp::Scalar::new(), q, k, &mut scratch, &mut out);
+                    check("scalar", &out);
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        if let Some(simd) = pulp::x86::V3::try_new() {
+                            index.nearest_on(simd, q, k, &mut scratch, &mut out);
+                            check("AVX2", &out);
+                        }
+                        if let Some(simd) = pulp::x86::V4::try_new() {
+                            index.nearest_on(simd, q, k, &mut scratch, &mut out);
+                            check("AVX-512", &out);
+                        }
+                    }
+                    index.nearest(q, k, &mut scratch, &mut out);
+                    check("dispatched", &out);
+                }
+            }
+        }
+    }
 }

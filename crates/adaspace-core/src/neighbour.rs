@@ -11,7 +11,7 @@ pub struct Neighbour {
     pub dist2: f64,
 }
 
-#[inline]
+#[inline(always)]
 pub(crate) fn by_distance_then_index(a: &Neighbour, b: &Neighbour) -> std::cmp::Ordering {
     a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index))
 }
