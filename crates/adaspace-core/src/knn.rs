@@ -1,6 +1,6 @@
-//! The exact K-NN index of point sets in 17 to 64 dims: a k-d tree over blocks of
-//! [`LANES`] points, each block stored axis-major, searched best-first with a bounded
-//! heap and a partial-distance exit.
+//! The exact K-NN index of point sets in 6 to 64 dims: a k-d tree over blocks of
+//! [`LANES`] points, each block stored axis-major, searched best-first with a loosely
+//! bounded candidate list and a partial-distance exit.
 //!
 //! Why this shape: past a handful of dims a k-d tree's plane bounds prune little (on
 //! 65 536 points drawn from a 17-D Gaussian, scikit-learn's KDTree is slower than a
@@ -8,21 +8,23 @@
 //! bounding box of a few dozen nearby points is far from most queries. The index keeps
 //! both: the tree only orders and skips whole blocks by their boxes, and inside a block
 //! the distance of all its points is summed one axis at a time over [`LANES`]
-//! contiguous values, which the compiler turns into vector code (the baseline target's:
-//! the workspace forbids the `unsafe` a runtime feature dispatch needs), and the block is left
-//! as soon as every lane's partial sum exceeds the K-th best distance.
+//! contiguous values, as vectors of the widest instructions the CPU has (AVX-512, AVX2
+//! or scalar code, chosen at run time by `pulp`, which holds the `unsafe` that the
+//! workspace forbids), and the block is left as soon as every lane's partial sum
+//! exceeds the K-th best distance.
 //!
 //! Exactness: distances are summed in axis order with separate multiply and add, the
 //! same operations in the same order as [`crate::neighbour::dist2`] and the oracle, so
 //! they are bit-identical; partial sums only grow; a box's bound is a sum of per-axis
 //! gaps that are each no larger than the point's own difference (rounding is monotone),
-//! so it never exceeds any of its points' distances. Only strictly larger bounds and
-//! partial sums are skipped, so a point at the K-th distance with a lower index still
-//! enters, and the heap orders by `(d², index)`: the result is the brute-force sort's.
+//! shrunk by more than a change of summation order can move it, so it never exceeds
+//! any of its points' distances. Only strictly larger bounds and partial sums are
+//! skipped, so a point at the K-th distance with a lower index still enters, and the
+//! candidates are ordered by `(d², index)`: the result is the brute-force sort's.
 //!
 //! Memory: the coordinates (8 B per axis), the position of each point and back (8 B),
-//! and one `f32` box per node (rounded outwards, so still a lower bound): at n = 17,
-//! k = 10^6, 171 B per point with the set's keys and levels (`benches/high_dims`).
+//! and one `f64` box per node padded to 8 axes: at n = 17, k = 10^6, 178 B per point
+//! with the set's keys and levels (`benches/high_dims`).
 
 use crate::neighbour::{by_distance_then_index, Neighbour};
 
@@ -62,7 +64,7 @@ pub(crate) struct BlockIndex {
 #[derive(Debug, Default)]
 pub(crate) struct KnnScratch {
     stack: Vec<(f64, u32)>,
-    heap: Vec<Neighbour>,
+    found: Vec<Neighbour>,
     padded_q: Vec<f64>,
 }
 
@@ -205,7 +207,7 @@ impl BlockIndex {
         // instruction set, so the block scan's loops become AVX2 or AVX-512 code; the
         // operations (and their order) are the same, so are the distances, bit for bit.
         self.arch.dispatch(Search { index: self, q, k, scratch });
-        finish(scratch, out)
+        finish(scratch, out, k)
     }
 
     /// [`BlockIndex::nearest`] on a given instruction set (tests run every one this
@@ -220,32 +222,33 @@ impl BlockIndex {
         out: &mut Vec<Neighbour>,
     ) {
         simd.vectorize(Search { index: self, q, k, scratch });
-        finish(scratch, out)
+        finish(scratch, out, k)
     }
 
     /// Best-first over the blocks: the nearer child first, a subtree or block skipped
     /// once its box is strictly farther than the K-th best.
     #[inline(always)]
     fn search<S: pulp::Simd>(&self, simd: S, q: &[f64], k: usize, scratch: &mut KnnScratch) {
-        let KnnScratch { stack, heap, padded_q } = scratch;
+        let KnnScratch { stack, found, padded_q } = scratch;
         padded_q.clear();
         padded_q.extend_from_slice(q);
         padded_q.resize(self.padded, 0.0);
         let padded_q = &padded_q[..];
-        heap.clear();
+        let best = &mut Best::new(found, k);
         stack.clear();
         stack.push((self.box_bound(simd, 0, padded_q), 0));
         while let Some((bound, node)) = stack.pop() {
-            if bound > threshold(heap, k) {
+            if bound > best.threshold() {
                 continue;
             }
             let Node { left, right } = self.nodes[node as usize];
             if left == LEAF {
-                self.scan_block(simd, right as usize, q, k, heap);
+                self.scan_block(simd, right as usize, q, best);
                 continue;
             }
-            let (bl, br) = (self.box_bound(simd, left, padded_q), self.box_bound(simd, right, padded_q));
-            let thr = threshold(heap, k);
+            let (bl, br) =
+                (self.box_bound(simd, left, padded_q), self.box_bound(simd, right, padded_q));
+            let thr = best.threshold();
             let (near, far) =
                 if bl <= br { ((bl, left), (br, right)) } else { ((br, right), (bl, left)) };
             if far.0 <= thr {
@@ -281,17 +284,10 @@ impl BlockIndex {
     /// lane's sum is [`crate::neighbour::dist2`]'s: the same subtraction, product and
     /// sum per axis, in axis order, only done for `S::F64_LANES` lanes at once.
     #[inline(always)]
-    fn scan_block<S: pulp::Simd>(
-        &self,
-        simd: S,
-        block: usize,
-        q: &[f64],
-        k: usize,
-        heap: &mut Vec<Neighbour>,
-    ) {
+    fn scan_block<S: pulp::Simd>(&self, simd: S, block: usize, q: &[f64], best: &mut Best<'_>) {
         let n = self.dims;
         let base = block * n * LANES;
-        let thr = threshold(heap, k);
+        let thr = best.threshold();
         let vectors = LANES / S::F64_LANES;
         let mut acc = [simd.splat_f64s(0.0); LANES];
         let acc = &mut acc[..vectors];
@@ -304,7 +300,8 @@ impl BlockIndex {
             }
             // Every few axes: leave the block once no lane can enter.
             if j % 4 == 3 {
-                let low = acc.iter().fold(simd.splat_f64s(f64::INFINITY), |m, &a| simd.min_f64s(m, a));
+                let low =
+                    acc.iter().fold(simd.splat_f64s(f64::INFINITY), |m, &a| simd.min_f64s(m, a));
                 if simd.reduce_min_f64s(low) > thr {
                     return;
                 }
@@ -313,8 +310,8 @@ impl BlockIndex {
         let sums: &[f64] = pulp::bytemuck::cast_slice(acc);
         let ids = &self.ids[block * LANES..(block + 1) * LANES];
         for (&d2, &id) in sums.iter().zip(ids) {
-            if d2 <= threshold(heap, k) && id != PADDING {
-                offer(heap, k, Neighbour { index: id, dist2: d2 });
+            if d2 <= best.threshold() && id != PADDING {
+                best.offer(Neighbour { index: id, dist2: d2 });
             }
         }
     }
@@ -338,62 +335,66 @@ impl pulp::WithSimd for Search<'_> {
     }
 }
 
-#[inline(always)]
-fn greater(a: &Neighbour, b: &Neighbour) -> bool {
-    by_distance_then_index(a, b).is_gt()
+/// The best `k` so far, kept loosely: candidates within the threshold are appended,
+/// and once there are `2k + 32` the `k` best by `(d², index)` are selected and the
+/// threshold drops to the k-th's distance. Amortised O(1) per candidate (a bounded heap
+/// paid a sift per candidate, the larger part of a 6-D query); candidates dropped at a
+/// selection are exactly those a heap would have dropped.
+struct Best<'a> {
+    found: &'a mut Vec<Neighbour>,
+    k: usize,
+    threshold: f64,
 }
 
-/// The K-th best distance so far (+inf until there are K).
-#[inline(always)]
-fn threshold(heap: &[Neighbour], k: usize) -> f64 {
-    if heap.len() < k {
-        f64::INFINITY
-    } else {
-        heap[0].dist2
+impl<'a> Best<'a> {
+    #[inline(always)]
+    fn new(found: &'a mut Vec<Neighbour>, k: usize) -> Self {
+        found.clear();
+        Self { found, k, threshold: f64::INFINITY }
     }
-}
 
-/// A max-heap by `(d², index)` of at most `k` entries.
-#[inline(always)]
-fn offer(heap: &mut Vec<Neighbour>, k: usize, nb: Neighbour) {
-    if heap.len() < k {
-        heap.push(nb);
-        let mut i = heap.len() - 1;
-        while i > 0 {
-            let p = (i - 1) / 2;
-            if !greater(&heap[i], &heap[p]) {
-                break;
+    /// A distance no smaller than the k-th best's (+inf until there are k).
+    #[inline(always)]
+    fn threshold(&self) -> f64 {
+        self.threshold
+    }
+
+    #[inline(always)]
+    fn offer(&mut self, nb: Neighbour) {
+        if self.k == 1 {
+            // The nearest alone (the driver's exact errors): keep the threshold tight.
+            if self.found.first().is_none_or(|b| by_distance_then_index(&nb, b).is_lt()) {
+                self.found.clear();
+                self.found.push(nb);
+                self.threshold = nb.dist2;
             }
-            heap.swap(i, p);
-            i = p;
+            return;
         }
-        return;
+        self.found.push(nb);
+        let len = self.found.len();
+        if len == self.k && self.threshold == f64::INFINITY {
+            self.threshold = self.found.iter().fold(0.0, |m, n| n.dist2.max(m));
+        } else if len >= 2 * self.k + 32 {
+            self.select();
+        }
     }
-    if !greater(&heap[0], &nb) {
-        return;
-    }
-    heap[0] = nb;
-    let mut i = 0;
-    loop {
-        let (l, r) = (2 * i + 1, 2 * i + 2);
-        let mut top = i;
-        if l < heap.len() && greater(&heap[l], &heap[top]) {
-            top = l;
+
+    #[inline(always)]
+    fn select(&mut self) {
+        let k = self.k;
+        if self.found.len() > k {
+            self.found.select_nth_unstable_by(k - 1, by_distance_then_index);
+            self.found.truncate(k);
+            self.threshold = self.found[k - 1].dist2;
         }
-        if r < heap.len() && greater(&heap[r], &heap[top]) {
-            top = r;
-        }
-        if top == i {
-            break;
-        }
-        heap.swap(i, top);
-        i = top;
     }
 }
 
-fn finish(scratch: &mut KnnScratch, out: &mut Vec<Neighbour>) {
+fn finish(scratch: &mut KnnScratch, out: &mut Vec<Neighbour>, k: usize) {
+    let mut best = Best { found: &mut scratch.found, k, threshold: f64::INFINITY };
+    best.select();
     out.clear();
-    out.extend_from_slice(&scratch.heap);
+    out.extend_from_slice(best.found);
     out.sort_unstable_by(by_distance_then_index);
 }
 
@@ -417,7 +418,11 @@ mod tests {
                 (0..dims)
                     .map(|_| {
                         let v = if i % 2 == 0 { 0.2 * next() } else { next() };
-                        if i % 3 == 0 { (v * 4.0).round() / 4.0 } else { v }
+                        if i % 3 == 0 {
+                            (v * 4.0).round() / 4.0
+                        } else {
+                            v
+                        }
                     })
                     .collect()
             })
@@ -429,7 +434,7 @@ mod tests {
 
     #[test]
     fn every_instruction_set_finds_the_oracles_neighbours() {
-        for dims in [17, 24, 33, 64] {
+        for dims in [6, 9, 17, 24, 33, 64] {
             let unit = cloud(dims, 700);
             let index = BlockIndex::new(dims, &unit);
             let (mut scratch, mut out) = (KnnScratch::default(), Vec::new());

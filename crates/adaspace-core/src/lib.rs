@@ -5,7 +5,7 @@
 //! files. `docs/ALGORITHM.md` states the algorithm.
 //!
 //! This crate knows nothing of tokio, tonic, prost or the file system: its dependency
-//! list is the guard (kiddo, rustc-hash, serde, thiserror), so the compiler enforces it.
+//! list is the guard (kiddo, pulp, rustc-hash, serde, thiserror), so the compiler enforces it.
 //! Everything here is synchronous and deterministic, and it is the algorithm only: what
 //! a live session keeps around it (the sample buffer, the recent distances, the swap
 //! rule) is `adaspace-session`'s.

@@ -25,10 +25,10 @@ use crate::{
     Bounds, ErrorFn, Limits, Tree,
 };
 
-/// Up to this many dims (all it is compiled for) kiddo's tree is used: at 6-D, K = 64
-/// of 4 161 points, it took 28 µs per query where the blocked index took 41-45 µs
-/// (`benches/high_dims`, same load).
-const KIDDO_MAX_DIMS: usize = 16;
+/// Up to this many dims kiddo's tree is used, the blocked index above: at 6-D, K = 64
+/// of 4 161 adapted points, the blocked index on AVX-512 took 10.8 µs per query where
+/// kiddo took 17-23 µs (`benches/high_dims`, same load), so kiddo is compiled for 2-5 only.
+const KIDDO_MAX_DIMS: usize = 5;
 
 /// Below this many points a linear scan beats the k-d tree (measured in `benches/knn`).
 const SCAN_MAX_POINTS: usize = 48;
@@ -101,11 +101,11 @@ fn build_kd(dims: usize, unit: &[f64]) -> Box<dyn KdIndex> {
                         ImmutableKdTree::new_from_slice(&rows).expect("non-empty point set"),
                     ))
                 })*
-                _ => unreachable!("dims {dims} is outside 2..=16"),
+                _ => unreachable!("dims {dims} is outside 2..=5"),
             }
         };
     }
-    dispatch!(2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
+    dispatch!(2 3 4 5)
 }
 
 enum Index {
