@@ -23,14 +23,16 @@
 //!
 //! All errors are exact (`EF` of the distance to the exact nearest point), measured by
 //! the tree's own search ([`Tree::feed_exact`], [`Tree::exact_errors`]): no index is
-//! built per shape.
+//! built per shape. Where the tree has no such search (the binary split, the 2^n tree
+//! above 4 dims) the errors follow each update's changes to the point set, searching
+//! only the added points for most samples (`shape_errors`).
 
 use std::borrow::Cow;
 
 use rustc_hash::FxHashSet;
 use serde::{Deserialize, Serialize};
 
-use crate::{SpaceError, Tree};
+use crate::{shape_errors::ShapeErrors, SpaceError, Tree};
 
 /// Why the driver stopped, or why it kept the start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -333,17 +335,31 @@ pub fn adapt_with_history(
     }
 
     let mut scratch = Vec::new();
+    // Where the exact errors search a point set, they follow each update's changes
+    // instead of searching every new shape whole (see `shape_errors`).
+    let mut shapes = tree.searches_by_point_set().then(|| ShapeErrors::new(n, 2));
     let mut measure = |tree: &mut Tree, feed: bool| {
+        let mut held_errors = Vec::new();
+        match shapes.as_mut() {
+            Some(shapes) => {
+                shapes.measure(tree, &[&train, &held], &mut [&mut scratch, &mut held_errors]);
+                if feed {
+                    tree.feed(&train);
+                }
+            }
+            None if feed => {
+                tree.feed_exact(&train, &mut scratch);
+            }
+            None => tree.exact_errors(&train, &mut scratch),
+        }
         if feed {
-            tree.feed_exact(&train, &mut scratch);
             for &(rows, weight) in history {
                 tree.feed_weighted(rows, weight);
             }
-        } else {
-            tree.exact_errors(&train, &mut scratch);
         }
-        let mut held_errors = Vec::new();
-        tree.exact_errors(&held, &mut held_errors);
+        if shapes.is_none() {
+            tree.exact_errors(&held, &mut held_errors);
+        }
         Measured { train_sum: scratch.iter().sum(), held: held_errors }
     };
     // The start is a candidate too: if nothing beats it, the tree goes back to it. Its

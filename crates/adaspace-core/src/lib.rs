@@ -22,6 +22,7 @@ mod neighbour;
 mod point_set;
 pub mod refine;
 pub mod samples;
+mod shape_errors;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 mod tree;

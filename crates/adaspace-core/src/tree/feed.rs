@@ -80,6 +80,76 @@ impl Tree {
     /// The demand mode's walk; records the path in `path`.
     #[inline]
     pub(super) fn walk(&self, x: &[f64], path: &mut Vec<(u32, f64)>) -> Walk {
+        if self.binary() {
+            return self.walk_binary(x, path);
+        }
+        self.walk_probing(x, path)
+    }
+
+    /// [`Tree::walk`] of a binary tree. A child's point differs from its parent's on
+    /// the parent's split axis only, so the walk keeps each axis's squared difference
+    /// and clearance and recomputes only that axis's: a node costs a sum of the kept
+    /// terms instead of a decode, a lookup and a product per axis. The terms are the
+    /// ones [`Tree::probe_binary`] computes and are summed in the same axis order, so
+    /// every distance is bit-identical to a probe's.
+    fn walk_binary(&self, x: &[f64], path: &mut Vec<(u32, f64)>) -> Walk {
+        path.clear();
+        let n = x.len();
+        let mut square = [0.0f64; crate::Limits::HARD_MAX_DIMS];
+        let mut clearance = [0.0f64; crate::Limits::HARD_MAX_DIMS];
+        let term = |s: u32, j: usize| {
+            let (l, c) = super::split::decode(self.coords[s as usize * n + j]);
+            let w = self.cell[l as usize];
+            let d = x[j] - (c as f64 + 0.5) * w;
+            (d * d, 0.5 * w - d.abs())
+        };
+        let (square, clearance) = (&mut square[..n], &mut clearance[..n]);
+        for j in 0..n {
+            (square[j], clearance[j]) = term(ROOT, j);
+        }
+        let sum = |square: &[f64]| {
+            let mut d2 = 0.0;
+            for &t in square {
+                d2 += t;
+            }
+            d2
+        };
+        let clear = |clearance: &[f64]| clearance.iter().fold(f64::INFINITY, |m, &c| m.min(c));
+        let mut node = ROOT;
+        let mut node_d2 = sum(square);
+        path.push((ROOT, clear(clearance)));
+        let (mut best, mut best_d2, mut best_parent_d2) = (ROOT, node_d2, f64::NAN);
+        loop {
+            let b = self.binary_branch(node, x);
+            let child = if self.child_count[node as usize] == 0 {
+                NONE
+            } else {
+                self.children.get(self.fanout, node, b)
+            };
+            if child == NONE {
+                return Walk { end: node, missing: b, best, best_d2, best_parent_d2 };
+            }
+            let axis = self.axis[node as usize];
+            if axis == super::split::NO_AXIS {
+                for j in 0..n {
+                    (square[j], clearance[j]) = term(child, j);
+                }
+            } else {
+                let a = axis as usize;
+                (square[a], clearance[a]) = term(child, a);
+            }
+            let d2 = sum(square);
+            path.push((child, clear(clearance)));
+            if d2 < best_d2 {
+                (best, best_d2, best_parent_d2) = (child, d2, node_d2);
+            }
+            (node, node_d2) = (child, d2);
+        }
+    }
+
+    /// [`Tree::walk`] by probing every node on the way.
+    #[inline]
+    pub(super) fn walk_probing(&self, x: &[f64], path: &mut Vec<(u32, f64)>) -> Walk {
         path.clear();
         let mut node = ROOT;
         let (mut node_d2, mut b, clear) = self.probe(ROOT, x);
@@ -350,7 +420,7 @@ impl Tree {
         }));
     }
 
-    fn searches_by_point_set(&self) -> bool {
+    pub(crate) fn searches_by_point_set(&self) -> bool {
         self.binary() || self.fanout > super::children::DENSE_FANOUT_MAX
     }
 

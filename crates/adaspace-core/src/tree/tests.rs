@@ -318,3 +318,30 @@ fn a_binary_snapshot_names_what_is_wrong() {
     orphan.coords.extend([8, 4]);
     assert_eq!(err(&orphan), SnapshotReason::Orphan { node: 7 });
 }
+
+/// The binary walk keeps per-axis terms instead of probing each node: it must give the
+/// probing walk's nodes, distances and clearances bit for bit.
+#[test]
+fn the_binary_walk_equals_the_probing_walk() {
+    let l = wide_limits();
+    for (dims, size) in [(1, 40), (3, 300), (17, 600)] {
+        let mut t =
+            Tree::with_split(cfg(dims, size), Split::Widest, UpdateRules::default(), &l).unwrap();
+        let samples: Vec<f64> =
+            (0..dims * 800).map(|i| ((i * 7919 + 13) % 1000) as f64 / 1000.0).collect();
+        let peak: Vec<f64> = samples.iter().map(|v| 0.3 + 0.2 * v * v).collect();
+        let (mut fast, mut probed) = (Vec::new(), Vec::new());
+        for _ in 0..4 {
+            t.feed(&peak);
+            t.update();
+            for x in samples.chunks_exact(dims).chain(peak.chunks_exact(dims)) {
+                let (a, b) = (t.walk(x, &mut fast), t.walk_probing(x, &mut probed));
+                let key = |w: &feed::Walk| {
+                    (w.end, w.missing, w.best, w.best_d2.to_bits(), w.best_parent_d2.to_bits())
+                };
+                assert_eq!(key(&a), key(&b), "dims {dims} x {x:?}");
+                assert_eq!(fast, probed, "dims {dims} x {x:?}");
+            }
+        }
+    }
+}
