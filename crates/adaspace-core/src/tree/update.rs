@@ -153,15 +153,30 @@ impl Tree {
         let ef = self.cfg.error_fn;
         let mut path = Vec::new();
         let earlier = std::mem::take(&mut self.demand);
+        // Each sample's walk end and nearest distance. Rounds only add nodes, so a walk
+        // that ended at a node still without children ends there again with the same
+        // nearest node: only the walks of samples whose end has grown are walked again.
+        let mut walks: Vec<(u32, f64)> = Vec::with_capacity(samples.len() / n);
         for _ in 1..n {
             if *budget == 0 {
                 break;
             }
-            for x in samples.chunks_exact(n) {
-                let w = self.walk(x, &mut path);
-                let i = w.end as usize;
-                if self.born[i] == self.epoch && self.child_count[i] == 0 && self.can_grow(w.end) {
-                    self.record_leaf_sample(w.end, x, ef.of_squared(w.best_d2));
+            for (i, x) in samples.chunks_exact(n).enumerate() {
+                let (end, best_d2) = match walks.get(i) {
+                    Some(&(end, d2)) if self.child_count[end as usize] == 0 => (end, d2),
+                    _ => {
+                        let w = self.walk(x, &mut path);
+                        if i < walks.len() {
+                            walks[i] = (w.end, w.best_d2);
+                        } else {
+                            walks.push((w.end, w.best_d2));
+                        }
+                        (w.end, w.best_d2)
+                    }
+                };
+                let e = end as usize;
+                if self.born[e] == self.epoch && self.child_count[e] == 0 && self.can_grow(end) {
+                    self.record_leaf_sample(end, x, ef.of_squared(best_d2));
                 }
             }
             self.resolve_leaf_axes();
