@@ -1,6 +1,6 @@
-//! The exact K-NN index of point sets in 17 to 64 dims: a k-d tree over blocks of
-//! [`LANES`] points, each block stored axis-major, searched best-first with a bounded
-//! heap and a partial-distance exit.
+//! The exact K-NN index of point sets in 6 to 64 dims: a k-d tree over blocks of
+//! [`LANES`] points, each block stored axis-major, searched best-first with a loosely
+//! bounded candidate list and a partial-distance exit.
 //!
 //! Why this shape: past a handful of dims a k-d tree's plane bounds prune little (on
 //! 65 536 points drawn from a 17-D Gaussian, scikit-learn's KDTree is slower than a
@@ -8,27 +8,31 @@
 //! bounding box of a few dozen nearby points is far from most queries. The index keeps
 //! both: the tree only orders and skips whole blocks by their boxes, and inside a block
 //! the distance of all its points is summed one axis at a time over [`LANES`]
-//! contiguous values, which the compiler turns into vector code (the baseline target's:
-//! the workspace forbids the `unsafe` a runtime feature dispatch needs), and the block is left
-//! as soon as every lane's partial sum exceeds the K-th best distance.
+//! contiguous values, as vectors of the widest instructions the CPU has (AVX-512, AVX2
+//! or scalar code, chosen at run time by `pulp`, which holds the `unsafe` that the
+//! workspace forbids), and the block is left as soon as every lane's partial sum
+//! exceeds the K-th best distance.
 //!
 //! Exactness: distances are summed in axis order with separate multiply and add, the
 //! same operations in the same order as [`crate::neighbour::dist2`] and the oracle, so
 //! they are bit-identical; partial sums only grow; a box's bound is a sum of per-axis
 //! gaps that are each no larger than the point's own difference (rounding is monotone),
-//! so it never exceeds any of its points' distances. Only strictly larger bounds and
-//! partial sums are skipped, so a point at the K-th distance with a lower index still
-//! enters, and the heap orders by `(d², index)`: the result is the brute-force sort's.
+//! shrunk by more than a change of summation order can move it, so it never exceeds
+//! any of its points' distances. Only strictly larger bounds and partial sums are
+//! skipped, so a point at the K-th distance with a lower index still enters, and the
+//! candidates are ordered by `(d², index)`: the result is the brute-force sort's.
 //!
 //! Memory: the coordinates (8 B per axis), the position of each point and back (8 B),
-//! and one `f32` box per node (rounded outwards, so still a lower bound): at n = 17,
-//! k = 10^6, 171 B per point with the set's keys and levels (`benches/high_dims`).
+//! and one `f64` box per node padded to 8 axes: at n = 17, k = 10^6, 178 B per point
+//! with the set's keys and levels (`benches/high_dims`).
 
 use crate::neighbour::{by_distance_then_index, Neighbour};
 
 /// Points per block (measured in `benches/high_dims`, 17-D: 8 lanes 467 µs, 16 lanes
 /// 335 µs, 32 lanes 322 µs per K = 64 query on a loaded machine).
 pub(crate) const LANES: usize = 32;
+/// Box rows are padded to a multiple of the widest f64 vector (AVX-512's 8 lanes).
+const BOX_ALIGN: usize = 8;
 const LEAF: u32 = u32::MAX;
 const PADDING: u32 = u32::MAX;
 
@@ -48,15 +52,20 @@ pub(crate) struct BlockIndex {
     ids: Vec<u32>,
     lane_of: Vec<u32>,
     nodes: Vec<Node>,
-    /// Per node `dims` lows then `dims` highs.
-    boxes: Vec<f32>,
+    /// `dims` rounded up to [`BOX_ALIGN`]: the length of a box's row.
+    padded: usize,
+    /// Per node `padded` lows then `padded` highs; padding axes span everything.
+    boxes: Vec<f64>,
+    /// The widest vector instructions this CPU has, detected once per index.
+    arch: pulp::Arch,
 }
 
 /// Reused buffers of a query.
 #[derive(Debug, Default)]
 pub(crate) struct KnnScratch {
     stack: Vec<(f64, u32)>,
-    heap: Vec<Neighbour>,
+    found: Vec<Neighbour>,
+    padded_q: Vec<f64>,
 }
 
 impl BlockIndex {
@@ -70,10 +79,12 @@ impl BlockIndex {
             ids: Vec::with_capacity(len.div_ceil(LANES) * LANES),
             lane_of: vec![0; len],
             nodes: Vec::with_capacity(2 * len.div_ceil(LANES)),
+            padded: dims.next_multiple_of(BOX_ALIGN),
             boxes: Vec::new(),
+            arch: pulp::Arch::new(),
         };
         index.build(unit, &mut order);
-        index.boxes = vec![0.0; index.nodes.len() * 2 * dims];
+        index.boxes = vec![0.0; index.nodes.len() * 2 * index.padded];
         index.fill_boxes(0);
         for (lane, &id) in index.ids.iter().enumerate() {
             if id != PADDING {
@@ -133,7 +144,7 @@ impl BlockIndex {
         node
     }
 
-    /// Tight boxes, children before parents, rounded outwards to `f32`.
+    /// Tight boxes, children before parents.
     fn fill_boxes(&mut self, node: u32) -> (Vec<f64>, Vec<f64>) {
         let n = self.dims;
         let Node { left, right } = self.nodes[node as usize];
@@ -160,11 +171,12 @@ impl BlockIndex {
             }
             (lo, hi)
         };
-        let b = &mut self.boxes[node as usize * 2 * n..(node as usize + 1) * 2 * n];
-        for j in 0..n {
-            b[j] = round_down(lo[j]);
-            b[n + j] = round_up(hi[j]);
-        }
+        let p = self.padded;
+        let (b_lo, b_hi) = self.boxes[node as usize * 2 * p..][..2 * p].split_at_mut(p);
+        b_lo.fill(f64::NEG_INFINITY);
+        b_hi.fill(f64::INFINITY);
+        b_lo[..n].copy_from_slice(&lo);
+        b_hi[..n].copy_from_slice(&hi);
         (lo, hi)
     }
 
@@ -173,7 +185,7 @@ impl BlockIndex {
         self.coords.capacity() * 8
             + (self.ids.capacity() + self.lane_of.capacity()) * 4
             + self.nodes.capacity() * std::mem::size_of::<Node>()
-            + self.boxes.capacity() * 4
+            + self.boxes.capacity() * 8
     }
 
     /// Coordinate `j` of point `i`.
@@ -191,28 +203,52 @@ impl BlockIndex {
         scratch: &mut KnnScratch,
         out: &mut Vec<Neighbour>,
     ) {
-        self.search(q, k, scratch);
-        finish(scratch, out)
+        // The whole search is inlined into a function compiled for the detected
+        // instruction set, so the block scan's loops become AVX2 or AVX-512 code; the
+        // operations (and their order) are the same, so are the distances, bit for bit.
+        self.arch.dispatch(Search { index: self, q, k, scratch });
+        finish(scratch, out, k)
+    }
+
+    /// [`BlockIndex::nearest`] on a given instruction set (tests run every one this
+    /// CPU has, not only the widest).
+    #[cfg(test)]
+    fn nearest_on<S: pulp::Simd>(
+        &self,
+        simd: S,
+        q: &[f64],
+        k: usize,
+        scratch: &mut KnnScratch,
+        out: &mut Vec<Neighbour>,
+    ) {
+        simd.vectorize(Search { index: self, q, k, scratch });
+        finish(scratch, out, k)
     }
 
     /// Best-first over the blocks: the nearer child first, a subtree or block skipped
     /// once its box is strictly farther than the K-th best.
-    fn search(&self, q: &[f64], k: usize, scratch: &mut KnnScratch) {
-        let KnnScratch { stack, heap } = scratch;
-        heap.clear();
+    #[inline(always)]
+    fn search<S: pulp::Simd>(&self, simd: S, q: &[f64], k: usize, scratch: &mut KnnScratch) {
+        let KnnScratch { stack, found, padded_q } = scratch;
+        padded_q.clear();
+        padded_q.extend_from_slice(q);
+        padded_q.resize(self.padded, 0.0);
+        let padded_q = &padded_q[..];
+        let best = &mut Best::new(found, k);
         stack.clear();
-        stack.push((self.box_bound(0, q), 0));
+        stack.push((self.box_bound(simd, 0, padded_q), 0));
         while let Some((bound, node)) = stack.pop() {
-            if bound > threshold(heap, k) {
+            if bound > best.threshold() {
                 continue;
             }
             let Node { left, right } = self.nodes[node as usize];
             if left == LEAF {
-                self.scan_block(right as usize, q, k, heap);
+                self.scan_block(simd, right as usize, q, best);
                 continue;
             }
-            let (bl, br) = (self.box_bound(left, q), self.box_bound(right, q));
-            let thr = threshold(heap, k);
+            let (bl, br) =
+                (self.box_bound(simd, left, padded_q), self.box_bound(simd, right, padded_q));
+            let thr = best.threshold();
             let (near, far) =
                 if bl <= br { ((bl, left), (br, right)) } else { ((br, right), (bl, left)) };
             if far.0 <= thr {
@@ -224,128 +260,208 @@ impl BlockIndex {
         }
     }
 
-    /// Squared distance from `q` to the node's box, a lower bound of its points'.
+    /// Squared distance from `q` (padded to a box row with zeros) to the node's box,
+    /// a lower bound of its points' distances: each axis's gap is no larger than any
+    /// point's own difference (rounding is monotone), and the sum, taken in vector
+    /// order rather than axis order, is shrunk by more than the two orders' rounding
+    /// can differ (at most 64 terms: 2 x 63 half-ulps).
     #[inline(always)]
-    fn box_bound(&self, node: u32, q: &[f64]) -> f64 {
-        let n = self.dims;
-        let b = &self.boxes[node as usize * 2 * n..(node as usize + 1) * 2 * n];
-        let (lo, hi) = b.split_at(n);
-        let mut d2 = 0.0;
-        for j in 0..n {
-            let (l, h, x) = (lo[j] as f64, hi[j] as f64, q[j]);
-            let gap = if x < l {
-                l - x
-            } else if x > h {
-                x - h
-            } else {
-                0.0
-            };
-            d2 += gap * gap;
+    fn box_bound<S: pulp::Simd>(&self, simd: S, node: u32, q: &[f64]) -> f64 {
+        let p = self.padded;
+        let (lo, hi) = self.boxes[node as usize * 2 * p..][..2 * p].split_at(p);
+        let ((lo, _), (hi, _), (q, _)) =
+            (S::as_simd_f64s(lo), S::as_simd_f64s(hi), S::as_simd_f64s(q));
+        let zero = simd.splat_f64s(0.0);
+        let mut d2 = zero;
+        for ((&l, &h), &x) in lo.iter().zip(hi).zip(q) {
+            let gap = simd.max_f64s(simd.max_f64s(simd.sub_f64s(l, x), simd.sub_f64s(x, h)), zero);
+            d2 = simd.add_f64s(d2, simd.mul_f64s(gap, gap));
         }
-        d2
+        simd.reduce_sum_f64s(d2) * (1.0 - 1e-13) - 1e-300
     }
 
-    /// Offers every point of the block whose distance is within the K-th best.
+    /// Offers every point of the block whose distance is within the K-th best. Each
+    /// lane's sum is [`crate::neighbour::dist2`]'s: the same subtraction, product and
+    /// sum per axis, in axis order, only done for `S::F64_LANES` lanes at once.
     #[inline(always)]
-    fn scan_block(&self, block: usize, q: &[f64], k: usize, heap: &mut Vec<Neighbour>) {
+    fn scan_block<S: pulp::Simd>(&self, simd: S, block: usize, q: &[f64], best: &mut Best<'_>) {
         let n = self.dims;
         let base = block * n * LANES;
-        let mut acc = [0.0f64; LANES];
-        let thr = threshold(heap, k);
+        let thr = best.threshold();
+        let vectors = LANES / S::F64_LANES;
+        let mut acc = [simd.splat_f64s(0.0); LANES];
+        let acc = &mut acc[..vectors];
         for (j, &x) in q.iter().enumerate() {
-            let lanes: &[f64; LANES] =
-                self.coords[base + j * LANES..base + (j + 1) * LANES].try_into().expect("a block");
+            let (lanes, _) = S::as_simd_f64s(&self.coords[base + j * LANES..][..LANES]);
+            let x = simd.splat_f64s(x);
             for (a, &p) in acc.iter_mut().zip(lanes) {
-                let d = p - x;
-                *a += d * d;
+                let d = simd.sub_f64s(p, x);
+                *a = simd.add_f64s(*a, simd.mul_f64s(d, d));
             }
             // Every few axes: leave the block once no lane can enter.
-            if j % 4 == 3 && acc.iter().fold(f64::INFINITY, |m, &a| m.min(a)) > thr {
-                return;
+            if j % 4 == 3 {
+                let low =
+                    acc.iter().fold(simd.splat_f64s(f64::INFINITY), |m, &a| simd.min_f64s(m, a));
+                if simd.reduce_min_f64s(low) > thr {
+                    return;
+                }
             }
         }
+        let sums: &[f64] = pulp::bytemuck::cast_slice(acc);
         let ids = &self.ids[block * LANES..(block + 1) * LANES];
-        for (&d2, &id) in acc.iter().zip(ids) {
-            if d2 <= threshold(heap, k) && id != PADDING {
-                offer(heap, k, Neighbour { index: id, dist2: d2 });
+        for (&d2, &id) in sums.iter().zip(ids) {
+            if d2 <= best.threshold() && id != PADDING {
+                best.offer(Neighbour { index: id, dist2: d2 });
             }
         }
     }
 }
 
-fn round_down(v: f64) -> f32 {
-    let f = v as f32;
-    if f as f64 > v {
-        f.next_down()
-    } else {
-        f
+/// One query as pulp's dispatch takes it: `with_simd` is inlined into the function
+/// compiled for the detected instruction set, and so is everything it calls.
+struct Search<'a> {
+    index: &'a BlockIndex,
+    q: &'a [f64],
+    k: usize,
+    scratch: &'a mut KnnScratch,
+}
+
+impl pulp::WithSimd for Search<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        self.index.search(simd, self.q, self.k, self.scratch)
     }
 }
 
-fn round_up(v: f64) -> f32 {
-    let f = v as f32;
-    if (f as f64) < v {
-        f.next_up()
-    } else {
-        f
+/// The best `k` so far, kept loosely: candidates within the threshold are appended,
+/// and once there are `2k + 32` the `k` best by `(d², index)` are selected and the
+/// threshold drops to the k-th's distance. Amortised O(1) per candidate (a bounded heap
+/// paid a sift per candidate, the larger part of a 6-D query); candidates dropped at a
+/// selection are exactly those a heap would have dropped.
+struct Best<'a> {
+    found: &'a mut Vec<Neighbour>,
+    k: usize,
+    threshold: f64,
+}
+
+impl<'a> Best<'a> {
+    #[inline(always)]
+    fn new(found: &'a mut Vec<Neighbour>, k: usize) -> Self {
+        found.clear();
+        Self { found, k, threshold: f64::INFINITY }
     }
-}
 
-#[inline(always)]
-fn greater(a: &Neighbour, b: &Neighbour) -> bool {
-    by_distance_then_index(a, b).is_gt()
-}
-
-/// The K-th best distance so far (+inf until there are K).
-#[inline(always)]
-fn threshold(heap: &[Neighbour], k: usize) -> f64 {
-    if heap.len() < k {
-        f64::INFINITY
-    } else {
-        heap[0].dist2
+    /// A distance no smaller than the k-th best's (+inf until there are k).
+    #[inline(always)]
+    fn threshold(&self) -> f64 {
+        self.threshold
     }
-}
 
-/// A max-heap by `(d², index)` of at most `k` entries.
-#[inline(always)]
-fn offer(heap: &mut Vec<Neighbour>, k: usize, nb: Neighbour) {
-    if heap.len() < k {
-        heap.push(nb);
-        let mut i = heap.len() - 1;
-        while i > 0 {
-            let p = (i - 1) / 2;
-            if !greater(&heap[i], &heap[p]) {
-                break;
+    #[inline(always)]
+    fn offer(&mut self, nb: Neighbour) {
+        if self.k == 1 {
+            // The nearest alone (the driver's exact errors): keep the threshold tight.
+            if self.found.first().is_none_or(|b| by_distance_then_index(&nb, b).is_lt()) {
+                self.found.clear();
+                self.found.push(nb);
+                self.threshold = nb.dist2;
             }
-            heap.swap(i, p);
-            i = p;
+            return;
         }
-        return;
+        self.found.push(nb);
+        let len = self.found.len();
+        if len == self.k && self.threshold == f64::INFINITY {
+            self.threshold = self.found.iter().fold(0.0, |m, n| n.dist2.max(m));
+        } else if len >= 2 * self.k + 32 {
+            self.select();
+        }
     }
-    if !greater(&heap[0], &nb) {
-        return;
-    }
-    heap[0] = nb;
-    let mut i = 0;
-    loop {
-        let (l, r) = (2 * i + 1, 2 * i + 2);
-        let mut top = i;
-        if l < heap.len() && greater(&heap[l], &heap[top]) {
-            top = l;
+
+    #[inline(always)]
+    fn select(&mut self) {
+        let k = self.k;
+        if self.found.len() > k {
+            self.found.select_nth_unstable_by(k - 1, by_distance_then_index);
+            self.found.truncate(k);
+            self.threshold = self.found[k - 1].dist2;
         }
-        if r < heap.len() && greater(&heap[r], &heap[top]) {
-            top = r;
-        }
-        if top == i {
-            break;
-        }
-        heap.swap(i, top);
-        i = top;
     }
 }
 
-fn finish(scratch: &mut KnnScratch, out: &mut Vec<Neighbour>) {
+fn finish(scratch: &mut KnnScratch, out: &mut Vec<Neighbour>, k: usize) {
+    let mut best = Best { found: &mut scratch.found, k, threshold: f64::INFINITY };
+    best.select();
     out.clear();
-    out.extend_from_slice(&scratch.heap);
+    out.extend_from_slice(best.found);
     out.sort_unstable_by(by_distance_then_index);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::brute_force_nearest;
+
+    /// A deterministic cloud: half the rows near a corner, half spread out, on a coarse
+    /// lattice for every third row so that distances tie at the K-th.
+    fn cloud(dims: usize, len: usize) -> Vec<f64> {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut rows: Vec<Vec<f64>> = (0..len)
+            .map(|i| {
+                (0..dims)
+                    .map(|_| {
+                        let v = if i % 2 == 0 { 0.2 * next() } else { next() };
+                        if i % 3 == 0 {
+                            (v * 4.0).round() / 4.0
+                        } else {
+                            v
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        rows.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        rows.dedup();
+        rows.concat()
+    }
+
+    #[test]
+    fn every_instruction_set_finds_the_oracles_neighbours() {
+        for dims in [6, 9, 17, 24, 33, 64] {
+            let unit = cloud(dims, 700);
+            let index = BlockIndex::new(dims, &unit);
+            let (mut scratch, mut out) = (KnnScratch::default(), Vec::new());
+            let queries = cloud(dims, 24);
+            for (i, q) in queries.chunks_exact(dims).enumerate() {
+                for k in [1, 7, 64, 200] {
+                    let want = brute_force_nearest(&unit, dims, q, k);
+                    let check = |name: &str, got: &[Neighbour]| {
+                        assert_eq!(got, want.as_slice(), "{name}, dims {dims}, query {i}, k {k}")
+                    };
+                    index.nearest_on(pulp::Scalar::new(), q, k, &mut scratch, &mut out);
+                    check("scalar", &out);
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        if let Some(simd) = pulp::x86::V3::try_new() {
+                            index.nearest_on(simd, q, k, &mut scratch, &mut out);
+                            check("AVX2", &out);
+                        }
+                        if let Some(simd) = pulp::x86::V4::try_new() {
+                            index.nearest_on(simd, q, k, &mut scratch, &mut out);
+                            check("AVX-512", &out);
+                        }
+                    }
+                    index.nearest(q, k, &mut scratch, &mut out);
+                    check("dispatched", &out);
+                }
+            }
+        }
+    }
 }
