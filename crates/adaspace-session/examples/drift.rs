@@ -39,14 +39,25 @@ const SIZE: usize = 341;
 
 /// `fixed_min`: the fixed interval at the schedule's minimum, for telling better
 /// timing from more adaptations.
-const ARMS: [&str; 5] = ["fixed", "fixed_decay", "scheduled", "scheduled_decay", "fixed_min"];
-const STREAMS: [&str; 5] =
-    ["gauss_slow", "gauss_medium", "gauss_fast", "mixture_shift", "stationary"];
+/// `scheduled_decay_short`: decayed with a half-life of one check (`MIN_INTERVAL`).
+const ARMS: [&str; 6] =
+    ["fixed", "fixed_decay", "scheduled", "scheduled_decay", "scheduled_decay_short", "fixed_min"];
+const STREAMS: [&str; 6] =
+    ["gauss_slow", "gauss_medium", "gauss_fast", "mixture_shift", "stationary", "hopper_td3"];
+/// The recorded stream: a TD3 actor's actions on Hopper-v5 (3-D, little-endian f32 rows
+/// in [-1, 1]; `benches/data/hopper-td3-actions/README.md`), replayed in order.
+const HOPPER_ACTIONS: &str =
+    concat!(env!("CARGO_MANIFEST_DIR"), "/../../benches/data/hopper-td3-actions/actions.f32");
+/// The recorded stream's dims and k: the full tree of 4 levels in 3-D.
+const HOPPER_DIMS: usize = 3;
+const HOPPER_SIZE: usize = 585;
 
 struct NoFile {
     /// Thread CPU time spent in the adapter.
     cpu: Duration,
     skipped: u64,
+    /// Adaptations by the schedule's reason, in [`ScheduleDecision::ALL`]'s order.
+    reasons: [u64; ScheduleDecision::ALL.len()],
 }
 
 impl Host for NoFile {
@@ -58,6 +69,9 @@ impl Host for NoFile {
 
     fn decided(&mut self, decision: ScheduleDecision) {
         self.skipped += u64::from(decision == ScheduleDecision::Stable);
+        if let Some(i) = ScheduleDecision::ALL.iter().position(|&d| d == decision) {
+            self.reasons[i] += 1;
+        }
     }
 }
 
@@ -69,7 +83,8 @@ fn thread_cpu() -> Duration {
 }
 
 fn policy(arm: &str) -> Policy {
-    let decay = arm.ends_with("_decay").then(|| HalfLife::new(HALF_LIFE).unwrap());
+    let half_life = if arm.ends_with("_decay_short") { MIN_INTERVAL as f64 } else { HALF_LIFE };
+    let decay = arm.contains("_decay").then(|| HalfLife::new(half_life).unwrap());
     if arm.starts_with("scheduled") {
         let (min_interval, max_interval) = Policy::check_schedule(MIN_INTERVAL, 0).unwrap();
         Policy {
@@ -129,6 +144,18 @@ fn sample(stream: &str, rng: &mut SmallRng, i: usize, total: usize) -> [f64; 2] 
     [(centre[0] + sd * normal(rng)).clamp(0.0, 1.0), (centre[1] + sd * normal(rng)).clamp(0.0, 1.0)]
 }
 
+/// The recorded actor's actions mapped to the unit cube as a session maps its box
+/// [-1, 1]^3: `(a + 1) / 2`.
+fn hopper_rows() -> Vec<f64> {
+    let bytes = fs::read(HOPPER_ACTIONS).expect("the recorded actions (benches/data)");
+    assert_eq!(bytes.len() % (4 * HOPPER_DIMS), 0, "whole rows of 3 f32");
+    bytes
+        .chunks_exact(4)
+        .map(|b| (f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])) + 1.0) / 2.0)
+        .map(|u| u.clamp(0.0, 1.0))
+        .collect()
+}
+
 struct Row {
     stream: &'static str,
     arm: &'static str,
@@ -141,16 +168,23 @@ struct Row {
     swaps: u64,
     skipped_checks: u64,
     adapter_cpu_s: f64,
+    /// The adaptations by reason: `reason:count` pairs joined by `;` (those that ran).
+    reasons: String,
 }
 
 const HEADER: &str = "stream,arm,seed,samples,mean_error,late_mean_error,adaptations,\
-late_adaptations,swaps,skipped_checks,adapter_cpu_s";
+late_adaptations,swaps,skipped_checks,adapter_cpu_s,reasons";
 
-fn run(stream: &'static str, arm: &'static str, seed: u64, total: usize) -> Row {
+fn run(stream: &'static str, arm: &'static str, seed: u64, total: usize, recorded: &[f64]) -> Row {
     let limits = Limits::default();
+    let (dims, size, total) = if stream == "hopper_td3" {
+        (HOPPER_DIMS, HOPPER_SIZE, recorded.len() / HOPPER_DIMS)
+    } else {
+        (2, SIZE, total)
+    };
     let spec = SessionSpec {
-        bounds: Bounds::new(vec![0.0, 0.0], vec![1.0, 1.0], &limits).unwrap(),
-        size: SIZE,
+        bounds: Bounds::new(vec![0.0; dims], vec![1.0; dims], &limits).unwrap(),
+        size,
         error_fn: ErrorFn::Square,
         max_depth: 16,
         name: String::new(),
@@ -162,7 +196,8 @@ fn run(stream: &'static str, arm: &'static str, seed: u64, total: usize) -> Row 
     // Twice the stream: no shard of the buffer ever samples a reservoir.
     let s = SessionState::new(stream.into(), 0, spec, policy, set, &Counters::default(), 2 * total);
     let mut adapter = Adapter::new(tree);
-    let mut host = NoFile { cpu: Duration::ZERO, skipped: 0 };
+    let mut host =
+        NoFile { cpu: Duration::ZERO, skipped: 0, reasons: [0; ScheduleDecision::ALL.len()] };
     let mut rng = SmallRng::seed_from_u64(seed);
     let mut scratch = Scratch::default();
     let late_from = total / 4;
@@ -170,12 +205,17 @@ fn run(stream: &'static str, arm: &'static str, seed: u64, total: usize) -> Row 
     let mut rows = Vec::with_capacity(BATCH * 2);
     for (b, start) in (0..total).step_by(BATCH).enumerate() {
         rows.clear();
-        for i in start..(start + BATCH).min(total) {
-            rows.extend_from_slice(&sample(stream, &mut rng, i, total));
+        let end = (start + BATCH).min(total);
+        if stream == "hopper_td3" {
+            rows.extend_from_slice(&recorded[start * dims..end * dims]);
+        } else {
+            for i in start..end {
+                rows.extend_from_slice(&sample(stream, &mut rng, i, total));
+            }
         }
         let set = s.current_arc();
         let answer = s.answer(&set, &rows, K, &mut scratch);
-        for (r, i) in (start..start + rows.len() / 2).enumerate() {
+        for (r, i) in (start..end).enumerate() {
             let d = f64::from(answer.distances[r * K]);
             sum += d * d;
             if i >= late_from {
@@ -191,6 +231,13 @@ fn run(stream: &'static str, arm: &'static str, seed: u64, total: usize) -> Row 
         }
     }
     let c = s.counters();
+    let reasons = ScheduleDecision::ALL
+        .iter()
+        .zip(host.reasons)
+        .filter(|(d, n)| d.adapts() && *n > 0)
+        .map(|(d, n)| format!("{}:{n}", d.as_str()))
+        .collect::<Vec<_>>()
+        .join(";");
     Row {
         stream,
         arm,
@@ -203,12 +250,13 @@ fn run(stream: &'static str, arm: &'static str, seed: u64, total: usize) -> Row 
         swaps: c.swaps,
         skipped_checks: host.skipped,
         adapter_cpu_s: host.cpu.as_secs_f64(),
+        reasons,
     }
 }
 
 fn csv_line(r: &Row) -> String {
     format!(
-        "{},{},{},{},{:.9},{:.9},{},{},{},{},{:.4}",
+        "{},{},{},{},{:.9},{:.9},{},{},{},{},{:.4},{}",
         r.stream,
         r.arm,
         r.seed,
@@ -219,7 +267,8 @@ fn csv_line(r: &Row) -> String {
         r.late_adaptations,
         r.swaps,
         r.skipped_checks,
-        r.adapter_cpu_s
+        r.adapter_cpu_s,
+        r.reasons
     )
 }
 
@@ -240,6 +289,7 @@ fn parse(line: &str) -> Row {
         swaps: f[8].parse().unwrap(),
         skipped_checks: f[9].parse().unwrap(),
         adapter_cpu_s: f[10].parse().unwrap(),
+        reasons: f.get(11).copied().unwrap_or_default().to_owned(),
     }
 }
 
@@ -248,9 +298,9 @@ fn parse(line: &str) -> Row {
 fn table(rows: &[Row]) -> String {
     let mut out = String::new();
     out.push_str(
-        "| stream | arm | mean error | vs fixed | adaptations | after the first quarter | swaps | skipped checks | adapter CPU s |\n",
+        "| stream | arm | mean error | vs fixed | 95% CI | adaptations | after the first quarter | swaps | skipped checks | adapter CPU s |\n",
     );
-    out.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|\n");
+    out.push_str("|---|---|---:|---:|---|---:|---:|---:|---:|---:|\n");
     let mean =
         |v: &[&Row], f: &dyn Fn(&Row) -> f64| v.iter().map(|r| f(r)).sum::<f64>() / v.len() as f64;
     for stream in STREAMS {
@@ -268,9 +318,22 @@ fn table(rows: &[Row]) -> String {
                 continue;
             }
             let e = mean(&v, &|r| r.mean_error);
+            // The ratio per seed (a seed draws the same stream in every arm), then its
+            // mean and Student-t interval over the seeds.
+            let ratios: Vec<f64> = v
+                .iter()
+                .filter_map(|r| {
+                    let f = fixed.iter().find(|f| f.seed == r.seed)?;
+                    Some(r.mean_error / f.mean_error)
+                })
+                .collect();
+            let ci = match ratio_interval(&ratios) {
+                Some((lo, hi)) => format!("[{lo:.3}, {hi:.3}]"),
+                None => "n/a".into(),
+            };
             let _ = writeln!(
                 out,
-                "| {stream} | {arm} | {:.6} | {:.3} | {:.1} | {:.1} | {:.1} | {:.1} | {:.3} |",
+                "| {stream} | {arm} | {:.6} | {:.3} | {ci} | {:.1} | {:.1} | {:.1} | {:.1} | {:.3} |",
                 e,
                 e / base,
                 mean(&v, &|r| r.adaptations as f64),
@@ -282,8 +345,30 @@ fn table(rows: &[Row]) -> String {
         }
     }
     let seeds: std::collections::BTreeSet<u64> = rows.iter().map(|r| r.seed).collect();
-    let _ = writeln!(out, "\nMeans over {} seeds ({:?}).", seeds.len(), seeds);
+    let _ = writeln!(
+        out,
+        "\nMeans over {} seeds ({:?}; the recorded stream is one run: it is the same for every seed). \
+         95% CI: Student-t over the seeds' paired ratios to `fixed`.",
+        seeds.len(),
+        seeds
+    );
     out
+}
+
+/// The 95% Student-t interval of the mean of `v` (`None` below 2 values).
+fn ratio_interval(v: &[f64]) -> Option<(f64, f64)> {
+    // Two-sided 97.5% quantiles of Student's t for 1..=10 degrees of freedom, then the
+    // normal's for more.
+    const T: [f64; 10] = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228];
+    let n = v.len();
+    if n < 2 {
+        return None;
+    }
+    let m = v.iter().sum::<f64>() / n as f64;
+    let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1) as f64).sqrt();
+    let t = T.get(n - 2).copied().unwrap_or(1.96);
+    let half = t * sd / (n as f64).sqrt();
+    Some((m - half, m + half))
 }
 
 fn main() {
@@ -299,13 +384,29 @@ fn main() {
     let seeds: u64 = value("--seeds").map_or(3, |v| v.parse().expect("--seeds N"));
     let total: usize = value("--samples").map_or(400_000, |v| v.parse().expect("--samples N"));
     let out = value("--out");
+    // Subsets for exploring (comma-separated names); the committed CSV has them all.
+    let pick = |name: &str, all: &[&'static str]| -> Vec<&'static str> {
+        match value(name) {
+            None => all.to_vec(),
+            Some(list) => {
+                let v: Vec<&'static str> =
+                    all.iter().copied().filter(|a| list.split(',').any(|l| l == *a)).collect();
+                assert!(!v.is_empty(), "{name}: none of {all:?}");
+                v
+            }
+        }
+    };
+    let (streams, arms) = (pick("--streams", &STREAMS), pick("--arms", &ARMS));
+    let recorded = if streams.contains(&"hopper_td3") { hopper_rows() } else { Vec::new() };
     let mut csv = String::from(HEADER);
     csv.push('\n');
     let mut rows = Vec::new();
-    for stream in STREAMS {
-        for arm in ARMS {
+    for &stream in &streams {
+        for &arm in &arms {
+            // The recorded stream is the same for every seed, and so is its run.
+            let seeds = if stream == "hopper_td3" { 1 } else { seeds };
             for seed in 0..seeds {
-                let r = run(stream, arm, seed, total);
+                let r = run(stream, arm, seed, total, &recorded);
                 eprintln!("{}", csv_line(&r));
                 csv.push_str(&csv_line(&r));
                 csv.push('\n');
