@@ -174,12 +174,11 @@ impl Adapter {
         let Some(baseline) = self.baseline.as_mut() else {
             return ScheduleDecision::NoBaseline;
         };
-        // A check every min_interval must not cost more as samples pile up between
-        // adaptations: at most CHECK_ROWS of the buffer, evenly strided.
-        let n = s.spec.dims();
-        let buffered = s.buffer.snapshot();
-        let stride = (buffered.len() / n).div_ceil(schedule::CHECK_ROWS).max(1);
-        let rows: Vec<f64> = buffered.chunks_exact(n).step_by(stride).flatten().copied().collect();
+        // The newest samples only: under drift the error grows with time since the
+        // adaptation, and a mean over everything since would dilute the rise with the
+        // samples right after it. CHECK_ROWS of them, so a check costs the same however
+        // many samples wait.
+        let rows = s.buffer.newest(schedule::CHECK_ROWS);
         let mut errors = Vec::new();
         self.tree.exact_errors(&rows, &mut errors);
         let (mean, standard_error) = schedule::mean_and_standard_error(&errors);
@@ -416,7 +415,11 @@ impl Adapter {
             _ => {}
         }
         if outcome.samples > 0 {
-            self.last_swapped = report.swapped;
+            self.last_swapped = report.swapped
+                && schedule::still_converging(
+                    report.holdout_error_before,
+                    report.holdout_error_after,
+                );
         }
         if outcome.samples > 0 && policy.mode == PolicyMode::Scheduled {
             self.baseline = Some(self.baseline_on(&samples, &options));

@@ -16,6 +16,10 @@ use std::sync::{
 use rand::{rngs::SmallRng, Rng, SeedableRng};
 
 const SHARDS: usize = 8;
+/// The newest rows each shard keeps beside its reservoir, in a ring: a reservoir that
+/// started sampling has lost the order of its rows, and the scheduled mode's check
+/// measures the newest ones ([`SampleBuffer::newest`]).
+pub const NEWEST_PER_SHARD: usize = 1024;
 
 #[derive(Debug)]
 struct Reservoir {
@@ -24,11 +28,23 @@ struct Reservoir {
     seen: u64,
     capacity: usize,
     rng: SmallRng,
+    /// The newest rows offered since the last take (a ring of [`NEWEST_PER_SHARD`]),
+    /// and the buffer-wide order of each.
+    newest: Vec<f64>,
+    newest_order: Vec<u64>,
 }
 
 impl Reservoir {
-    fn push(&mut self, row: &[f64]) {
+    fn push(&mut self, row: &[f64], order: u64) {
         let n = row.len();
+        let slot = (self.seen % NEWEST_PER_SHARD as u64) as usize;
+        if self.newest_order.len() < NEWEST_PER_SHARD {
+            self.newest.extend_from_slice(row);
+            self.newest_order.push(order);
+        } else {
+            self.newest[slot * n..(slot + 1) * n].copy_from_slice(row);
+            self.newest_order[slot] = order;
+        }
         self.seen += 1;
         if self.rows.len() < self.capacity * n {
             self.rows.extend_from_slice(row);
@@ -50,6 +66,8 @@ pub struct SampleBuffer {
     shards: Vec<Mutex<Reservoir>>,
     fill: AtomicU64,
     dropped: AtomicU64,
+    /// Rows offered so far: each row's order, for [`Self::newest`].
+    offered: AtomicU64,
 }
 
 impl SampleBuffer {
@@ -64,6 +82,8 @@ impl SampleBuffer {
                     seen: 0,
                     capacity: per_shard,
                     rng: SmallRng::from_rng(&mut rand::rng()),
+                    newest: Vec::new(),
+                    newest_order: Vec::new(),
                 })
             })
             .collect();
@@ -73,6 +93,7 @@ impl SampleBuffer {
             shards,
             fill: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
+            offered: AtomicU64::new(0),
         }
     }
 
@@ -103,8 +124,10 @@ impl SampleBuffer {
                 Err(TryLockError::Poisoned(p)) => p.into_inner(),
             };
             let before = r.rows.len();
-            for row in rows.chunks_exact(self.dims) {
-                r.push(row);
+            let count = (rows.len() / self.dims) as u64;
+            let first = self.offered.fetch_add(count, Ordering::Relaxed);
+            for (i, row) in rows.chunks_exact(self.dims).enumerate() {
+                r.push(row, first + i as u64);
             }
             let grown = (r.rows.len() - before) / self.dims;
             drop(r);
@@ -127,6 +150,34 @@ impl SampleBuffer {
         out
     }
 
+    /// A copy of the newest `count` rows offered since the last take (fewer if fewer
+    /// were; at most [`NEWEST_PER_SHARD`] per shard), in no particular order. Unlike the
+    /// reservoir, which samples uniformly over everything since the take once full,
+    /// these are the stream's latest rows.
+    pub fn newest(&self, count: usize) -> Vec<f64> {
+        let (mut rows, mut orders) = (Vec::new(), Vec::new());
+        for shard in &self.shards {
+            let r = shard.lock().unwrap_or_else(|p| p.into_inner());
+            rows.extend_from_slice(&r.newest);
+            orders.extend_from_slice(&r.newest_order);
+        }
+        if orders.len() <= count {
+            return rows;
+        }
+        if count == 0 {
+            return Vec::new();
+        }
+        // Orders are unique: the count-th largest is the oldest row kept.
+        let mut sorted = orders.clone();
+        let at = sorted.len() - count;
+        let oldest_kept = *sorted.select_nth_unstable(at).1;
+        rows.chunks_exact(self.dims)
+            .zip(&orders)
+            .filter(|(_, &order)| order >= oldest_kept)
+            .flat_map(|(row, _)| row.iter().copied())
+            .collect()
+    }
+
     /// Records packed rows split evenly over every shard (an import's samples, which
     /// would otherwise all land in the one shard a single `record` fills, and keep only
     /// that shard's capacity). Waits for each shard instead of dropping: off the hot
@@ -140,8 +191,10 @@ impl SampleBuffer {
             let end = count * (i + 1) / SHARDS;
             let mut r = shard.lock().unwrap_or_else(|p| p.into_inner());
             let before = r.rows.len();
-            for row in rows[start * self.dims..end * self.dims].chunks_exact(self.dims) {
-                r.push(row);
+            let first = self.offered.fetch_add((end - start) as u64, Ordering::Relaxed);
+            let part = &rows[start * self.dims..end * self.dims];
+            for (i, row) in part.chunks_exact(self.dims).enumerate() {
+                r.push(row, first + i as u64);
             }
             grown += (r.rows.len() - before) / self.dims;
             drop(r);
@@ -159,6 +212,8 @@ impl SampleBuffer {
             let rows = std::mem::take(&mut r.rows);
             let count = rows.len() / self.dims;
             r.seen = 0;
+            r.newest.clear();
+            r.newest_order.clear();
             drop(r);
             self.fill.fetch_sub(count as u64, Ordering::Relaxed);
             if out.is_empty() {
@@ -174,6 +229,32 @@ impl SampleBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_newest_rows_are_the_latest_even_once_the_reservoir_samples() {
+        let b = SampleBuffer::new(1, 800);
+        // 80 000 rows, the value their index: the reservoir holds a uniform sample of
+        // them, the newest are the last ones, whichever shards the writers picked.
+        for i in 0..80_000usize {
+            b.record(&[i as f64], i % 3);
+        }
+        let mut newest = b.newest(1000);
+        newest.sort_by(f64::total_cmp);
+        let expected: Vec<f64> = (79_000..80_000).map(|i| i as f64).collect();
+        assert_eq!(newest, expected);
+        // The three shards written hold 300 rows, about half of them from the first
+        // half of the stream.
+        let reservoir = b.snapshot();
+        assert_eq!(reservoir.len(), 300);
+        assert!(reservoir.iter().filter(|&&v| v < 40_000.0).count() > 100);
+        // A take starts afresh; fewer rows than asked give what there is.
+        b.take();
+        assert!(b.newest(1000).is_empty());
+        b.record(&[1.0, 2.0], 0);
+        let mut two = b.newest(1000);
+        two.sort_by(f64::total_cmp);
+        assert_eq!(two, vec![1.0, 2.0]);
+    }
 
     #[test]
     fn keeps_everything_below_capacity_and_empties_on_take() {

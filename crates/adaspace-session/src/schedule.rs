@@ -5,7 +5,9 @@
 //! set's own figures instead. At every adaptation it notes the serving set's mean
 //! error on the held-out samples and its standard error (the baseline). Every
 //! `min_interval` recorded samples after that it measures the serving set on the
-//! samples buffered since (at most [`CHECK_ROWS`] of them, strided), and adapts when
+//! newest samples buffered (the last [`CHECK_ROWS`]: under drift the error grows with
+//! the time since the adaptation, and a mean over every sample since would dilute the
+//! rise with those right after it), and adapts when
 //! - that error has risen beyond its noise: by more than [`ERROR_RISE_Z`] standard
 //!   errors of the difference of the two means (`error_rose`), or
 //! - the reach (median distance to the K-th action over recent queries) fell below
@@ -15,10 +17,10 @@
 //! - `max_interval` samples were recorded since the last adaptation (`max_interval`),
 //! - or there is no baseline yet: the first check of a new or restored session adapts
 //!   (`no_baseline`),
-//! - or the last adaptation swapped: a set that just beat its predecessor on held-out
-//!   samples by more than their noise may not be done converging (from the uniform
-//!   tree, each update moves a region by one level), so the schedule adapts again
-//!   until an adaptation finds nothing better (`converging`),
+//! - or the last adaptation swapped in a set with at most half its predecessor's
+//!   held-out error ([`CONVERGING_GAIN`]): a set that gained that much may not be done
+//!   converging (from the uniform tree, each update moves a region by one level), so
+//!   the schedule adapts again until an adaptation gains less (`converging`),
 //!
 //! and otherwise skips (`stable`), checking again `min_interval` samples later. The
 //! decisions are counted, not persisted: a restarted session checks afresh, its first
@@ -32,9 +34,18 @@ use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 /// fires by chance about once in 700 (one-sided normal).
 pub const ERROR_RISE_Z: f64 = 3.0;
 
-/// Buffered samples a check measures at most (evenly strided over the buffer), so a
-/// check costs the same however many samples wait.
+/// The newest buffered samples a check measures, so a check costs the same however
+/// many samples wait.
 pub const CHECK_ROWS: usize = 4096;
+
+/// A swap that brought the held-out error below this fraction of the serving set's
+/// leaves the set `converging`: the next check adapts again. From the uniform tree each
+/// update moves a region by one level, and the first swaps cut the error several-fold;
+/// a swap that follows a drifting actor gains 10-30% (the drift benchmark), and an
+/// adaptation right after it, on the few samples of one `min_interval`, is mostly
+/// refused: it spent a third to a half of the schedule's adaptations on drifting
+/// streams and bought nothing the error-rise test would not.
+pub const CONVERGING_GAIN: f64 = 0.5;
 
 /// The reach below this fraction of its value after the last adaptation has collapsed.
 pub const REACH_COLLAPSE: f64 = 0.5;
@@ -195,6 +206,12 @@ pub(crate) fn error_rise(then: &Baseline, mean_now: f64, se_now: f64) -> f64 {
     }
 }
 
+/// Whether a swap from held-out error `before` to `after` leaves the set still
+/// converging: it at least halved the error ([`CONVERGING_GAIN`]).
+pub(crate) fn still_converging(before: f64, after: f64) -> bool {
+    after < CONVERGING_GAIN * before
+}
+
 /// The scheduled decision at a check, given the samples since the last adaptation, the
 /// check's error rise and the reach now and at the baseline.
 pub(crate) fn decide(
@@ -252,6 +269,15 @@ mod tests {
         for d in all {
             assert_eq!(ScheduleDecision::from_u8(d as u8), d);
         }
+    }
+
+    #[test]
+    fn only_a_swap_that_halved_the_error_leaves_the_set_converging() {
+        assert!(still_converging(1.0, 0.4));
+        assert!(!still_converging(1.0, 0.5));
+        assert!(!still_converging(1.0, 0.8));
+        // No error measured (no held-out samples): nothing to go on.
+        assert!(!still_converging(0.0, 0.0));
     }
 
     #[test]

@@ -155,3 +155,27 @@ fn decayed_statistics_keep_past_batches_and_a_session_without_decay_keeps_none()
     drive(&s, &mut a, &mut host, &blob(&mut rng, [0.4, 0.4], 2_000));
     assert_eq!(a.decayed_batches(), 0);
 }
+
+#[test]
+fn a_small_move_after_a_long_stable_stretch_is_seen_on_the_newest_samples() {
+    let mut rng = SmallRng::seed_from_u64(11);
+    let (s, mut a) = session(scheduled(4_000, 10_000_000));
+    let mut host = NoFile::default();
+    drive(&s, &mut a, &mut host, &blob(&mut rng, [0.3, 0.3], 40_000));
+    // A long stable stretch: its samples stay buffered (nothing adapts), 100 checks.
+    host.decisions.clear();
+    drive(&s, &mut a, &mut host, &blob(&mut rng, [0.3, 0.3], 400_000));
+    let adapted = host.decisions.iter().filter(|d| d.adapts()).count();
+    assert!(adapted <= 3, "{:?}", host.decisions);
+    // The actor moves by one standard deviation: by the second check after the move,
+    // the newest samples are all from the moved actor. A check measuring every sample
+    // since the last adaptation would see 2% of them among the stable stretch's.
+    host.decisions.clear();
+    drive(&s, &mut a, &mut host, &blob(&mut rng, [0.38, 0.3], 8_000));
+    assert!(
+        host.decisions.contains(&ScheduleDecision::ErrorRose),
+        "{:?}, rise {}",
+        host.decisions,
+        s.stats().schedule.error_rise
+    );
+}
