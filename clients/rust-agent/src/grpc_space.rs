@@ -89,6 +89,18 @@ pub fn policy_auto(every: u64, warmup: u64) -> pb::AdaptationPolicy {
     }
 }
 
+/// The scheduled mode: a check every `every / 4` recorded proto-actions (at least the
+/// server's minimum, 100), adapting only when the serving set went stale; the maximum
+/// interval is the server's default (100 checks).
+pub fn policy_scheduled(every: u64) -> pb::AdaptationPolicy {
+    pb::AdaptationPolicy {
+        mode: pb::adaptation_policy::Mode::Scheduled as i32,
+        min_interval: (every / 4).max(100),
+        max_interval: 0,
+        ..Default::default()
+    }
+}
+
 /// A failure of `call` that no status reported (the stream ended under it, a
 /// connection that could not be made), under the code a gRPC client would see for it.
 fn failure(call: &'static str, code: Code, message: impl Into<String>) -> ActionSpaceError {

@@ -17,7 +17,7 @@ use adaspace_agent::agent::{
 use adaspace_agent::cli::{EnvArgs, EnvChoice, ThreadArgs};
 use adaspace_agent::ddpg::{Ddpg, DdpgConfig};
 use adaspace_agent::env::{make_env, Env, EnvOptions, RewardKind};
-use adaspace_agent::grpc_space::{policy_off, GrpcActionSpace, SessionConfig};
+use adaspace_agent::grpc_space::{policy_off, policy_scheduled, GrpcActionSpace, SessionConfig};
 use adaspace_agent::simulate::{parse_state, read_actions, simulate, Start};
 use adaspace_proto::v1 as pb;
 
@@ -268,6 +268,10 @@ fn run_simulate(args: &SimulateArgs) -> anyhow::Result<()> {
 enum AdaptationMode {
     /// The server adapts every --adapt-every recorded proto-actions.
     Auto,
+    /// The server checks every --adapt-every / 4 recorded proto-actions and adapts only
+    /// when the set went stale (its error on the newest proto-actions rose beyond its
+    /// noise, or it is still converging): the scheduled mode.
+    Scheduled,
     /// Proto-actions are recorded; the set changes only when someone calls Adapt on the
     /// session (another client of --server, e.g. the Python client or grpcurl).
     Manual,
@@ -317,6 +321,14 @@ impl AdaptationArgs {
         } as i32;
         let mode = match self.adaptation {
             AdaptationMode::Auto => Mode::Auto,
+            AdaptationMode::Scheduled => {
+                return pb::AdaptationPolicy {
+                    warmup: self.adapt_warmup,
+                    max_iterations: self.adapt_iterations,
+                    split,
+                    ..policy_scheduled(self.adapt_every)
+                }
+            }
             AdaptationMode::Manual => Mode::Manual,
             AdaptationMode::Off => return pb::AdaptationPolicy { split, ..policy_off() },
         };

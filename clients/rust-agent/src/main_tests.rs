@@ -30,6 +30,12 @@ fn train_builds_the_session_policy_from_its_adaptation_options() {
     assert_eq!(widest.adaptation.policy().split, Split::Widest as i32);
     let off_full = train_args(&["--split", "full"]).adaptation.policy();
     assert_eq!((off_full.mode, off_full.split), (Mode::Off as i32, Split::Full as i32));
+    let scheduled = train_args(&["--adaptation", "scheduled", "--adapt-every", "8000"]);
+    let p = scheduled.adaptation.policy();
+    assert_eq!(
+        (p.mode, p.min_interval, p.max_interval, p.max_iterations),
+        (Mode::Scheduled as i32, 2_000, 0, 1)
+    );
     let grid = train_args(&["--adaptation", "auto", "--local-grid"]);
     let err = run_train(&grid).unwrap_err().to_string();
     assert!(err.contains("--local-grid never adapts"), "{err}");

@@ -80,6 +80,11 @@ pub(crate) struct ExperimentArgs {
     /// Proto-actions between adaptations during the adaptive evaluation.
     #[arg(long, default_value_t = 250)]
     adapt_every: usize,
+    /// The adaptive session schedules its own adaptations (the scheduled mode: a check
+    /// every --adapt-every / 4 proto-actions, adapting only when the set went stale)
+    /// instead of adapting every --adapt-every.
+    #[arg(long)]
+    scheduled: bool,
     /// Soft target-update rate τ of the trained agents (as for `train`).
     #[arg(long, default_value_t = 0.005)]
     tau: f64,
@@ -135,6 +140,7 @@ pub(crate) fn run_experiment_cmd(args: &ExperimentArgs) -> anyhow::Result<()> {
         checkpoints: args.checkpoints.clone(),
         eval_steps: args.eval_steps,
         adapt_every: args.adapt_every,
+        scheduled: args.scheduled,
         server: args.server.clone(),
         out: args.out.clone(),
         progress: !args.quiet,

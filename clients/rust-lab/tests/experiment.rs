@@ -26,6 +26,7 @@ fn tiny(out: std::path::PathBuf, seeds: u64) -> ExperimentConfig {
         checkpoints: Vec::new(),
         eval_steps: 200,
         adapt_every: 50,
+        scheduled: false,
         server: None,
         out,
         progress: false,

@@ -50,6 +50,9 @@ pub struct ExperimentConfig {
     pub eval_steps: usize,
     /// Proto-actions between adaptations in the adaptive evaluation.
     pub adapt_every: usize,
+    /// The adaptive session schedules its own adaptations (the scheduled mode, a check
+    /// every `adapt_every / 4` proto-actions) instead of adapting every `adapt_every`.
+    pub scheduled: bool,
     /// A running server; `None` starts one in-process (the `embedded` feature).
     pub server: Option<String>,
     pub out: PathBuf,

@@ -197,6 +197,7 @@ struct ConfigDoc<'a> {
     train_eval_every: usize,
     eval_steps: usize,
     adapt_every: usize,
+    scheduled: bool,
     train_size: Option<u64>,
     coverage: f64,
     adaptive_neighbours: &'static str,
@@ -408,6 +409,7 @@ fn write_json(
             train_eval_every: cfg.train_eval_every,
             eval_steps: cfg.eval_steps,
             adapt_every: cfg.adapt_every,
+            scheduled: cfg.scheduled,
             train_size: cfg.train_size,
             coverage: cfg.coverage,
             adaptive_neighbours: match cfg.adaptive_neighbours {

@@ -14,7 +14,7 @@ use adaspace_agent::agent::{
 };
 use adaspace_agent::ddpg::Ddpg;
 use adaspace_agent::env::{make_env, Env, EnvOptions};
-use adaspace_agent::grpc_space::{policy_manual, GrpcActionSpace, SessionConfig};
+use adaspace_agent::grpc_space::{policy_manual, policy_scheduled, GrpcActionSpace, SessionConfig};
 
 /// Seeds of evaluation episodes: far from training's so no start state is shared.
 const EVAL_SEED: u64 = 2_000_000;
@@ -54,15 +54,35 @@ pub struct EvalTrace {
     pub protos: Vec<f32>,
 }
 
-/// Run `steps` noise-free steps; adapt before step `t` whenever `t` is a positive
-/// multiple of `adapt_every` (if given).
+/// Who adapts the set during an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Trigger {
+    /// Nobody (the uniform evaluation).
+    Never,
+    /// The evaluation, before every step that is a positive multiple of this (exact
+    /// steps: the fixed interval).
+    Every(usize),
+    /// The session's own trigger (the scheduled mode): each step after which the set's
+    /// version moved is noted as an adaptation's step.
+    Session,
+}
+
+/// Run `steps` noise-free steps, adapting as `trigger` says.
 pub fn evaluate_trace(
     agent: &mut Wolpertinger<GrpcActionSpace>,
     env: &mut dyn Env,
     steps: usize,
     seed: u64,
-    adapt_every: Option<usize>,
+    trigger: Trigger,
 ) -> Result<EvalTrace, AgentError> {
+    let adapt_every = match trigger {
+        Trigger::Every(n) => Some(n),
+        Trigger::Never | Trigger::Session => None,
+    };
+    let mut version = match trigger {
+        Trigger::Session => agent.space.stats()?.version,
+        _ => 0,
+    };
     let mut trace = EvalTrace::default();
     let mut episode = 0u64;
     let state = env.reset(Some(seed));
@@ -79,6 +99,22 @@ pub fn evaluate_trace(
                     samples: report.samples,
                     error_before: report.mean_error_before,
                     error_after: report.mean_error_after,
+                });
+            }
+        }
+        if trigger == Trigger::Session {
+            // The session adapts on its own worker; the first step answered from a new
+            // set is the one after its version moved.
+            let stats = agent.space.stats()?;
+            if stats.version != version {
+                version = stats.version;
+                trace.adaptations.push(Adaptation {
+                    step: t,
+                    swapped: true,
+                    points_after: stats.points,
+                    samples: 0,
+                    error_before: f64::NAN,
+                    error_after: f64::NAN,
                 });
             }
         }
@@ -232,12 +268,17 @@ pub(super) fn evaluate_pair(
     let scale = ActionScale::new(env.action_low(), env.action_high());
     let mut agent = Wolpertinger::new(ddpg, space, scale, k);
     let eval_seed = EVAL_SEED + 1_000 * seed;
-    let uniform_trace = evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, None)?;
+    let uniform_trace =
+        evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, Trigger::Never)?;
 
     // Same server as the uniform session (an embedded one lives in the uniform space,
     // which therefore must outlive this client: swapped back and dropped last).
     let url = agent.space.url().to_owned();
-    let mut policy = policy_manual();
+    let (mut policy, trigger) = if cfg.scheduled {
+        (policy_scheduled(cfg.adapt_every as u64), Trigger::Session)
+    } else {
+        (policy_manual(), Trigger::Every(cfg.adapt_every))
+    };
     cfg.policy.apply(&mut policy);
     let adaptive_cfg = SessionConfig { policy, ..uniform };
     let mut adaptive_space = GrpcActionSpace::connect(&url, &adaptive_cfg)?;
@@ -248,7 +289,7 @@ pub(super) fn evaluate_pair(
     let uniform_space = std::mem::replace(&mut agent.space, adaptive_space);
     agent.space.record = true;
     let adaptive_trace =
-        evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, Some(cfg.adapt_every));
+        evaluate_trace(&mut agent, env.as_mut(), cfg.eval_steps, eval_seed, trigger);
     let final_set = agent.space.action_set().map(|(points, _)| points);
     let adaptive_space = std::mem::replace(&mut agent.space, uniform_space);
     drop(adaptive_space);
