@@ -203,3 +203,26 @@ fn rejects_a_grid_that_cannot_adapt_or_is_empty() {
     cfg.k_ratios = vec![0.0];
     assert!(run_experiment(&cfg).is_err());
 }
+
+#[test]
+fn a_scheduled_adaptive_evaluation_notes_the_steps_its_session_swapped_at() {
+    let dir = tempfile::tempdir().unwrap();
+    // Checks every 100 proto-actions (400 / 4): the first has no baseline and adapts.
+    let cfg = ExperimentConfig {
+        eval_steps: 1_000,
+        adapt_every: 400,
+        scheduled: true,
+        ..tiny(dir.path().to_path_buf(), 1)
+    };
+    let out = run_experiment(&cfg).unwrap();
+    let steps = out.runs[0].adaptive.adaptations.iter().map(|a| a.step).collect::<Vec<_>>();
+    // The session adapts on its own worker: a swap shows from the step after its
+    // version moved, at the earliest after the first check's 100 proto-actions.
+    assert!(!steps.is_empty(), "no swap in 1 000 scheduled steps");
+    assert!(steps[0] >= 100, "{steps:?}");
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["config"]["scheduled"], true);
+}

@@ -1,6 +1,9 @@
 //! The drift benchmark: how well a session's served set follows a moving actor under
 //! each adaptation arm (a fixed interval, the schedule, each with and without decayed
-//! statistics), and how often it adapts on a stream that does not move.
+//! statistics), and how often it adapts on a stream that does not move. The streams are
+//! synthetic 2-D ones (a Gaussian drifting at three speeds, a mixture whose weights
+//! shift, a stationary Gaussian) and a recorded one: a TD3 actor's actions on
+//! Hopper-v5, replayed in order (`benches/data/hopper-td3-actions/`).
 //!
 //! It drives the real session engine synchronously: `SessionState` answers every batch
 //! (K-NN, the recent-distance window) and records it, and the `Adapter` runs the auto
@@ -12,7 +15,7 @@
 //!
 //! ```text
 //! cargo run --release -p adaspace-session --example drift -- \
-//!     --seeds 3 --samples 400000 --out docs/measurements/drift.csv
+//!     --seeds 5 --samples 400000 --out docs/measurements/drift.csv
 //! cargo run --release -p adaspace-session --example drift -- --table docs/measurements/drift.csv
 //! ```
 //! The second form prints the table from a CSV alone.

@@ -7,6 +7,11 @@
 //! shard is busy at that instant are the rows dropped (counted in `dropped`). Writers
 //! rotate the hint per request, so one stream spreads over all shards and every shard
 //! sees about the same share; the union of the shards is then close to a uniform sample.
+//!
+//! Beside its reservoir each shard keeps its newest rows in a small ring, numbered in
+//! the order they were offered, so the scheduled mode's check can measure the stream's
+//! latest rows ([`SampleBuffer::newest`]) even once the reservoir has mixed them with
+//! old ones.
 
 use std::sync::{
     atomic::{AtomicU64, Ordering},
