@@ -321,6 +321,24 @@ pub(crate) mod tests {
         rec.restore_tree(&Limits::default()).unwrap();
     }
 
+    /// Written by the format-3 build (before the policy gained the refinement's step
+    /// count and the record the refined points): `record` of that build, named
+    /// "v3-fixture"; it must load for as long as format 3 is read.
+    const V3_RECORD_FILE: &[u8] = include_bytes!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/3e4de211-fb51-4484-bc86-c91f85a70142.session"
+    ));
+
+    #[test]
+    fn a_format_3_file_still_loads() {
+        assert_eq!(u32::from_le_bytes(V3_RECORD_FILE[8..12].try_into().unwrap()), 3);
+        let rec = decode::<SessionRecord>(V3_RECORD_FILE).unwrap();
+        let mut expected = record("3e4de211-fb51-4484-bc86-c91f85a70142");
+        expected.spec.name = "v3-fixture".into();
+        assert_eq!(rec, expected);
+        rec.restore_tree(&Limits::default()).unwrap();
+    }
+
     #[test]
     fn a_session_round_trips_through_the_store_format() {
         let rec = record("a");
@@ -456,3 +474,4 @@ pub(crate) mod tests {
         assert!(matches!(torn.restore_tree(&l), Err(RecordError::Space(_))));
     }
 }
+
