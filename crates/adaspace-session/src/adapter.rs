@@ -1,9 +1,10 @@
 //! The session's adapter: the one owner of its tree, run synchronously by whoever hosts
 //! the session (the server's tokio worker, on a blocking thread; the embedded mode's
 //! plain thread). It wakes on the auto trigger, a manual adaptation or a policy change;
-//! takes the buffered samples; runs the core's adapt driver; swaps only a set that beat
-//! the serving one on the held-out samples by more than their noise (the driver's paired
-//! test, whose start is the serving set); persists through its [`Host`]; and only then
+//! takes the buffered samples; runs the core's adapt driver; when the policy refines,
+//! refines the driver's tree warm from the serving set ([`crate::refined`]); swaps only a
+//! set that beat the serving one on the held-out samples by more than their noise (a
+//! paired test against the serving set); persists through its [`Host`]; and only then
 //! publishes, so a version anyone has seen is on disk.
 
 use std::{
@@ -12,11 +13,12 @@ use std::{
 };
 
 use adaspace_core::{
-    adapt_with, adapt_with_history, DecayedHistory, IterationReport, PointSet, SpaceError,
-    StopReason, Tree,
+    adapt_with, adapt_with_history, refine::RefineReport, DecayedHistory, IterationReport,
+    PointSet, SpaceError, StopReason, Tree,
 };
-use adaspace_store::{Counters, Policy, PolicyMode, SessionRecord};
+use adaspace_store::{Counters, Policy, PolicyMode, RefinedPoints, SessionRecord};
 
+use crate::refined::{carried_over, off_lattice, refined_round, set_errors};
 use crate::schedule::{self, Baseline, ScheduleDecision};
 use crate::{best_mean_error as best, decide_swap, key_diff, now_ms, SessionState, SwapDecision};
 
@@ -99,6 +101,9 @@ pub struct AdaptReport {
     pub holdout_samples: u64,
     pub holdout_error_before: f64,
     pub holdout_error_after: f64,
+    /// What the refinement did, when the round refined (the policy's steps, or a
+    /// refined serving set to carry over).
+    pub refine: Option<RefineReport>,
 }
 
 /// Why an adaptation ended: the driver's own reason, or the swap rule's refusal.
@@ -130,12 +135,37 @@ pub struct Adapter {
     baseline: Option<Baseline>,
     /// Whether the last adaptation swapped (the scheduled mode's `converging`).
     last_swapped: bool,
+    /// Whether the serving set left the tree's lattice (a refined set); `None` until
+    /// first needed (a restored session's set may be either).
+    refined: Option<bool>,
 }
 
 impl Adapter {
     /// The adapter of the session whose published set was built from `tree`.
     pub fn new(tree: Tree) -> Self {
-        Self { tree, history: DecayedHistory::default(), baseline: None, last_swapped: false }
+        Self {
+            tree,
+            history: DecayedHistory::default(),
+            baseline: None,
+            last_swapped: false,
+            refined: None,
+        }
+    }
+
+    /// Whether the serving set is off the tree's lattice.
+    fn serves_refined(&mut self, s: &SessionState) -> bool {
+        let tree = &self.tree;
+        *self.refined.get_or_insert_with(|| off_lattice(tree, &s.current_arc()))
+    }
+
+    /// The serving set's errors on `rows`: the tree's own exact search for a lattice set,
+    /// the set's K-NN for a refined one (the tree knows only its lattice points).
+    fn serving_errors(&mut self, s: &SessionState, rows: &[f64], errors: &mut Vec<f64>) {
+        if self.serves_refined(s) {
+            set_errors(&s.current_arc(), rows, s.spec.error_fn, errors);
+        } else {
+            self.tree.exact_errors(rows, errors);
+        }
     }
 
     /// What the auto trigger runs: in `auto` mode an adaptation once `adapt_every`
@@ -171,9 +201,9 @@ impl Adapter {
         if since >= policy.max_interval {
             return ScheduleDecision::MaxInterval;
         }
-        let Some(baseline) = self.baseline.as_mut() else {
+        if self.baseline.is_none() {
             return ScheduleDecision::NoBaseline;
-        };
+        }
         // A check every min_interval must not cost more as samples pile up between
         // adaptations: at most CHECK_ROWS of the buffer, evenly strided.
         let n = s.spec.dims();
@@ -181,8 +211,11 @@ impl Adapter {
         let stride = (buffered.len() / n).div_ceil(schedule::CHECK_ROWS).max(1);
         let rows: Vec<f64> = buffered.chunks_exact(n).step_by(stride).flatten().copied().collect();
         let mut errors = Vec::new();
-        self.tree.exact_errors(&rows, &mut errors);
+        self.serving_errors(s, &rows, &mut errors);
         let (mean, standard_error) = schedule::mean_and_standard_error(&errors);
+        let Some(baseline) = self.baseline.as_mut() else {
+            return ScheduleDecision::NoBaseline;
+        };
         let rise = schedule::error_rise(baseline, mean, standard_error);
         s.schedule.note_rise(rise);
         let reach_now = s.recent_distances().medians().reach;
@@ -202,8 +235,15 @@ impl Adapter {
         self.history.len()
     }
 
-    /// The record of the session with `tree` at `version` with `counters`.
-    fn record_of(tree: &Tree, s: &SessionState, version: u64, counters: Counters) -> SessionRecord {
+    /// The record of the session with `tree` at `version` with `counters`, serving
+    /// `refined` points (`None`: the tree's lattice).
+    fn record_of(
+        tree: &Tree,
+        s: &SessionState,
+        version: u64,
+        counters: Counters,
+        refined: Option<RefinedPoints>,
+    ) -> SessionRecord {
         SessionRecord {
             id: s.id.clone(),
             created_at_ms: s.created_at_ms,
@@ -212,13 +252,17 @@ impl Adapter {
             version,
             tree: tree.snapshot(),
             counters,
+            refined,
         }
     }
 
     /// The record the session's file would hold now: the serving version, the live
     /// counters.
     pub fn record_now(&self, s: &SessionState) -> SessionRecord {
-        Self::record_of(&self.tree, s, s.current_arc().version(), s.counters())
+        let current = s.current_arc();
+        let refined = self.refined.unwrap_or_else(|| off_lattice(&self.tree, &current));
+        let points = refined.then(|| RefinedPoints::of(&current));
+        Self::record_of(&self.tree, s, current.version(), s.counters(), points)
     }
 
     /// Writes the serving session as it is now (a policy change, the last write at a
@@ -262,12 +306,19 @@ impl Adapter {
             self.persist(s, host)?;
             return Ok(true);
         }
-        let next = PointSet::from_tree(&tree, &s.spec.bounds, s.next_version(current.version())?);
+        let version = s.next_version(current.version())?;
+        // A refined set keeps its points; the nodes the floor adds start at their centres.
+        let refined = self.serves_refined(s);
+        let next = if refined {
+            carried_over(&tree, &current).point_set(&s.spec.bounds, version)
+        } else {
+            PointSet::from_tree(&tree, &s.spec.bounds, version)
+        };
         let mut counters = s.counters();
         counters.last_swap_at_ms = now_ms();
         // The same points at more depth: the error the session last measured stands.
         let me = counters.last_mean_error;
-        self.publish(s, host, tree, next, counters, me, SwapCause::CoverageFloor)?;
+        self.publish(s, host, tree, next, !refined, counters, me, SwapCause::CoverageFloor)?;
         Ok(true)
     }
 
@@ -281,11 +332,16 @@ impl Adapter {
         host: &mut H,
         tree: Tree,
         next: PointSet,
+        from_tree: bool,
         counters: Counters,
         mean_error_before: f64,
         cause: SwapCause,
     ) -> Result<Arc<PointSet>, H::Error> {
-        host.save(&Self::record_of(&tree, s, next.version(), counters))?;
+        // A set built from the tree is its lattice; any other is checked.
+        let refined = !from_tree && off_lattice(&tree, &next);
+        let points = refined.then(|| RefinedPoints::of(&next));
+        host.save(&Self::record_of(&tree, s, next.version(), counters, points))?;
+        self.refined = Some(refined);
         self.tree = tree;
         let next = Arc::new(next);
         s.set.store(next.clone());
@@ -347,8 +403,34 @@ impl Adapter {
                 adapt_with(&mut tree, &samples, &options)
             }
         };
-        let decision = decide_swap(&run);
         let outcome = &run.outcome;
+        // What the swap rule judges: the driver's lattice set against the serving one
+        // (the driver's own test, whose start is the serving set), or, when the session
+        // refines or serves a refined set, the refinement of the driver's tree against
+        // the serving set.
+        let refining =
+            outcome.samples > 0 && (policy.refine_steps > 0 || self.serves_refined(s));
+        let round = refining.then(|| {
+            refined_round(
+                &tree,
+                outcome.changed,
+                &current,
+                &samples,
+                policy.holdout,
+                &policy.refine_options(),
+                &s.spec.bounds,
+                next_version,
+            )
+        });
+        let decision = round.as_ref().map_or_else(|| decide_swap(&run), |r| r.decision);
+        let (me_before, me_after) = round.as_ref().map_or(
+            (outcome.initial_mean_error, outcome.final_mean_error),
+            |r| (r.mean_error_before, r.mean_error_after),
+        );
+        let (held_before, held_after, held_samples) = round.as_ref().map_or(
+            (run.holdout.error_before, run.holdout.error_after, run.holdout.samples),
+            |r| (r.holdout_error_before, r.holdout_error_after, r.holdout_samples),
+        );
         let stats = &s.stats;
         // An adaptation is counted in memory only once its set (if any) is published:
         // whoever sees the count move sees the set it made. The record it persists
@@ -362,8 +444,8 @@ impl Adapter {
         };
         let mut report = AdaptReport {
             samples: outcome.samples as u64,
-            mean_error_before: outcome.initial_mean_error,
-            mean_error_after: outcome.initial_mean_error,
+            mean_error_before: me_before,
+            mean_error_after: me_before,
             size_before: current.len() as u64,
             size_after: current.len() as u64,
             pruned: 0,
@@ -374,14 +456,18 @@ impl Adapter {
             version_after: version_before,
             seconds: 0.0,
             iterations: outcome.iterations.clone(),
-            holdout_samples: run.holdout.samples as u64,
-            holdout_error_before: run.holdout.error_before,
-            holdout_error_after: run.holdout.error_before,
+            holdout_samples: held_samples as u64,
+            holdout_error_before: held_before,
+            holdout_error_after: held_before,
+            refine: round.as_ref().map(|r| r.report),
         };
         match decision {
             SwapDecision::Swap => {
-                let next = PointSet::from_tree(&tree, &s.spec.bounds, next_version);
-                let me = outcome.final_mean_error;
+                let (next, from_tree) = match round {
+                    Some(r) => (r.candidate, false),
+                    None => (PointSet::from_tree(&tree, &s.spec.bounds, next_version), true),
+                };
+                let me = me_after;
                 let mut counters = s.counters();
                 counters.adaptations += u64::from(counted);
                 counters.swaps += 1;
@@ -389,9 +475,10 @@ impl Adapter {
                 counters.best_mean_error = best(counters.best_mean_error, counters.adaptations, me);
                 counters.last_swap_at_ms = now_ms();
                 let (pruned, expanded) = key_diff(&current, &next);
-                let before = outcome.initial_mean_error;
+                let before = me_before;
+                let cause = SwapCause::Adaptation;
                 let published =
-                    self.publish(s, host, tree, next, counters, before, SwapCause::Adaptation);
+                    self.publish(s, host, tree, next, from_tree, counters, before, cause);
                 count(host);
                 let next = published?;
                 report.mean_error_after = me;
@@ -400,18 +487,18 @@ impl Adapter {
                 report.expanded = expanded;
                 report.swapped = true;
                 report.version_after = next.version();
-                report.holdout_error_after = run.holdout.error_after;
+                report.holdout_error_after = held_after;
             }
             SwapDecision::Refused => {
                 count(host);
                 stats.refused.fetch_add(1, Ordering::Relaxed);
                 host.refused_swap();
                 report.stop_reason = AdaptStop::NotBetter;
-                note_unswapped_error(s, outcome.initial_mean_error);
+                note_unswapped_error(s, me_before);
             }
             _ if counted => {
                 count(host);
-                note_unswapped_error(s, outcome.initial_mean_error)
+                note_unswapped_error(s, me_before)
             }
             _ => {}
         }
@@ -419,7 +506,7 @@ impl Adapter {
             self.last_swapped = report.swapped;
         }
         if outcome.samples > 0 && policy.mode == PolicyMode::Scheduled {
-            self.baseline = Some(self.baseline_on(&samples, &options));
+            self.baseline = Some(self.baseline_on(s, &samples, &options));
         }
         if let Some(half_life) = policy.decay {
             self.history.push(samples, recorded, half_life);
@@ -431,14 +518,19 @@ impl Adapter {
     /// The serving set's error on the batch's held-out samples (all of them without
     /// validation, which flatters the set it was fitted to), as the next checks'
     /// reference.
-    fn baseline_on(&self, samples: &[f64], options: &adaspace_core::AdaptOptions) -> Baseline {
+    fn baseline_on(
+        &mut self,
+        s: &SessionState,
+        samples: &[f64],
+        options: &adaspace_core::AdaptOptions,
+    ) -> Baseline {
         let held = if options.holdout.fraction() > 0.0 {
             options.holdout.split(samples, self.tree.dims()).1
         } else {
             samples.to_vec()
         };
         let mut errors = Vec::new();
-        self.tree.exact_errors(&held, &mut errors);
+        self.serving_errors(s, &held, &mut errors);
         let (mean, standard_error) = schedule::mean_and_standard_error(&errors);
         Baseline { mean, standard_error, reach: None }
     }

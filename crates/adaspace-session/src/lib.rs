@@ -23,6 +23,7 @@ mod adapter;
 mod answer;
 mod buffer;
 mod recent;
+mod refined;
 mod schedule;
 mod state;
 mod swap;

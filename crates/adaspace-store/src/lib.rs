@@ -30,5 +30,5 @@ pub use file::{
     DirHold, FileError, LOCK_FILE,
 };
 pub use frame::{decode, encode, frame, DecodeError, EncodeError, Record, HEADER_LEN, MAGIC};
-pub use record::{RecordError, SessionRecord};
+pub use record::{RecordError, RefinedPoints, SessionRecord};
 pub use spec::{Counters, LiveCounters, Policy, PolicyMode, SessionSpec};

@@ -8,7 +8,10 @@ use crate::{
     frame::{DecodeError, Record},
     spec::{Counters, Policy, PolicyMode, SessionSpec},
 };
-use adaspace_core::{Holdout, Limits, SpaceError, Tree, TreeSnapshot, UpdateRules};
+use adaspace_core::{
+    Holdout, Limits, PointSet, SpaceError, Tree, TreeSnapshot, UpdateRules,
+};
+use std::collections::{HashMap, HashSet};
 
 /// Everything that survives a restart of one session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -20,14 +23,38 @@ pub struct SessionRecord {
     pub version: u64,
     pub tree: TreeSnapshot,
     pub counters: Counters,
+    /// The served set's points when they left the lattice (a refined set), by node key;
+    /// `None`: the set is the tree's nodes at their cells' centres.
+    pub refined: Option<RefinedPoints>,
+}
+
+/// A refined set's points, one per node of the tree: `keys[i]`'s unit-cube point is row
+/// `i` of `unit`. Stored as the set holds them, so a restart serves the same `f64`s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RefinedPoints {
+    pub keys: Vec<u64>,
+    pub unit: Vec<f64>,
+}
+
+impl RefinedPoints {
+    /// The points of `set`, in its order (one row at a time: a set of many dims keeps no
+    /// row-major copy, and this makes none).
+    pub fn of(set: &PointSet) -> Self {
+        let mut unit = Vec::with_capacity(set.len() * set.dims());
+        for i in 0..set.len() {
+            unit.extend_from_slice(&set.unit_point(i));
+        }
+        Self { keys: set.keys().to_vec(), unit }
+    }
 }
 
 impl Record for SessionRecord {
-    /// 3: the policy gained the split (sessions of up to 64 dims), the scheduled mode's
+    /// 4: the policy gained the refinement's step count, and the record the refined
+    /// points of the set it serves. 3: the policy gained the split (sessions of up to 64 dims), the scheduled mode's
     /// intervals and the decay half-life. 2: the policy gained the held-out fraction, the
     /// coverage floor and the expansion mode, and the spec the idle TTL. 1: the first
     /// format.
-    const FORMAT_VERSION: u32 = 3;
+    const FORMAT_VERSION: u32 = 4;
 
     fn id(&self) -> &str {
         &self.id
@@ -37,6 +64,7 @@ impl Record for SessionRecord {
         match version {
             1 => Ok(postcard::from_bytes::<v1::SessionRecord>(body)?.into()),
             2 => Ok(postcard::from_bytes::<v2::SessionRecord>(body)?.into()),
+            3 => Ok(postcard::from_bytes::<v3::SessionRecord>(body)?.into()),
             _ => Ok(postcard::from_bytes(body)?),
         }
     }
@@ -53,6 +81,8 @@ pub enum RecordError {
     SplitMismatch { policy: adaspace_core::Split, tree: adaspace_core::Split },
     #[error("version must be in 1..={max}, got {got}")]
     Version { got: u64, max: u64 },
+    #[error("its refined points do not fit the tree: {why}")]
+    Refined { why: &'static str },
 }
 
 // By hand, not `#[from]`: the message already holds the cause (see `DecodeError`).
@@ -101,6 +131,50 @@ impl SessionRecord {
             return Err(RecordError::Version { got: self.version, max: Self::MAX_VERSION });
         }
         Ok(tree)
+    }
+
+    /// The set the record serves, over `tree` (what [`Self::restore_tree`] returned):
+    /// the refined points when it holds them, checked against the tree (one finite
+    /// unit-cube point per node, no two alike), else the tree's lattice points.
+    pub fn restore_set(&self, tree: &Tree) -> Result<PointSet, RecordError> {
+        let bounds = &self.spec.bounds;
+        let Some(refined) = &self.refined else {
+            return Ok(PointSet::from_tree(tree, bounds, self.version));
+        };
+        let n = tree.dims();
+        let refuse = |why| Err(RecordError::Refined { why });
+        if refined.keys.len() != tree.len() || refined.unit.len() != tree.len() * n {
+            return refuse("not one point of the tree's dims per node");
+        }
+        let mut levels: HashMap<u64, u8> = HashMap::with_capacity(tree.len());
+        tree.for_each_node(|node| {
+            levels.insert(node.id(), node.level());
+        });
+        let mut seen = HashSet::with_capacity(tree.len());
+        let mut by_key = Vec::with_capacity(refined.keys.len());
+        for key in &refined.keys {
+            match levels.get(key) {
+                Some(&level) if seen.insert(*key) => by_key.push(level),
+                _ => return refuse("a key is not a node of the tree, or repeats"),
+            }
+        }
+        if !refined.unit.iter().all(|v| (0.0..=1.0).contains(v)) {
+            return refuse("a coordinate is outside the unit cube");
+        }
+        let mut points = HashSet::with_capacity(tree.len());
+        for row in refined.unit.chunks_exact(n) {
+            if !points.insert(row.iter().map(|v| v.to_bits()).collect::<Vec<u64>>()) {
+                return refuse("two points coincide");
+            }
+        }
+        Ok(PointSet::from_keyed_points(
+            n,
+            refined.unit.clone(),
+            refined.keys.clone(),
+            by_key,
+            bounds,
+            self.version,
+        ))
     }
 }
 
@@ -163,11 +237,13 @@ mod v1 {
                     holdout: Holdout::DEFAULT,
                     rules: UpdateRules::default(),
                     split: r.tree.split(),
+                    refine_steps: 0,
                     ..super::Policy::default()
                 },
                 version: r.version,
                 tree: r.tree,
                 counters: r.counters,
+                refined: None,
             }
         }
     }
@@ -218,11 +294,75 @@ mod v2 {
                     holdout: p.holdout,
                     rules: p.rules,
                     split: r.tree.split(),
+                    refine_steps: 0,
                     ..super::Policy::default()
                 },
                 version: r.version,
                 tree: r.tree,
                 counters: r.counters,
+                refined: None,
+            }
+        }
+    }
+}
+
+/// Format 3, field for field as it was written: the policy ends at the decay, the
+/// record at the counters (no refinement).
+mod v3 {
+    use super::*;
+    use adaspace_core::{HalfLife, Split};
+
+    #[derive(Deserialize)]
+    pub(super) struct Policy {
+        mode: PolicyMode,
+        adapt_every: u64,
+        warmup: u64,
+        max_iterations: u32,
+        holdout: Holdout,
+        rules: UpdateRules,
+        split: Split,
+        min_interval: u64,
+        max_interval: u64,
+        decay: Option<HalfLife>,
+    }
+
+    #[derive(Deserialize)]
+    pub(super) struct SessionRecord {
+        id: String,
+        created_at_ms: u64,
+        spec: super::SessionSpec,
+        policy: Policy,
+        version: u64,
+        tree: TreeSnapshot,
+        counters: Counters,
+    }
+
+    impl From<SessionRecord> for super::SessionRecord {
+        /// A format-3 session served the lattice: it keeps serving it (no refinement)
+        /// until a policy change asks for refinement.
+        fn from(r: SessionRecord) -> Self {
+            let p = r.policy;
+            Self {
+                id: r.id,
+                created_at_ms: r.created_at_ms,
+                spec: r.spec,
+                policy: super::Policy {
+                    mode: p.mode,
+                    adapt_every: p.adapt_every,
+                    warmup: p.warmup,
+                    max_iterations: p.max_iterations,
+                    holdout: p.holdout,
+                    rules: p.rules,
+                    split: p.split,
+                    min_interval: p.min_interval,
+                    max_interval: p.max_interval,
+                    decay: p.decay,
+                    refine_steps: 0,
+                },
+                version: r.version,
+                tree: r.tree,
+                counters: r.counters,
+                refined: None,
             }
         }
     }
@@ -259,11 +399,26 @@ pub(crate) mod tests {
                 min_interval: 500,
                 max_interval: 9_000,
                 decay: Some(adaspace_core::HalfLife::new(2_500.0).unwrap()),
+                refine_steps: 3,
             },
             version: 9,
             tree: Tree::new(cfg, &l).unwrap().snapshot(),
             counters: Counters { queries: 5, best_mean_error: 0.25, ..Counters::default() },
+            refined: None,
         }
+    }
+
+    /// `record` serving a refined set: every node's centre nudged off the lattice.
+    pub(crate) fn refined_record(id: &str) -> SessionRecord {
+        let mut rec = record(id);
+        let tree = rec.restore_tree(&Limits::default()).unwrap();
+        let lattice = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
+        let mut points = RefinedPoints::of(&lattice);
+        for (i, v) in points.unit.iter_mut().enumerate() {
+            *v = (*v + 1e-3 * (i % 7) as f64 - 3e-3).clamp(0.0, 1.0);
+        }
+        rec.refined = Some(points);
+        rec
     }
 
     /// Written by the format-1 build (before the policy gained hold-out, floor and
@@ -317,6 +472,7 @@ pub(crate) mod tests {
         expected.policy.min_interval = d.min_interval;
         expected.policy.max_interval = d.max_interval;
         expected.policy.decay = None;
+        expected.policy.refine_steps = 0;
         assert_eq!(rec, expected);
         rec.restore_tree(&Limits::default()).unwrap();
     }
@@ -335,17 +491,77 @@ pub(crate) mod tests {
         let rec = decode::<SessionRecord>(V3_RECORD_FILE).unwrap();
         let mut expected = record("3e4de211-fb51-4484-bc86-c91f85a70142");
         expected.spec.name = "v3-fixture".into();
+        // It served the lattice and keeps doing so: no refinement, no refined points.
+        expected.policy.refine_steps = 0;
         assert_eq!(rec, expected);
-        rec.restore_tree(&Limits::default()).unwrap();
+        let tree = rec.restore_tree(&Limits::default()).unwrap();
+        let set = rec.restore_set(&tree).unwrap();
+        let lattice = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
+        assert_eq!(set.unit_points(), lattice.unit_points());
     }
 
     #[test]
     fn a_session_round_trips_through_the_store_format() {
         let rec = record("a");
         let bytes = encode(&rec).unwrap();
-        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 3);
+        assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 4);
         assert_eq!(decode::<SessionRecord>(&bytes).unwrap(), rec);
         rec.restore_tree(&Limits::default()).unwrap();
+    }
+
+    /// A refined set comes back from its file bit for bit, keys and levels included.
+    #[test]
+    fn a_refined_set_round_trips_bit_for_bit() {
+        let rec = refined_record("a");
+        let back = decode::<SessionRecord>(&encode(&rec).unwrap()).unwrap();
+        assert_eq!(back, rec);
+        let tree = back.restore_tree(&Limits::default()).unwrap();
+        let set = back.restore_set(&tree).unwrap();
+        let original = PointSet::from_keyed_points(
+            2,
+            rec.refined.as_ref().unwrap().unit.clone(),
+            rec.refined.as_ref().unwrap().keys.clone(),
+            {
+                let lattice = PointSet::from_tree(&tree, &rec.spec.bounds, 1);
+                let level: std::collections::HashMap<u64, u8> =
+                    lattice.keys().iter().copied().zip(lattice.levels().iter().copied()).collect();
+                rec.refined.as_ref().unwrap().keys.iter().map(|k| level[k]).collect()
+            },
+            &rec.spec.bounds,
+            rec.version,
+        );
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(set.unit_points()), bits(original.unit_points()));
+        assert_eq!(bits(set.box_points()), bits(original.box_points()));
+        assert_eq!((set.keys(), set.levels()), (original.keys(), original.levels()));
+        assert_ne!(set.unit_points(), PointSet::from_tree(&tree, &rec.spec.bounds, 1).unit_points());
+        // Written again from the restored set, the same points.
+        assert_eq!(RefinedPoints::of(&set), RefinedPoints::of(&original));
+    }
+
+    #[test]
+    fn refined_points_that_do_not_fit_the_tree_are_refused() {
+        let l = Limits::default();
+        let tree = record("a").restore_tree(&l).unwrap();
+        let cases: [(fn(&mut RefinedPoints), &str); 5] = [
+            (|p| p.unit.truncate(p.unit.len() - 1), "not one point of the tree's dims per node"),
+            (|p| p.keys[0] = u64::MAX, "a key is not a node of the tree, or repeats"),
+            (|p| p.keys[1] = p.keys[0], "a key is not a node of the tree, or repeats"),
+            (|p| p.unit[3] = f64::NAN, "a coordinate is outside the unit cube"),
+            (
+                |p| {
+                    let first = p.unit[..2].to_vec();
+                    p.unit[2..4].copy_from_slice(&first);
+                },
+                "two points coincide",
+            ),
+        ];
+        for (spoil, why) in cases {
+            let mut rec = refined_record("a");
+            spoil(rec.refined.as_mut().unwrap());
+            let e = rec.restore_set(&tree).unwrap_err().to_string();
+            assert_eq!(e, format!("its refined points do not fit the tree: {why}"));
+        }
     }
 
     /// Written by the format-2 build (an `adaspace serve` of at most 16 dims: a 3-D
@@ -372,13 +588,13 @@ pub(crate) mod tests {
         );
         assert_eq!(rec.policy.holdout, Holdout::new(0.25).unwrap());
         assert_eq!(rec.policy.rules, UpdateRules { expansion: Expansion::Demand, min_level: 1 });
-        assert_eq!(rec.policy.split, Split::Full);
+        assert_eq!((rec.policy.split, rec.policy.refine_steps), (Split::Full, 0));
         assert_eq!((rec.version, rec.counters.queries, rec.counters.swaps), (2, 3000, 1));
         let tree = rec.restore_tree(&Limits::default()).unwrap();
         assert_eq!((tree.len(), tree.split()), (73, Split::Full));
         // Written again, it is a format-3 file of the same session.
         let again = encode(&rec).unwrap();
-        assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 3);
+        assert_eq!(u32::from_le_bytes(again[8..12].try_into().unwrap()), 4);
         assert_eq!(decode::<SessionRecord>(&again).unwrap(), rec);
     }
 
@@ -411,11 +627,12 @@ pub(crate) mod tests {
         assert_eq!(e, "the policy's split = widest is not the tree's, full");
     }
 
-    /// The bytes of format 3 are the postcard of the record's fields in declaration
-    /// order: moving the types into this crate must not change one byte of a file.
+    /// The bytes of format 4 are the postcard of the record's fields in declaration
+    /// order (format 3's, then the step count at the policy's end and the refined points
+    /// at the record's).
     #[test]
-    fn format_3_bytes_are_the_fields_in_order() {
-        let rec = record("a");
+    fn format_4_bytes_are_the_fields_in_order() {
+        let rec = refined_record("a");
         let body = postcard::to_stdvec(&(
             &rec.id,
             rec.created_at_ms,
@@ -438,13 +655,15 @@ pub(crate) mod tests {
                 rec.policy.min_interval,
                 rec.policy.max_interval,
                 rec.policy.decay,
+                rec.policy.refine_steps,
             ),
             rec.version,
             &rec.tree,
             rec.counters,
+            Some((&rec.refined.as_ref().unwrap().keys, &rec.refined.as_ref().unwrap().unit)),
         ))
         .unwrap();
-        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(3, &body));
+        assert_eq!(encode(&rec).unwrap(), crate::frame::frame(4, &body));
     }
 
     #[test]

@@ -52,6 +52,10 @@ pub struct Policy {
     /// Decayed statistics: past batches weigh `0.5^(age / half-life)` in each update
     /// (`adaspace_core::DecayedHistory`). `None`: every update starts afresh.
     pub decay: Option<HalfLife>,
+    /// Refinement steps after each adaptation's driver (`adaspace_core::refine`): the
+    /// served set's points move off the lattice towards k-means, each keeping its
+    /// node's key. 0: no refinement, the set is the tree's lattice points.
+    pub refine_steps: u32,
 }
 
 impl Policy {
@@ -101,6 +105,22 @@ impl Policy {
         Ok((min, max))
     }
 
+    /// Refinement steps a new session takes when a request leaves them unset: measured
+    /// in `docs/measurements/session-refinement.md` (the session's rhythm on the
+    /// benchmark sets, one update and this many warm-started steps per adaptation).
+    pub const DEFAULT_REFINE_STEPS: u32 = 2;
+    /// Each step is one exact nearest-point pass over the adaptation's samples, about
+    /// one tree update: this caps what one adaptation may spend on them.
+    pub const MAX_REFINE_STEPS: u32 = 64;
+
+    /// The refinement's options for this policy's step count.
+    pub fn refine_options(&self) -> adaspace_core::refine::RefineOptions {
+        adaspace_core::refine::RefineOptions {
+            max_steps: self.refine_steps,
+            ..adaspace_core::refine::RefineOptions::default()
+        }
+    }
+
     pub fn adapt_options(&self, max_iterations: u32) -> AdaptOptions {
         AdaptOptions { max_iterations, holdout: self.holdout }
     }
@@ -127,6 +147,7 @@ impl Default for Policy {
             min_interval: Self::DEFAULT_ADAPT_EVERY,
             max_interval: Self::DEFAULT_ADAPT_EVERY * Self::DEFAULT_MAX_INTERVAL_FACTOR,
             decay: None,
+            refine_steps: Self::DEFAULT_REFINE_STEPS,
         }
     }
 }
