@@ -15,11 +15,15 @@ use serde::Serialize;
 #[cfg(feature = "plot")]
 use crate::plot;
 use adaspace_core::baseline::UniformGrid;
+use adaspace_core::refine::{refine, RefineOptions, RefineReport};
 use adaspace_core::samples::{self, SamplesError};
 use adaspace_core::{
     self as space, AdaptOptions, Bounds, ErrorFn, Expansion, Holdout, Limits, PointSet, SpaceError,
     Split, Tree, TreeConfig, UpdateRules,
 };
+
+/// The most refinement steps a run may ask for (a session's limit too).
+const MAX_REFINE_STEPS: u32 = RefineOptions::MAX_STEPS;
 
 fn parse_holdout(s: &str) -> Result<Holdout, SpaceError> {
     // A text that is no number at all gets the same message as an out-of-range one.
@@ -62,6 +66,13 @@ pub struct AdaptArgs {
     /// dims, demand only). Unset: full up to 16 dims, widest above.
     #[arg(long)]
     pub split: Option<Split>,
+    /// Refinement steps after the driver: Lloyd-style steps that move the points off
+    /// the tree's lattice towards k-means (each kept only if it lowers its samples'
+    /// error; the held-out samples pick the step kept). 0: the lattice points, as the
+    /// tree holds them. --out, --plot and --test use the refined points.
+    #[arg(long, default_value_t = RefineOptions::default().max_steps,
+        value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_REFINE_STEPS)))]
+    pub refine_steps: u32,
     /// Lower corner of the box the samples are in (comma-separated).
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true, requires = "high")]
     pub low: Option<Vec<f64>>,
@@ -162,7 +173,12 @@ struct Summary {
     holdout_comparison: Option<space::PairedComparison>,
     uniform_grid_size: usize,
     uniform_grid_mean_error: f64,
+    /// The refinement after the driver (`None` with `--refine-steps 0`).
+    refine: Option<RefineReport>,
+    /// The test samples' mean error on the points written (the refined ones, if any),
+    /// on the tree's lattice points, and on the uniform tree.
     test_mean_error: Option<f64>,
+    test_lattice_mean_error: Option<f64>,
     test_uniform_tree_mean_error: Option<f64>,
     seconds: f64,
 }
@@ -209,6 +225,25 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
     let options = AdaptOptions { max_iterations: args.iterations, holdout: args.holdout };
     let run = space::adapt_with(&mut tree, &train, &options);
     let outcome = &run.outcome;
+    // The refinement runs on the driver's split of the samples, so the held-out ones
+    // judge it as they judged the shape.
+    let refined = (args.refine_steps > 0).then(|| {
+        let (fit, held) = if args.holdout.fraction() > 0.0 {
+            args.holdout.split(&train, args.dims)
+        } else {
+            (train.clone(), Vec::new())
+        };
+        let options = RefineOptions { max_steps: args.refine_steps, ..RefineOptions::default() };
+        refine(&tree, &fit, &held, &options)
+    });
+    let unit_set = |tree: &Tree| -> Result<PointSet, SpaceError> {
+        let unit = Bounds::unit(args.dims, &limits)?;
+        Ok(match &refined {
+            Some(r) => r.point_set(&unit, 1),
+            None => PointSet::from_tree(tree, &unit, 1),
+        })
+    };
+    let served = unit_set(&tree)?;
 
     for r in &outcome.iterations {
         if args.json {
@@ -259,7 +294,9 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
         holdout_comparison: run.holdout.comparison,
         uniform_grid_size: grid.len(),
         uniform_grid_mean_error: grid.mean_error(&train, args.error_fn),
-        test_mean_error: test.as_ref().map(|t| tree.mean_error(t)),
+        refine: refined.as_ref().map(|r| r.report),
+        test_mean_error: test.as_ref().map(|t| served.mean_error(t, args.error_fn)),
+        test_lattice_mean_error: test.as_ref().map(|t| tree.mean_error(t)),
         test_uniform_tree_mean_error,
         seconds: started.elapsed().as_secs_f64(),
     };
@@ -269,7 +306,10 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
         print_summary(&summary, args);
     }
     if let Some(path) = &args.out {
-        let set = PointSet::from_tree(&tree, &bounds, 1);
+        let set = match &refined {
+            Some(r) => r.point_set(&bounds, 1),
+            None => PointSet::from_tree(&tree, &bounds, 1),
+        };
         fs::write(path, samples::to_csv(set.box_points(), args.dims))
             .map_err(|source| AdaptCmdError::Write { path: path.clone(), cause: source })?;
     }
@@ -284,7 +324,7 @@ pub fn run(args: &AdaptArgs) -> Result<(), AdaptCmdError> {
             &plot::AdaptFigure {
                 dims: args.dims,
                 samples: &train,
-                set: &PointSet::from_tree(&tree, &Bounds::unit(args.dims, &limits)?, 1),
+                set: &served,
                 outcome,
                 holdout_before: (run.holdout.samples > 0).then_some(run.holdout.error_before),
                 uniform_grid_mean_error: summary.uniform_grid_mean_error,
@@ -343,7 +383,20 @@ fn print_summary(s: &Summary, args: &AdaptArgs) {
         };
         println!("{} of k = {} points could not be placed: {why}", s.unplaced, s.size);
     }
+    if let Some(r) = &s.refine {
+        let held = match s.holdout_samples {
+            0 => String::new(),
+            _ => format!(", held-out ME {:.7} -> {:.7}", r.held_error_before, r.held_error_after),
+        };
+        println!(
+            "refined: {} steps, kept step {} ({} points moved); sample ME {:.7} -> {:.7}{held}",
+            r.steps, r.best_step, r.moved, r.train_error_before, r.train_error_after,
+        );
+    }
     if let (Some(t), Some(u)) = (s.test_mean_error, s.test_uniform_tree_mean_error) {
-        println!("test ME {t:.7} (uniform tree {u:.7})");
+        match (s.refine.is_some(), s.test_lattice_mean_error) {
+            (true, Some(l)) => println!("test ME {t:.7} (lattice {l:.7}, uniform tree {u:.7})"),
+            _ => println!("test ME {t:.7} (uniform tree {u:.7})"),
+        }
     }
 }

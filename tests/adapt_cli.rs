@@ -162,3 +162,42 @@ fn the_split_is_chosen_by_flag_or_by_the_dims_and_one_the_dims_cannot_use_is_ref
     let stderr = String::from_utf8(floor.unwrap().stderr).unwrap();
     assert!(stderr.contains("min_level = 7 keeps the full tree of levels 0..=7, 255 points, which does not fit in size = 100"), "{stderr}");
 }
+
+#[test]
+fn the_refinement_is_on_by_default_writes_its_points_and_is_off_at_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let test = ["--test", "benches/data/2d-lobe/test.csv", "--json", "--iterations", "3"];
+    let refined_csv = dir.path().join("refined.csv");
+    let s = summary_of(
+        &adaspace().args(LOBE).args(test).arg("--out").arg(&refined_csv).output().unwrap(),
+    );
+    let (t, lattice) =
+        (s["test_mean_error"].as_f64().unwrap(), s["test_lattice_mean_error"].as_f64().unwrap());
+    assert!(t < lattice, "refined {t} vs lattice {lattice}: {s}");
+    assert_eq!(s["refine"]["steps"].as_u64(), Some(8), "{s}");
+    let off_csv = dir.path().join("lattice.csv");
+    let off = summary_of(
+        &adaspace()
+            .args(LOBE)
+            .args(test)
+            .args(["--refine-steps", "0", "--out"])
+            .arg(&off_csv)
+            .output()
+            .unwrap(),
+    );
+    assert!(off["refine"].is_null());
+    assert_eq!(off["test_mean_error"], off["test_lattice_mean_error"]);
+    assert_eq!(off["test_lattice_mean_error"], s["test_lattice_mean_error"]);
+    // The files hold what was measured: the refined points, and the lattice's.
+    let (refined, lattice) = (
+        std::fs::read_to_string(&refined_csv).unwrap(),
+        std::fs::read_to_string(&off_csv).unwrap(),
+    );
+    assert_eq!(refined.lines().count(), 341);
+    assert_eq!(lattice.lines().count(), 341);
+    assert_ne!(refined, lattice);
+    let over = adaspace().args(LOBE).args(["--refine-steps", "65"]).output().unwrap();
+    assert!(!over.status.success());
+    let stderr = String::from_utf8_lossy(&over.stderr);
+    assert!(stderr.contains("65 is not in 0..=64"), "{stderr}");
+}

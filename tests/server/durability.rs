@@ -74,6 +74,7 @@ async fn restart_keeps_ids_versions_points_and_shutdown_persists() {
         min_interval: 700,
         max_interval: 7_000,
         decay_half_life: Some(1_500.0),
+        refine_steps: Some(7),
     };
     c.update_session(pb::UpdateSessionRequest { session_id: b.id.clone(), policy: Some(manual) })
         .await

@@ -26,6 +26,7 @@ mod metrics_flood;
 mod move_faults;
 mod moves;
 mod ops_commands;
+mod refinement;
 mod replicas;
 mod routing_fields;
 mod safe_adaptation;

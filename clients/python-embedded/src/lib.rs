@@ -181,6 +181,7 @@ fn policy_args(
     expansion: String,
     split: Option<String>,
     schedule: (u64, u64, Option<f64>),
+    refine_steps: Option<u32>,
 ) -> PolicyArgs {
     let (min_interval, max_interval, decay_half_life) = schedule;
     PolicyArgs {
@@ -195,6 +196,7 @@ fn policy_args(
         min_interval,
         max_interval,
         decay_half_life,
+        refine_steps,
     }
 }
 
@@ -212,7 +214,7 @@ impl Core {
     #[pyo3(signature = (id, low, high, size, error_fn_kind, power, max_depth, name, mode,
         adapt_every, warmup, max_iterations, holdout_fraction, min_level, expansion,
         preset, buffer_samples, path=None, split=None, min_interval=0, max_interval=0,
-        decay_half_life=None))]
+        decay_half_life=None, refine_steps=None))]
     fn new(
         py: Python<'_>,
         id: String,
@@ -237,6 +239,7 @@ impl Core {
         min_interval: u64,
         max_interval: u64,
         decay_half_life: Option<f64>,
+        refine_steps: Option<u32>,
     ) -> PyResult<Self> {
         let ef = error_fn(error_fn_kind, power)?;
         let spec = spec::new_spec(low, high, size, ef, max_depth, name).map_err(Failed)?;
@@ -250,6 +253,7 @@ impl Core {
             expansion,
             split,
             (min_interval, max_interval, decay_half_life),
+            refine_steps,
         )
         .resolve(&spec, None)
         .map_err(Failed)?;
@@ -506,6 +510,7 @@ impl Core {
         d.set_item("min_interval", p.min_interval)?;
         d.set_item("max_interval", p.max_interval)?;
         d.set_item("decay_half_life", p.decay.map(f64::from))?;
+        d.set_item("refine_steps", p.refine_steps)?;
         d.set_item("path", shared.path.as_ref().map(|p| p.to_string_lossy().into_owned()))?;
         Ok(d)
     }
@@ -515,7 +520,8 @@ impl Core {
     /// nothing changed, when a value is.
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (mode, adapt_every, warmup, max_iterations, holdout_fraction, min_level,
-        expansion, split=None, min_interval=0, max_interval=0, decay_half_life=None))]
+        expansion, split=None, min_interval=0, max_interval=0, decay_half_life=None,
+        refine_steps=None))]
     fn update_policy(
         &self,
         mode: String,
@@ -529,6 +535,7 @@ impl Core {
         min_interval: u64,
         max_interval: u64,
         decay_half_life: Option<f64>,
+        refine_steps: Option<u32>,
     ) -> PyResult<()> {
         self.owned()?;
         let shared = &self.session.shared;
@@ -542,6 +549,7 @@ impl Core {
             expansion,
             split,
             (min_interval, max_interval, decay_half_life),
+            refine_steps,
         )
         .resolve(&shared.spec, Some(shared.policy().split))
         .map_err(Failed)?;

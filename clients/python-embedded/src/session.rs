@@ -168,6 +168,7 @@ impl Session {
             version: 1,
             tree: tree.snapshot(),
             counters: Counters::default(),
+            refined: None,
         };
         let dir = match &path {
             Some(path) => {
@@ -178,7 +179,8 @@ impl Session {
             }
             None => None,
         };
-        Self::start(rec, tree, path, dir, buffer_samples)
+        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
+        Self::start(rec, tree, set, path, dir, buffer_samples)
     }
 
     /// The session stored at `path`, after the server's restore checks (a canonical
@@ -206,23 +208,25 @@ impl Session {
             )));
         }
         let tree = rec.restore_tree(&spec::limits()).map_err(|e| corrupt(e.to_string()))?;
+        // The served set: checked here, like the tree, before anything starts.
+        let set = rec.restore_set(&tree).map_err(|e| corrupt(e.to_string()))?;
         if let Some(diff) = expect.and_then(|want| spec::spec_mismatch(&rec.spec, want)) {
             return Err(EmbedError::SpecMismatch { path: path.to_owned(), id: rec.id, diff });
         }
-        Self::start(rec, tree, Some(path.to_owned()), Some(dir), buffer_samples).map(Some)
+        Self::start(rec, tree, set, Some(path.to_owned()), Some(dir), buffer_samples).map(Some)
     }
 
-    /// Publishes the record's set (its tree is `tree`) at its version, with its
+    /// Publishes the record's set `set` (its tree is `tree`) at its version, with its
     /// counters, and starts the worker.
     fn start(
         rec: SessionRecord,
         tree: Tree,
+        set: PointSet,
         path: Option<PathBuf>,
         dir: Option<DirHold>,
         buffer_samples: usize,
     ) -> Result<Self, EmbedError> {
         let (tx, rx) = mpsc::channel();
-        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
         let state = SessionState::new(
             rec.id,
             rec.created_at_ms,

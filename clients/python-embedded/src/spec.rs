@@ -59,6 +59,8 @@ pub struct PolicyArgs {
     pub min_interval: u64,
     pub max_interval: u64,
     pub decay_half_life: Option<f64>,
+    /// Refinement steps (`None` = the default, 0 = off).
+    pub refine_steps: Option<u32>,
 }
 
 /// `max_iterations` of a policy or an adapt call: 0 = the default.
@@ -90,6 +92,18 @@ impl PolicyArgs {
         let (min_interval, max_interval) =
             Policy::check_schedule(self.min_interval, self.max_interval)?;
         let decay = self.decay_half_life.map(HalfLife::new).transpose()?;
+        let refine_steps = match self.refine_steps {
+            None => Policy::DEFAULT_REFINE_STEPS,
+            Some(n) if n <= Policy::MAX_REFINE_STEPS => n,
+            Some(n) => {
+                return Err(EmbedError::OutOfRange {
+                    field: "policy.refine_steps",
+                    got: n.into(),
+                    min: 0,
+                    max: Policy::MAX_REFINE_STEPS.into(),
+                })
+            }
+        };
         Ok(Policy {
             mode,
             adapt_every: if self.adapt_every == 0 {
@@ -106,6 +120,7 @@ impl PolicyArgs {
             min_interval,
             max_interval,
             decay,
+            refine_steps,
         })
     }
 }

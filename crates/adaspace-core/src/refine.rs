@@ -73,6 +73,12 @@ pub struct RefineOptions {
     pub patience: u32,
 }
 
+impl RefineOptions {
+    /// The most steps a session's policy or `adaspace adapt` may ask for: each is one
+    /// exact nearest-point pass over the samples, about one tree update.
+    pub const MAX_STEPS: u32 = 64;
+}
+
 impl Default for RefineOptions {
     /// 8 steps: on the benchmark sets the held-out error stops falling after 3-8, and
     /// the bound keeps the cost within a small multiple of the update's.

@@ -408,8 +408,7 @@ impl Adapter {
         // (the driver's own test, whose start is the serving set), or, when the session
         // refines or serves a refined set, the refinement of the driver's tree against
         // the serving set.
-        let refining =
-            outcome.samples > 0 && (policy.refine_steps > 0 || self.serves_refined(s));
+        let refining = outcome.samples > 0 && (policy.refine_steps > 0 || self.serves_refined(s));
         let round = refining.then(|| {
             refined_round(
                 &tree,
@@ -423,10 +422,10 @@ impl Adapter {
             )
         });
         let decision = round.as_ref().map_or_else(|| decide_swap(&run), |r| r.decision);
-        let (me_before, me_after) = round.as_ref().map_or(
-            (outcome.initial_mean_error, outcome.final_mean_error),
-            |r| (r.mean_error_before, r.mean_error_after),
-        );
+        let (me_before, me_after) =
+            round.as_ref().map_or((outcome.initial_mean_error, outcome.final_mean_error), |r| {
+                (r.mean_error_before, r.mean_error_after)
+            });
         let (held_before, held_after, held_samples) = round.as_ref().map_or(
             (run.holdout.error_before, run.holdout.error_after, run.holdout.samples),
             |r| (r.holdout_error_before, r.holdout_error_after, r.holdout_samples),

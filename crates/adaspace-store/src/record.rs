@@ -8,9 +8,7 @@ use crate::{
     frame::{DecodeError, Record},
     spec::{Counters, Policy, PolicyMode, SessionSpec},
 };
-use adaspace_core::{
-    Holdout, Limits, PointSet, SpaceError, Tree, TreeSnapshot, UpdateRules,
-};
+use adaspace_core::{Holdout, Limits, PointSet, SpaceError, Tree, TreeSnapshot, UpdateRules};
 use std::collections::{HashMap, HashSet};
 
 /// Everything that survives a restart of one session.
@@ -534,7 +532,10 @@ pub(crate) mod tests {
         assert_eq!(bits(set.unit_points()), bits(original.unit_points()));
         assert_eq!(bits(set.box_points()), bits(original.box_points()));
         assert_eq!((set.keys(), set.levels()), (original.keys(), original.levels()));
-        assert_ne!(set.unit_points(), PointSet::from_tree(&tree, &rec.spec.bounds, 1).unit_points());
+        assert_ne!(
+            set.unit_points(),
+            PointSet::from_tree(&tree, &rec.spec.bounds, 1).unit_points()
+        );
         // Written again from the restored set, the same points.
         assert_eq!(RefinedPoints::of(&set), RefinedPoints::of(&original));
     }
@@ -693,4 +694,3 @@ pub(crate) mod tests {
         assert!(matches!(torn.restore_tree(&l), Err(RecordError::Space(_))));
     }
 }
-

@@ -111,7 +111,7 @@ impl Policy {
     pub const DEFAULT_REFINE_STEPS: u32 = 2;
     /// Each step is one exact nearest-point pass over the adaptation's samples, about
     /// one tree update: this caps what one adaptation may spend on them.
-    pub const MAX_REFINE_STEPS: u32 = 64;
+    pub const MAX_REFINE_STEPS: u32 = adaspace_core::refine::RefineOptions::MAX_STEPS;
 
     /// The refinement's options for this policy's step count.
     pub fn refine_options(&self) -> adaspace_core::refine::RefineOptions {

@@ -137,7 +137,8 @@ class Session:
     node expands: "full" (2^n children, up to 16 dims) or "widest" (one axis, any number
     of dims, "demand" only), None = "full" up to 16 dims and "widest" above, fixed for
     the session's life; the scheduled mode's `min_interval` and `max_interval` (0 = the
-    defaults) and `decay_half_life` (samples; None = off).
+    defaults) and `decay_half_life` (samples; None = off); `refine_steps` (None = 2, 0 =
+    off, at most 64): refinement steps per adaptation, which move points off the lattice.
     `buffer_samples` is the sample buffer's capacity (the server's default).
 
     `path` (keyword): the session's file, in the server's format. If a file is there, it
@@ -180,6 +181,7 @@ class Session:
         min_interval: int = 0,
         max_interval: int = 0,
         decay_half_life: Optional[float] = None,
+        refine_steps: Optional[int] = None,
     ):
         lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -215,6 +217,7 @@ class Session:
             _u("min_interval", min_interval, _U64_MAX),
             _u("max_interval", max_interval, _U64_MAX),
             None if decay_half_life is None else float(decay_half_life),
+            None if refine_steps is None else _u("refine_steps", refine_steps, _U32_MAX),
         )
         self.info = self._info()
         self.id = self.info.id
@@ -271,6 +274,7 @@ class Session:
             "min_interval",
             "max_interval",
             "decay_half_life",
+            "refine_steps",
         )
         return {k: d[k] for k in keys}
 
@@ -370,9 +374,10 @@ class Session:
         min_interval: Optional[int] = None,
         max_interval: Optional[int] = None,
         decay_half_life: Union[float, Literal["off"], None] = None,
+        refine_steps: Optional[int] = None,
     ) -> SessionInfo:
         """Change the adaptation policy; arguments left as None keep the current values
-        (`decay_half_life="off"` turns decay off). The policy is replaced whole and at
+        (`decay_half_life="off"` turns decay off; `refine_steps=0` turns refinement off). The policy is replaced whole and at
         once: a refused value changes nothing. `split` is fixed at creation: naming
         another than the session's is `InvalidArgument`."""
         cur = self.policy
@@ -388,6 +393,7 @@ class Session:
             _u("min_interval", cur["min_interval"] if min_interval is None else min_interval, _U64_MAX),
             _u("max_interval", cur["max_interval"] if max_interval is None else max_interval, _U64_MAX),
             _decay(cur["decay_half_life"], decay_half_life),
+            _u("refine_steps", cur["refine_steps"] if refine_steps is None else refine_steps, _U32_MAX),
         )
         return self.refresh()
 

@@ -113,6 +113,7 @@ def _policy(
     min_interval: int = 0,
     max_interval: int = 0,
     decay_half_life: Optional[float] = None,
+    refine_steps: Optional[int] = None,
 ) -> "pb.AdaptationPolicy":
     mode = ADAPTATION_MODES.get(str(adaptation).lower())
     if mode is None:
@@ -152,6 +153,11 @@ def _policy(
     # Likewise the half-life's (1..=1e12 samples; 0 and NaN are refused there).
     if decay_half_life is not None:
         policy.decay_half_life = float(decay_half_life)
+    # None: the server's default; the limit (at most 64) is the server's to check.
+    if refine_steps is not None:
+        if isinstance(refine_steps, bool) or not 0 <= int(refine_steps) <= _U32_MAX:
+            raise errors.InvalidArgument(f"refine_steps must be in 0..={_U32_MAX}; got {refine_steps!r}")
+        policy.refine_steps = int(refine_steps)
     return policy
 
 
@@ -482,12 +488,13 @@ class Session:
         min_interval: Optional[int] = None,
         max_interval: Optional[int] = None,
         decay_half_life: Union[float, Literal["off"], None] = None,
+        refine_steps: Optional[int] = None,
     ) -> SessionInfo:
         """Change the adaptation policy. The server replaces the policy whole; arguments
         left as None keep the session's current values (read from the server first;
-        `decay_half_life="off"` turns decay off). Raising `min_level` completes the floor
-        at once, as a new version. `split` is fixed at creation: naming another than the
-        session's is `InvalidArgument`."""
+        `decay_half_life="off"` turns decay off; `refine_steps=0` turns refinement off).
+        Raising `min_level` completes the floor at once, as a new version. `split` is
+        fixed at creation: naming another than the session's is `InvalidArgument`."""
         current = self.refresh()
         policy = _policy(
             current.adaptation if adaptation is None else adaptation,
@@ -501,6 +508,7 @@ class Session:
             current.min_interval if min_interval is None else min_interval,
             current.max_interval if max_interval is None else max_interval,
             _half_life(current.decay_half_life, decay_half_life),
+            current.refine_steps if refine_steps is None else refine_steps,
         )
         msg = self._client._unary("UpdateSession", pb.UpdateSessionRequest(session_id=self.id, policy=policy), timeout)
         self.info = SessionInfo.from_proto(msg)
@@ -660,6 +668,7 @@ class Client:
         min_interval: int = 0,
         max_interval: int = 0,
         decay_half_life: Optional[float] = None,
+        refine_steps: Optional[int] = None,
     ) -> Session:
         """Create a session over the box `low..high` holding `size` discrete actions.
 
@@ -687,6 +696,11 @@ class Client:
         and adapts only when the serving set went stale, at the latest after
         `max_interval` (0 = 100 x `min_interval`). `decay_half_life` (samples; None =
         off) lets each update weigh the past adaptations' batches, halving per half-life.
+
+        `refine_steps` (None = the server's default, 2; 0 = off; at most 64): Lloyd-style
+        steps after each adaptation that move the points off the tree's lattice towards
+        k-means, judged by the same held-out test. An action's key keeps naming its
+        node, but its coordinates change with the version: read them from the answer.
         """
         lo, hi = as_box(low, high)
         if isinstance(size, bool) or not 0 <= int(size) <= _U64_MAX:
@@ -708,6 +722,7 @@ class Client:
                 min_interval,
                 max_interval,
                 decay_half_life,
+                refine_steps,
             ),
             name=name or "",
             max_depth=int(max_depth or 0),

@@ -162,6 +162,8 @@ class SessionInfo:
     max_interval: int = 0
     #: Decayed statistics' half-life in samples; None = off.
     decay_half_life: Optional[float] = None
+    #: Refinement steps per adaptation (0 = off: the tree's lattice points).
+    refine_steps: int = 0
 
     @classmethod
     def from_proto(cls, msg: "pb.Session") -> "SessionInfo":
@@ -198,6 +200,8 @@ class SessionInfo:
             decay_half_life=(
                 spec.policy.decay_half_life if spec.policy.HasField("decay_half_life") else None
             ),
+            # A server that predates the field refines nothing.
+            refine_steps=spec.policy.refine_steps if spec.policy.HasField("refine_steps") else 0,
         )
 
 
@@ -477,10 +481,12 @@ class SessionProtocol(Protocol):
         min_interval: Optional[int] = None,
         max_interval: Optional[int] = None,
         decay_half_life: Union[float, Literal["off"], None] = None,
+        refine_steps: Optional[int] = None,
     ) -> SessionInfo:
         """Change the adaptation policy; None keeps a field's current value (`split`
         is fixed at creation: only the session's own is accepted;
-        `decay_half_life="off"` turns decay off)."""
+        `decay_half_life="off"` turns decay off; `refine_steps=0` turns refinement
+        off)."""
         ...
 
     def delete(self) -> None:

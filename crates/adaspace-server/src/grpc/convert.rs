@@ -122,7 +122,22 @@ pub fn policy_from_proto(
         min_interval,
         max_interval,
         decay: p.decay_half_life.map(HalfLife::new).transpose()?,
+        refine_steps: refine_steps(p.refine_steps)?,
     })
+}
+
+/// The request's refinement steps: unset is the default, 0 is off.
+fn refine_steps(got: Option<u32>) -> Result<u32, SessionError> {
+    match got {
+        None => Ok(Policy::DEFAULT_REFINE_STEPS),
+        Some(n) if n <= Policy::MAX_REFINE_STEPS => Ok(n),
+        Some(n) => Err(SessionError::OutOfRange {
+            field: "policy.refine_steps",
+            got: n.into(),
+            min: 0,
+            max: Policy::MAX_REFINE_STEPS.into(),
+        }),
+    }
 }
 
 /// The stats' name for why the last adaptation ran or a check skipped one.
@@ -166,6 +181,7 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
         min_interval: p.min_interval,
         max_interval: p.max_interval,
         decay_half_life: p.decay.map(f64::from),
+        refine_steps: Some(p.refine_steps),
     }
 }
 

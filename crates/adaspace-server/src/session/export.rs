@@ -138,6 +138,7 @@ mod tests {
             policy: Policy::default(),
             version: 5,
             tree: Tree::new(cfg, &l).unwrap().snapshot(),
+            refined: None,
             counters: Counters { queries: 3, ..Counters::default() },
         }
     }

@@ -175,23 +175,23 @@ impl Registry {
 
     /// The checks a record from outside the process (a file, an import) must pass
     /// before it serves; its tree, rebuilt.
-    fn check_record(&self, rec: &SessionRecord) -> Result<Tree, RestoreError> {
+    fn check_record(&self, rec: &SessionRecord) -> Result<(Tree, PointSet), RestoreError> {
         // Live ids are keyed in canonical form; this build only ever wrote that form.
         if SessionId::parse(&rec.id).map(|p| p.canonical).as_deref() != Some(rec.id.as_str()) {
             return Err(RestoreError::NotAUuid);
         }
         // Serde skipped the constructors' checks: run them again.
         let tree = rec.restore_tree(&self.limits.space)?;
-        Ok(tree)
+        let set = rec.restore_set(&tree)?;
+        Ok((tree, set))
     }
 
     fn restore_one(&self, rec: SessionRecord) -> Result<(), RestoreError> {
-        let tree = self.check_record(&rec)?;
+        let (tree, set) = self.check_record(&rec)?;
         let mut inner = self.write();
         if !rec.spec.name.is_empty() && inner.names.contains_key(&rec.spec.name) {
             return Err(RestoreError::NameTaken { name: rec.spec.name });
         }
-        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
         let session =
             self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
         if !session.spec.name.is_empty() {
@@ -383,6 +383,7 @@ impl Registry {
             version: 1,
             tree: tree.snapshot(),
             counters: Counters::default(),
+            refined: None,
         };
         let store = self.store.clone();
         let rec = tokio::task::spawn_blocking(move || store.save(&rec).map(|()| rec))
@@ -435,7 +436,7 @@ impl Registry {
         // then the checks a restored file passes (its tree).
         super::check_imported(&rec, &self.limits)
             .map_err(|e| SessionError::BadExport { why: format!("its session: {e}") })?;
-        let tree = self
+        let (tree, set) = self
             .check_record(&rec)
             .map_err(|e| SessionError::BadExport { why: format!("its session: {e}") })?;
         let n = rec.spec.dims();
@@ -457,7 +458,6 @@ impl Registry {
                 }
             })?;
         let _ = self.set_redirect(&rec.id, None).await;
-        let set = PointSet::from_tree(&tree, &rec.spec.bounds, rec.version);
         let session =
             self.spawn(rec.id, rec.created_at_ms, rec.spec, rec.policy, tree, set, &rec.counters);
         // Buffered before it is visible, over every shard: up to this node's capacity.

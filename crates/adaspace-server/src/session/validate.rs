@@ -74,6 +74,14 @@ pub fn check_policy(policy: &Policy, spec: &SessionSpec) -> Result<(), SessionEr
     if let Some(h) = policy.decay {
         HalfLife::new(h.samples())?;
     }
+    if policy.refine_steps > Policy::MAX_REFINE_STEPS {
+        return Err(SessionError::OutOfRange {
+            field: "policy.refine_steps",
+            got: policy.refine_steps.into(),
+            min: 0,
+            max: Policy::MAX_REFINE_STEPS.into(),
+        });
+    }
     Ok(())
 }
 

@@ -31,7 +31,7 @@ class ErrorFunction(_message.Message):
     def __init__(self, kind: _Optional[_Union[ErrorFunction.Kind, str]] = ..., power: _Optional[float] = ...) -> None: ...
 
 class AdaptationPolicy(_message.Message):
-    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion", "split", "min_interval", "max_interval", "decay_half_life")
+    __slots__ = ("mode", "adapt_every", "warmup", "max_iterations", "holdout_fraction", "min_level", "expansion", "split", "min_interval", "max_interval", "decay_half_life", "refine_steps")
     class Mode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         MODE_UNSPECIFIED: _ClassVar[AdaptationPolicy.Mode]
@@ -71,6 +71,7 @@ class AdaptationPolicy(_message.Message):
     MIN_INTERVAL_FIELD_NUMBER: _ClassVar[int]
     MAX_INTERVAL_FIELD_NUMBER: _ClassVar[int]
     DECAY_HALF_LIFE_FIELD_NUMBER: _ClassVar[int]
+    REFINE_STEPS_FIELD_NUMBER: _ClassVar[int]
     mode: AdaptationPolicy.Mode
     adapt_every: int
     warmup: int
@@ -82,7 +83,8 @@ class AdaptationPolicy(_message.Message):
     min_interval: int
     max_interval: int
     decay_half_life: float
-    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ..., split: _Optional[_Union[AdaptationPolicy.Split, str]] = ..., min_interval: _Optional[int] = ..., max_interval: _Optional[int] = ..., decay_half_life: _Optional[float] = ...) -> None: ...
+    refine_steps: int
+    def __init__(self, mode: _Optional[_Union[AdaptationPolicy.Mode, str]] = ..., adapt_every: _Optional[int] = ..., warmup: _Optional[int] = ..., max_iterations: _Optional[int] = ..., holdout_fraction: _Optional[float] = ..., min_level: _Optional[int] = ..., expansion: _Optional[_Union[AdaptationPolicy.Expansion, str]] = ..., split: _Optional[_Union[AdaptationPolicy.Split, str]] = ..., min_interval: _Optional[int] = ..., max_interval: _Optional[int] = ..., decay_half_life: _Optional[float] = ..., refine_steps: _Optional[int] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("low", "high", "size", "error_function", "policy", "preset_samples", "name", "max_depth", "idle_ttl_seconds")
