@@ -68,6 +68,7 @@ async fn auto_then_manual_adaptation_move_the_set_towards_the_queries() {
             split: pb::adaptation_policy::Split::Full as i32,
             min_interval: 10_000,
             max_interval: 1_000_000,
+            refine_steps: Some(1),
             ..manual
         }
     );

@@ -50,9 +50,9 @@ async fn refine_steps_out_of_range_are_refused_naming_the_limit_and_change_nothi
     assert_eq!(err.message(), "policy.refine_steps must be in 0..=64, got 4294967295");
     assert!(list(&mut c).await.is_empty());
     assert_eq!(session_files(dir.path()), 0);
-    // Unset is the default, 2; 0 and 64 are taken.
+    // Unset is the default, 1; 0 and 64 are taken.
     let s = create(&mut c, None).await.unwrap();
-    assert_eq!(policy(&s).refine_steps, Some(2));
+    assert_eq!(policy(&s).refine_steps, Some(1));
     assert_eq!(policy(&create(&mut c, Some(0)).await.unwrap()).refine_steps, Some(0));
     assert_eq!(policy(&create(&mut c, Some(64)).await.unwrap()).refine_steps, Some(64));
     let bad = pb::AdaptationPolicy { mode: MANUAL, refine_steps: Some(65), ..Default::default() };
@@ -60,7 +60,7 @@ async fn refine_steps_out_of_range_are_refused_naming_the_limit_and_change_nothi
     let err = c.update_session(req).await.unwrap_err();
     assert_eq!((err.code(), err.message()), (Code::InvalidArgument, want));
     let got = c.get_session(pb::GetSessionRequest { session_id: s.id.clone() }).await.unwrap();
-    assert_eq!(policy(&got.into_inner()).refine_steps, Some(2));
+    assert_eq!(policy(&got.into_inner()).refine_steps, Some(1));
     // Changeable: a policy update sets it, and it survives a restart.
     let five = pb::AdaptationPolicy { mode: MANUAL, refine_steps: Some(5), ..Default::default() };
     let req = pb::UpdateSessionRequest { session_id: s.id.clone(), policy: Some(five) };

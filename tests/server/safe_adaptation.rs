@@ -138,13 +138,16 @@ async fn on_uniform_samples_an_auto_adapting_session_is_never_worse_than_the_uni
 
 /// A flat distribution gives the updates nothing but noise to follow: the shapes change,
 /// none beats the serving set on the held-out samples, and the swap is refused, counted
-/// and reported; the set and its version stay.
+/// and reported; the set and its version stay. Without refinement: refined points do
+/// beat a tree's lattice on uniform samples, by more than the noise, which is a real
+/// improvement rather than the noise this test is about.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_swap_the_held_out_samples_cannot_tell_from_noise_is_refused() {
     let dir = temp_dir();
     let server = Server::start(dir.path(), &[]);
     let mut c = server.client().await;
-    let s = create(&mut c, 2, 341, policy(MANUAL)).await;
+    let lattice = pb::AdaptationPolicy { refine_steps: Some(0), ..policy(MANUAL) };
+    let s = create(&mut c, 2, 341, lattice).await;
     let before = action_set(&mut c, &s.id).await;
     let mut stream = Stream::open(&mut c).await;
     let mut rng = StdRng::seed_from_u64(3);
@@ -165,7 +168,7 @@ async fn a_swap_the_held_out_samples_cannot_tell_from_noise_is_refused() {
 
     // Validation off: the samples the shapes were fitted to judge them; nothing is held
     // out and no shape gets a held-out figure.
-    let off = pb::AdaptationPolicy { holdout_fraction: Some(0.0), ..policy(MANUAL) };
+    let off = pb::AdaptationPolicy { holdout_fraction: Some(0.0), ..lattice };
     c.update_session(pb::UpdateSessionRequest { session_id: s.id.clone(), policy: Some(off) })
         .await
         .unwrap();

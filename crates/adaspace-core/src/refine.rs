@@ -28,7 +28,7 @@
 //!   distinct (a move onto another point is refused).
 //! - **Persistence.** A session file stores the tree, and the tree alone does not give
 //!   the refined points back: they depend on the samples, which a restart no longer
-//!   has. A session that serves refined sets must store the points with the tree (the
+//!   has. A session that serves refined sets stores the points with the tree (the
 //!   tree keeps adapting on the lattice; the refinement runs after each update).
 //! - **The swap rule.** It compares the errors of two point sets on the same samples,
 //!   and refined sets are point sets: it applies unchanged, and it must measure them
@@ -42,16 +42,17 @@
 //!   ([`refine_from`]) after a single update cost 1.6-2.6× that update, and over 10
 //!   adaptations reach the same distance to k-means.
 //!
-//! # What a session needs to serve refined sets
+//! # How sessions serve refined sets
 //!
-//! Not done here, since it belongs to the session and its store: after the driver, call
-//! [`refine_from`] with the serving set as the warm start, on the same split of the
-//! buffered samples ([`crate::Holdout::split`]); build the candidate with
-//! [`Refined::point_set`]; apply the swap rule to that point set's held-out errors
-//! against the serving set's; persist the refined coordinates (one `f64` row per node,
-//! by key) in the session record beside the tree snapshot and restore them with it
-//! (falling back to the lattice centres for a record without them); and expose the
-//! refinement as a policy field (its step count, 0 for off) validated like the others.
+//! `adaspace-session`'s adapter (its `refined` module): after the driver it calls
+//! [`refine_from`] with the serving set as the warm start, on the driver's split of the
+//! buffered samples ([`crate::Holdout::split`]); builds the candidate with
+//! [`Refined::point_set`]; applies the swap rule to that point set's held-out errors
+//! against the serving set's; and the session record (format 4) stores the refined
+//! coordinates by key beside the tree snapshot, restored with it (the lattice centres
+//! for a record without them). The step count is the policy's `refine_steps` (at most
+//! [`RefineOptions::MAX_STEPS`]). Measured in the session's rhythm:
+//! `docs/measurements/session-refinement.md`.
 
 use rustc_hash::{FxHashMap, FxHashSet};
 use serde::Serialize;

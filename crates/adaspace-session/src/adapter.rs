@@ -415,8 +415,7 @@ impl Adapter {
                 outcome.changed,
                 &current,
                 &samples,
-                policy.holdout,
-                &policy.refine_options(),
+                &policy,
                 &s.spec.bounds,
                 next_version,
             )

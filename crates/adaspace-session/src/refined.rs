@@ -9,8 +9,9 @@ use std::collections::HashMap;
 use adaspace_core::{
     compare_paired,
     refine::{refine_from, RefineOptions, RefineReport, Refined},
-    Bounds, ErrorFn, Holdout, PointSet, Scratch, Tree,
+    Bounds, ErrorFn, PointSet, Scratch, Tree,
 };
+use adaspace_store::Policy;
 
 use crate::SwapDecision;
 
@@ -76,7 +77,7 @@ fn mean(v: &[f64]) -> f64 {
 
 /// Refines `tree` (the driver's result; `tree_changed`: whether its points differ from
 /// the serving set's nodes) warm from `serving` on the batch `samples`, split as the
-/// driver split them, and applies the swap rule: the candidate replaces the serving set
+/// driver split them, with `policy`'s held-out fraction and step count, and applies the swap rule: the candidate replaces the serving set
 /// only if it changed and beats it on the held-out samples by more than their noise
 /// (without validation: is no worse on all the samples).
 pub(crate) fn refined_round(
@@ -84,11 +85,11 @@ pub(crate) fn refined_round(
     tree_changed: bool,
     serving: &PointSet,
     samples: &[f64],
-    holdout: Holdout,
-    options: &RefineOptions,
+    policy: &Policy,
     bounds: &Bounds,
     version: u64,
 ) -> RefinedRound {
+    let holdout = policy.holdout;
     let n = tree.dims();
     let error_fn = tree.config().error_fn;
     let (train, held) = if holdout.fraction() > 0.0 {
@@ -96,7 +97,7 @@ pub(crate) fn refined_round(
     } else {
         (samples.to_vec(), Vec::new())
     };
-    let refined = refine_from(tree, Some(serving), &train, &held, options);
+    let refined = refine_from(tree, Some(serving), &train, &held, &policy.refine_options());
     let candidate = refined.point_set(bounds, version);
     let (mut before_train, mut before_held, mut after_held) = (Vec::new(), Vec::new(), Vec::new());
     set_errors(serving, &train, error_fn, &mut before_train);

@@ -544,7 +544,8 @@ pub(crate) mod tests {
     fn refined_points_that_do_not_fit_the_tree_are_refused() {
         let l = Limits::default();
         let tree = record("a").restore_tree(&l).unwrap();
-        let cases: [(fn(&mut RefinedPoints), &str); 5] = [
+        type Spoil = fn(&mut RefinedPoints);
+        let cases: [(Spoil, &str); 5] = [
             (|p| p.unit.truncate(p.unit.len() - 1), "not one point of the tree's dims per node"),
             (|p| p.keys[0] = u64::MAX, "a key is not a node of the tree, or repeats"),
             (|p| p.keys[1] = p.keys[0], "a key is not a node of the tree, or repeats"),

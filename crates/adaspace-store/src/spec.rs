@@ -107,8 +107,9 @@ impl Policy {
 
     /// Refinement steps a new session takes when a request leaves them unset: measured
     /// in `docs/measurements/session-refinement.md` (the session's rhythm on the
-    /// benchmark sets, one update and this many warm-started steps per adaptation).
-    pub const DEFAULT_REFINE_STEPS: u32 = 2;
+    /// benchmark sets, one update and this many warm-started steps per adaptation): one
+    /// step closed as much of the gap to k-means as two or four, at less cost.
+    pub const DEFAULT_REFINE_STEPS: u32 = 1;
     /// Each step is one exact nearest-point pass over the adaptation's samples, about
     /// one tree update: this caps what one adaptation may spend on them.
     pub const MAX_REFINE_STEPS: u32 = adaspace_core::refine::RefineOptions::MAX_STEPS;

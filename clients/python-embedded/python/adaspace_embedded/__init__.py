@@ -137,7 +137,7 @@ class Session:
     node expands: "full" (2^n children, up to 16 dims) or "widest" (one axis, any number
     of dims, "demand" only), None = "full" up to 16 dims and "widest" above, fixed for
     the session's life; the scheduled mode's `min_interval` and `max_interval` (0 = the
-    defaults) and `decay_half_life` (samples; None = off); `refine_steps` (None = 2, 0 =
+    defaults) and `decay_half_life` (samples; None = off); `refine_steps` (None = 1, 0 =
     off, at most 64): refinement steps per adaptation, which move points off the lattice.
     `buffer_samples` is the sample buffer's capacity (the server's default).
 

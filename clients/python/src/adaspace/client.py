@@ -697,7 +697,7 @@ class Client:
         `max_interval` (0 = 100 x `min_interval`). `decay_half_life` (samples; None =
         off) lets each update weigh the past adaptations' batches, halving per half-life.
 
-        `refine_steps` (None = the server's default, 2; 0 = off; at most 64): Lloyd-style
+        `refine_steps` (None = the server's default, 1; 0 = off; at most 64): Lloyd-style
         steps after each adaptation that move the points off the tree's lattice towards
         k-means, judged by the same held-out test. An action's key keeps naming its
         node, but its coordinates change with the version: read them from the answer.

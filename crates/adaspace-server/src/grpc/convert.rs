@@ -404,6 +404,7 @@ mod tests {
                 min_interval: 300,
                 max_interval: 0,
                 decay_half_life: Some(900.0),
+                refine_steps: Some(6),
             });
             r.preset_samples = vec![0.0, 1.0, 3.0];
             r.name = "a-b.c_1".into();
@@ -423,12 +424,13 @@ mod tests {
                 min_interval: 300,
                 max_interval: 30_000,
                 decay: Some(HalfLife::new(900.0).unwrap()),
+                refine_steps: 6,
             }
         );
         let back = policy_to_proto(s.policy);
         assert_eq!(
-            (back.holdout_fraction, back.min_level, back.expansion, back.split),
-            (Some(0.5), 2, PbExpansion::Thesis as i32, PbSplit::Full as i32)
+            (back.holdout_fraction, back.min_level, back.expansion, back.split, back.refine_steps),
+            (Some(0.5), 2, PbExpansion::Thesis as i32, PbSplit::Full as i32, Some(6))
         );
         // An unset split is the dims' default at creation, the built one after; a named
         // one other than the built one is refused by name.
