@@ -305,6 +305,10 @@ struct AdaptationArgs {
     /// widest above).
     #[arg(long, value_enum)]
     split: Option<SplitArg>,
+    /// Refinement steps per adaptation (points move off the tree's lattice towards
+    /// k-means); 0 = off; unset: the server's default (1).
+    #[arg(long)]
+    refine_steps: Option<u32>,
 }
 
 impl AdaptationArgs {
@@ -326,6 +330,7 @@ impl AdaptationArgs {
             warmup: self.adapt_warmup,
             max_iterations: self.adapt_iterations,
             split,
+            refine_steps: self.refine_steps,
             ..Default::default()
         }
     }
