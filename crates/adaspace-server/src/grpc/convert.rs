@@ -122,7 +122,22 @@ pub fn policy_from_proto(
         min_interval,
         max_interval,
         decay: p.decay_half_life.map(HalfLife::new).transpose()?,
+        refine_steps: refine_steps(p.refine_steps)?,
     })
+}
+
+/// The request's refinement steps: unset is the default, 0 is off.
+fn refine_steps(got: Option<u32>) -> Result<u32, SessionError> {
+    match got {
+        None => Ok(Policy::DEFAULT_REFINE_STEPS),
+        Some(n) if n <= Policy::MAX_REFINE_STEPS => Ok(n),
+        Some(n) => Err(SessionError::OutOfRange {
+            field: "policy.refine_steps",
+            got: n.into(),
+            min: 0,
+            max: Policy::MAX_REFINE_STEPS.into(),
+        }),
+    }
 }
 
 /// The stats' name for why the last adaptation ran or a check skipped one.
@@ -166,6 +181,7 @@ pub fn policy_to_proto(p: Policy) -> pb::AdaptationPolicy {
         min_interval: p.min_interval,
         max_interval: p.max_interval,
         decay_half_life: p.decay.map(f64::from),
+        refine_steps: Some(p.refine_steps),
     }
 }
 
@@ -388,6 +404,7 @@ mod tests {
                 min_interval: 300,
                 max_interval: 0,
                 decay_half_life: Some(900.0),
+                refine_steps: Some(6),
             });
             r.preset_samples = vec![0.0, 1.0, 3.0];
             r.name = "a-b.c_1".into();
@@ -407,12 +424,13 @@ mod tests {
                 min_interval: 300,
                 max_interval: 30_000,
                 decay: Some(HalfLife::new(900.0).unwrap()),
+                refine_steps: 6,
             }
         );
         let back = policy_to_proto(s.policy);
         assert_eq!(
-            (back.holdout_fraction, back.min_level, back.expansion, back.split),
-            (Some(0.5), 2, PbExpansion::Thesis as i32, PbSplit::Full as i32)
+            (back.holdout_fraction, back.min_level, back.expansion, back.split, back.refine_steps),
+            (Some(0.5), 2, PbExpansion::Thesis as i32, PbSplit::Full as i32, Some(6))
         );
         // An unset split is the dims' default at creation, the built one after; a named
         // one other than the built one is refused by name.
