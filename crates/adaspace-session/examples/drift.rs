@@ -85,7 +85,10 @@ fn thread_cpu() -> Duration {
     Duration::from_nanos(ns)
 }
 
+/// Every arm serves lattice sets (`refine_steps` 0): the benchmark measures when to
+/// adapt, and `drift.csv` was measured before sessions refined by default.
 fn policy(arm: &str) -> Policy {
+    let lattice = Policy { refine_steps: 0, ..Policy::default() };
     let half_life = if arm.ends_with("_decay_short") { MIN_INTERVAL as f64 } else { HALF_LIFE };
     let decay = arm.contains("_decay").then(|| HalfLife::new(half_life).unwrap());
     if arm.starts_with("scheduled") {
@@ -95,11 +98,11 @@ fn policy(arm: &str) -> Policy {
             min_interval,
             max_interval,
             decay,
-            ..Policy::default()
+            ..lattice
         }
     } else {
         let adapt_every = if arm == "fixed_min" { MIN_INTERVAL } else { ADAPT_EVERY };
-        Policy { mode: PolicyMode::Auto, adapt_every, decay, ..Policy::default() }
+        Policy { mode: PolicyMode::Auto, adapt_every, decay, ..lattice }
     }
 }
 
