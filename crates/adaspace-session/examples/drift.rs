@@ -93,13 +93,7 @@ fn policy(arm: &str) -> Policy {
     let decay = arm.contains("_decay").then(|| HalfLife::new(half_life).unwrap());
     if arm.starts_with("scheduled") {
         let (min_interval, max_interval) = Policy::check_schedule(MIN_INTERVAL, 0).unwrap();
-        Policy {
-            mode: PolicyMode::Scheduled,
-            min_interval,
-            max_interval,
-            decay,
-            ..lattice
-        }
+        Policy { mode: PolicyMode::Scheduled, min_interval, max_interval, decay, ..lattice }
     } else {
         let adapt_every = if arm == "fixed_min" { MIN_INTERVAL } else { ADAPT_EVERY };
         Policy { mode: PolicyMode::Auto, adapt_every, decay, ..lattice }
