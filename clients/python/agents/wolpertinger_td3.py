@@ -113,6 +113,7 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     p.add_argument("--adapt-every", type=int, default=5_000, help="env steps between adaptations")
     p.add_argument("--max-iterations", type=int, default=1, help="tree updates per adaptation")
     p.add_argument("--min-level", type=int, default=None, help="coverage floor; default one level below the initial tree")
+    p.add_argument("--refine-steps", type=int, default=None, help="refinement steps per adaptation (default: adaspace's, 1; 0 = lattice points, as the committed MuJoCo runs)")
     p.add_argument("--eval-every", type=int, default=5_000)
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--checkpoint-every", type=int, default=5_000)
@@ -164,6 +165,8 @@ def make_session(args: argparse.Namespace, low: np.ndarray, high: np.ndarray, pa
     policy: Dict[str, Any] = dict(adaptation="manual" if adaptive else "off", max_iterations=args.max_iterations)
     if adaptive:
         policy["min_level"] = args.min_level
+        if args.refine_steps is not None:  # unset: not passed, so older adaspace builds run too
+            policy["refine_steps"] = args.refine_steps
     if args.server is None:
         from adaspace.embedded import Session
 
