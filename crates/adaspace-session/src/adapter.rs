@@ -419,7 +419,15 @@ impl Adapter {
                 next_version,
             )
         });
-        let decision = round.as_ref().map_or_else(|| decide_swap(&run), |r| r.decision);
+        let decision = match round.as_ref().map(|r| r.decision) {
+            None => decide_swap(&run),
+            // Nothing moved, but the driver's shapes were tried and refused: the same
+            // refusal (counted, and reported as not better) as without refinement.
+            Some(SwapDecision::Unchanged) if decide_swap(&run) == SwapDecision::Refused => {
+                SwapDecision::Refused
+            }
+            Some(d) => d,
+        };
         let (me_before, me_after) =
             round.as_ref().map_or((outcome.initial_mean_error, outcome.final_mean_error), |r| {
                 (r.mean_error_before, r.mean_error_after)
