@@ -45,11 +45,12 @@ def test_queries_go_on_while_the_background_thread_adapts():
                 q = rng.uniform(0, 1, size=(16, 2)).astype(np.float32)
                 r = s.nearest(q, k=8, record=False)
                 versions.append(r.version)
-                # Nearest first, and a key always names the same point: a node's point never
-                # changes, whichever version answered (a torn read would break this).
+                # Nearest first, and within a version a key always names the same point (a
+                # torn read would mix two versions' points; refinement moves a node's point
+                # from one version to the next, so only the version and key together name it).
                 assert np.all(np.diff(r.distances, axis=1) >= 0)
                 for key, action in zip(r.keys.ravel().tolist(), r.actions.reshape(-1, 2)):
-                    prev = seen["points"].setdefault(key, action.copy())
+                    prev = seen["points"].setdefault((r.version, key), action.copy())
                     np.testing.assert_array_equal(prev, action)
         except BaseException as exc:  # reported by the main thread
             failures.append(exc)
